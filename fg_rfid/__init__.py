@@ -1,0 +1,26 @@
+"""fg_rfid: find and track UHF RFID tags from the phase of the reader's signal.
+
+The conventions (units, frames, the phase model) are those of CONTRACT.md, reproduced in
+``docs/conventions.md``.
+"""
+
+from fg_rfid.errors import (
+    EstimationError,
+    FgRfidError,
+    GeometryError,
+    ImportFormatError,
+    RecordingError,
+    SessionError,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "EstimationError",
+    "FgRfidError",
+    "GeometryError",
+    "ImportFormatError",
+    "RecordingError",
+    "SessionError",
+    "__version__",
+]

@@ -1,0 +1,30 @@
+"""Typed exceptions of fg_rfid.
+
+Every error a user can cause (a bad file, a bad option, an impossible geometry) is one of
+these, with a message that says what is wrong and what to do. The command line prints the
+message on one line and exits non-zero; it never shows a traceback for them.
+"""
+
+
+class FgRfidError(Exception):
+    """Base class of every error fg_rfid raises on purpose."""
+
+
+class RecordingError(FgRfidError):
+    """A recording cannot be read or does not satisfy the contract (CONTRACT.md section 2)."""
+
+
+class GeometryError(FgRfidError):
+    """An antenna geometry or a trained model does not fit what it is applied to."""
+
+
+class SessionError(FgRfidError):
+    """A handheld session cannot be split into usable SCAN / TURN / MOVE segments."""
+
+
+class EstimationError(FgRfidError):
+    """An estimator got input it cannot work with (too few reads, no convergence)."""
+
+
+class ImportFormatError(FgRfidError):
+    """A reader, IMU or command log cannot be imported."""

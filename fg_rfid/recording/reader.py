@@ -1,0 +1,396 @@
+"""Streaming, validating reader of fg_rfid recordings (MCAP, CONTRACT.md section 2).
+
+The reader never loads a whole recording: messages are decoded one by one in file order, and
+typed arrays are built only for what is asked (one EPC's reads, the IMU yaw, ...). Every
+message is checked as it passes; anything that breaks the contract raises ``RecordingError``
+with the topic, the message's position and what to fix.
+
+Files from other writers are read too: extra fields are ignored, schemas are not required to
+be fg_rfid's own, and a file without a summary section is read by streaming alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from fg_rfid.errors import RecordingError
+from fg_rfid.recording.schemas import (
+    COMMAND,
+    COMMANDS,
+    DEVICE_POSE,
+    EVENTS,
+    READS,
+    REQUIRED_TOPICS,
+    SETUP_METADATA_NAME,
+    TOPICS,
+    TRUTH_TAG_POSITION,
+    TRUTH_USER_POSE,
+    YAW,
+)
+from fg_rfid.recording.setup import Setup
+from fg_rfid.recording.types import Commands, DevicePoses, TagPositions, TagReads, UserPoses, YawSamples
+from fg_rfid.signal import FREQUENCY_RANGE_HZ
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+DEFAULT_CHUNK_READS = 65536
+PHASE_TOLERANCE_RAD = 1e-9
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+class Recording:
+    """An fg_rfid recording opened for reading.
+
+    Opening checks that the file is MCAP, complete, and carries a valid ``fg_rfid.setup``
+    record; the messages are checked as they are read.
+
+    Args:
+        path: the ``.mcap`` file.
+
+    Raises:
+        RecordingError: the file is missing, not MCAP, truncated, or has no valid setup.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.path = Path(path)
+        self._check_envelope()
+        self._summary_counts: dict[str, int] | None = None
+        self.setup = Setup.from_metadata(self._load_setup())
+
+    # -- opening -------------------------------------------------------------------------
+
+    def _check_envelope(self) -> None:
+        try:
+            size = self.path.stat().st_size
+            with open(self.path, "rb") as f:
+                head = f.read(len(MCAP_MAGIC))
+                f.seek(max(0, size - len(MCAP_MAGIC)))
+                tail = f.read(len(MCAP_MAGIC))
+        except FileNotFoundError:
+            raise RecordingError(f"{self.path}: no such file") from None
+        except IsADirectoryError:
+            raise RecordingError(f"{self.path} is a directory, not a recording") from None
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot read ({exc.strerror})") from None
+        if head != MCAP_MAGIC:
+            raise RecordingError(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
+        if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
+            raise RecordingError(
+                f"{self.path} is truncated (no MCAP footer): the recording was cut off while being "
+                "written; re-export it, or recover the readable part with `mcap recover`"
+            )
+
+    def _load_setup(self) -> dict[str, str]:
+        # The summary's metadata index finds the record without a pass over the data; files
+        # from writers that skip the summary are streamed instead.
+        try:
+            with open(self.path, "rb") as f:
+                reader = SeekingReader(f)
+                summary = reader.get_summary()
+                if summary is not None and summary.statistics is not None:
+                    names = {ch.id: ch.topic for ch in summary.channels.values()}
+                    counts: Counter[str] = Counter()
+                    for channel_id, n in summary.statistics.channel_message_counts.items():
+                        counts[names.get(channel_id, "?")] += n
+                    self._summary_counts = dict(counts)
+                for record in reader.iter_metadata():
+                    if record.name == SETUP_METADATA_NAME:
+                        return dict(record.metadata)
+        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError):
+            self._summary_counts = None
+        for record in self._records():
+            if isinstance(record, Metadata) and record.name == SETUP_METADATA_NAME:
+                return dict(record.metadata)
+        raise RecordingError(
+            f"{self.path} has no '{SETUP_METADATA_NAME}' metadata record: it was not written for fg_rfid "
+            "(see CONTRACT.md section 2; `fg-rfid import` turns reader logs into recordings)"
+        )
+
+    def _records(self) -> Iterator[Any]:
+        try:
+            with open(self.path, "rb") as f:
+                yield from StreamReader(f, record_size_limit=1 << 30).records
+        except (McapError, EOFError, ValueError, AssertionError) as exc:
+            raise RecordingError(f"{self.path} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
+
+    # -- messages ------------------------------------------------------------------------
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
+        """Yields ``(topic, message)`` in file order, each message checked against the contract.
+
+        Raises:
+            RecordingError: a message is not JSON, lacks a field, has a value out of range, or
+                comes earlier than the one before it on its topic.
+        """
+        wanted = None if topics is None else set(topics)
+        channels: dict[int, str] = {}
+        last_t: dict[str, int] = {}
+        index: Counter[str] = Counter()
+        for record in self._records():
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+                continue
+            if not isinstance(record, Message):
+                continue
+            topic = channels.get(record.channel_id)
+            if topic is None:
+                raise RecordingError(f"{self.path}: a message refers to channel {record.channel_id}, which is never defined")
+            if wanted is not None and topic not in wanted:
+                continue
+            i = index[topic]
+            index[topic] += 1
+            try:
+                message = json.loads(record.data)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                raise RecordingError(f"{self.path}: message {i} on {topic} is not JSON") from None
+            if topic in TOPICS:
+                self._check_message(topic, i, message)
+                t = message["t_ns"]
+                if t < last_t.get(topic, t):
+                    raise RecordingError(
+                        f"{self.path}: timestamps out of order on {topic}: message {i} has t_ns={t}, "
+                        f"earlier than the message before it (t_ns={last_t[topic]}); sort the recording by time"
+                    )
+                last_t[topic] = t
+            yield topic, message
+
+    def _check_message(self, topic: str, i: int, m: Any) -> None:
+        where = f"{self.path}: message {i} on {topic}"
+        if not isinstance(m, dict):
+            raise RecordingError(f"{where} is not a JSON object")
+        _, properties, required = TOPICS[topic]
+        for key in required:
+            if key not in m:
+                raise RecordingError(f"{where} lacks the field {key!r}")
+        for key, spec in properties.items():
+            if key not in m:
+                continue
+            value, kind = m[key], spec.get("type")
+            if kind == "integer" and not (isinstance(value, int) and not isinstance(value, bool)):
+                raise RecordingError(f"{where}: {key} must be an integer, not {value!r}")
+            if kind == "number" and not (_is_number(value) and math.isfinite(value)):
+                raise RecordingError(f"{where}: {key} must be a finite number, not {value!r}")
+            if kind == ["number", "null"] and value is not None and not (_is_number(value) and math.isfinite(value)):
+                raise RecordingError(f"{where}: {key} must be a finite number or null, not {value!r}")
+            if kind == "string" and not isinstance(value, str):
+                raise RecordingError(f"{where}: {key} must be a string, not {value!r}")
+            if "enum" in spec and value not in spec["enum"]:
+                raise RecordingError(f"{where}: {key} is {value!r}, not one of {', '.join(spec['enum'])}")
+        if topic == READS:
+            self._check_read(where, m)
+
+    def _check_read(self, where: str, m: dict[str, Any]) -> None:
+        epc = m["epc"]
+        if not epc or any(c not in "0123456789abcdefABCDEF" for c in epc):
+            raise RecordingError(f"{where}: epc {epc!r} is not a hex string")
+        if m["antenna"] < 1:
+            raise RecordingError(f"{where}: antenna {m['antenna']} is not a 1-based port")
+        phase, wrap = m["phase_rad"], self.setup.phase_wrap_rad
+        # Writers that round to text may report the wrap itself (2 pi for 0); that is in range.
+        if not 0.0 <= phase <= wrap + PHASE_TOLERANCE_RAD:
+            raise RecordingError(
+                f"{where}: phase_rad {phase!r} is outside [0, {wrap:.6f}] (the setup's phase_wrap_rad); "
+                "raw reader units (0..4095) must be converted to radians"
+            )
+        f = m["frequency_hz"]
+        if not FREQUENCY_RANGE_HZ[0] <= f <= FREQUENCY_RANGE_HZ[1]:
+            raise RecordingError(f"{where}: frequency_hz {f!r} is outside 840-960 MHz (is it in hertz?)")
+
+    # -- typed arrays --------------------------------------------------------------------
+
+    def read_chunks(self, epc: str | None = None, chunk_size: int = DEFAULT_CHUNK_READS) -> Iterator[TagReads]:
+        """Yields the reads (of one EPC, or all) as typed arrays of at most ``chunk_size`` reads."""
+        want = None if epc is None else epc.lower()
+        buffer: list[dict[str, Any]] = []
+        for _, m in self.messages([READS]):
+            if want is None or m["epc"].lower() == want:
+                buffer.append(m)
+                if len(buffer) >= chunk_size:
+                    yield TagReads.from_messages(buffer)
+                    buffer = []
+        if buffer:
+            yield TagReads.from_messages(buffer)
+
+    def reads(self, epc: str | None = None) -> TagReads:
+        """All reads of ``epc`` (all EPCs when ``None``), in time order.
+
+        Raises:
+            RecordingError: ``epc`` is given but never read in this recording.
+        """
+        chunks = list(self.read_chunks(epc))
+        if not chunks:
+            if epc is not None:
+                known = sorted(self.epc_counts())
+                hint = f"; EPCs read: {', '.join(known[:10])}" if known else "; the recording has no reads"
+                raise RecordingError(f"{self.path}: EPC {epc} is never read{hint}")
+            return TagReads.empty()
+        return TagReads.concatenate(chunks)
+
+    def epc_counts(self) -> dict[str, int]:
+        """EPC -> number of reads."""
+        counts: Counter[str] = Counter()
+        for _, m in self.messages([READS]):
+            counts[m["epc"]] += 1
+        return dict(counts)
+
+    def _collect(self, topic: str) -> list[dict[str, Any]]:
+        return [m for _, m in self.messages([topic])]
+
+    def yaw(self) -> YawSamples:
+        return YawSamples.from_messages(self._collect(YAW))
+
+    def commands(self) -> Commands:
+        return Commands.from_messages(self._collect(COMMAND))
+
+    def device_poses(self) -> DevicePoses:
+        return DevicePoses.from_messages(self._collect(DEVICE_POSE))
+
+    def truth_user_poses(self) -> UserPoses:
+        return UserPoses.from_messages(self._collect(TRUTH_USER_POSE))
+
+    def truth_tag_positions(self) -> TagPositions:
+        return TagPositions.from_messages(self._collect(TRUTH_TAG_POSITION))
+
+    # -- requirements ----------------------------------------------------------------------
+
+    def topic_counts(self) -> dict[str, int]:
+        """Topic -> message count, from the summary when the file has one, else by streaming."""
+        if self._summary_counts is not None:
+            return dict(self._summary_counts)
+        counts: Counter[str] = Counter()
+        channels: dict[int, str] = {}
+        for record in self._records():
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message):
+                counts[channels.get(record.channel_id, "?")] += 1
+        return dict(counts)
+
+    def require_mode(self, *modes: str) -> None:
+        """Checks that the recording is of one of ``modes`` and has the topics that mode needs.
+
+        Raises:
+            RecordingError: wrong mode, or a required topic is missing or empty.
+        """
+        if self.setup.mode not in modes:
+            raise RecordingError(
+                f"{self.path} is a {self.setup.mode} recording; this needs a {' or '.join(modes)} recording"
+            )
+        counts = self.topic_counts()
+        missing = [t for t in REQUIRED_TOPICS[self.setup.mode] if counts.get(t, 0) == 0]
+        if missing:
+            raise RecordingError(
+                f"{self.path}: a {self.setup.mode} recording needs the topic(s) {', '.join(missing)}, "
+                "which it lacks or which hold no messages"
+            )
+
+    def resolve_epc(self, epc: str | None) -> str:
+        """The EPC to work on: ``epc``, else the setup's ``target_epc``, else the only EPC read.
+
+        Raises:
+            RecordingError: the EPC is never read, or there are several EPCs and none is chosen.
+        """
+        counts = self.epc_counts()
+        lower = {e.lower(): e for e in counts}
+        chosen = epc or self.setup.target_epc
+        if chosen is not None:
+            if chosen.lower() not in lower:
+                known = ", ".join(sorted(counts)[:10]) or "none"
+                raise RecordingError(f"{self.path}: EPC {chosen} is never read (EPCs read: {known})")
+            return lower[chosen.lower()]
+        if not counts:
+            raise RecordingError(f"{self.path} holds no tag reads")
+        if len(counts) > 1:
+            raise RecordingError(
+                f"{self.path} reads {len(counts)} EPCs and its setup names no target_epc: choose one with --epc "
+                f"({', '.join(sorted(counts)[:10])})"
+            )
+        return next(iter(counts))
+
+
+def open_recording(path: str | os.PathLike[str]) -> Recording:
+    """Opens ``path`` as a recording (see :class:`Recording`)."""
+    return Recording(path)
+
+
+@dataclass
+class RecordingSummary:
+    """What ``fg-rfid info`` shows."""
+
+    path: str
+    mode: str
+    phase_wrap_rad: float
+    duration_s: float
+    start_t_ns: int | None
+    end_t_ns: int | None
+    topics: dict[str, int]
+    epcs: dict[str, int]
+    frequencies_hz: list[float]
+    antennas: list[int]
+    target_epc: str | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "mode": self.mode,
+            "phase_wrap_rad": self.phase_wrap_rad,
+            "duration_s": self.duration_s,
+            "start_t_ns": self.start_t_ns,
+            "end_t_ns": self.end_t_ns,
+            "topics": self.topics,
+            "epcs": self.epcs,
+            "frequencies_hz": self.frequencies_hz,
+            "antennas": self.antennas,
+            "target_epc": self.target_epc,
+        }
+
+
+def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
+    """Summarises a recording in one streaming pass, validating every message on the way."""
+    rec = Recording(path)
+    topics: Counter[str] = Counter()
+    epcs: Counter[str] = Counter()
+    freqs: set[float] = set()
+    antennas: set[int] = set()
+    t_min = t_max = None
+    for topic, m in rec.messages():
+        topics[topic] += 1
+        t = m.get("t_ns") if isinstance(m, dict) else None
+        if isinstance(t, int):
+            t_min = t if t_min is None else min(t_min, t)
+            t_max = t if t_max is None else max(t_max, t)
+        if topic == READS:
+            epcs[m["epc"]] += 1
+            freqs.add(float(m["frequency_hz"]))
+            antennas.add(int(m["antenna"]))
+    duration = 0.0 if t_min is None else (t_max - t_min) * 1e-9
+    return RecordingSummary(
+        path=str(rec.path),
+        mode=rec.setup.mode,
+        phase_wrap_rad=rec.setup.phase_wrap_rad,
+        duration_s=duration,
+        start_t_ns=t_min,
+        end_t_ns=t_max,
+        topics=dict(sorted(topics.items())),
+        epcs=dict(sorted(epcs.items(), key=lambda kv: (-kv[1], kv[0]))),
+        frequencies_hz=sorted(freqs),
+        antennas=sorted(antennas),
+        target_epc=rec.setup.target_epc,
+    )
+
+

@@ -1,0 +1,145 @@
+"""Radio propagation shared by both simulators: paths, multipath, antenna beam, noise, RSSI.
+
+The reader measures the phase of the round-trip (backscatter) channel. With a one-way channel
+
+    h = exp(-j k d) / d  +  sum_s  gamma_s exp(-j k (r1_s + r2_s)) / (r1_s r2_s),   k = 2 pi / lambda
+
+(the direct path plus one bounce off each point scatterer ``s``, ``r1`` antenna-scatterer,
+``r2`` scatterer-tag), the backscattered signal is ``h**2`` and the reported phase is
+``-angle(h**2) + offset``: ``4 pi d / lambda + offset`` when there is no scatterer, as in the
+phase model of CONTRACT.md. Scatterers bend that phase by an amount that depends on position
+and frequency, which is what multipath does to real phase measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fg_rfid.signal import wavelength_m, wrap_phase
+
+#: Free-space reference for the RSSI model: received power at 1 m on boresight, in dBm.
+RSSI_AT_1M_DBM = -40.0
+#: Weakest backscatter a typical reader decodes, in dBm.
+READER_SENSITIVITY_DBM = -80.0
+
+
+@dataclass(frozen=True)
+class Scatterers:
+    """Point scatterers: positions (n, 3) and complex reflection coefficients (n,)."""
+
+    positions: NDArray[np.float64]
+    gamma: NDArray[np.complex128]
+
+    @classmethod
+    def none(cls) -> Scatterers:
+        return cls(np.zeros((0, 3)), np.zeros(0, dtype=complex))
+
+    @classmethod
+    def random(
+        cls,
+        rng: np.random.Generator,
+        n: int,
+        bounds: tuple[float, float, float, float],
+        z_range: tuple[float, float] = (0.0, 2.5),
+        strength: float = 0.3,
+    ) -> Scatterers:
+        """``n`` scatterers uniformly in the box ``(x_min, x_max, y_min, y_max)``, each with a
+        reflection of magnitude up to ``strength`` and a random phase."""
+        x0, x1, y0, y1 = bounds
+        pos = np.stack(
+            [rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), rng.uniform(z_range[0], z_range[1], n)], axis=1
+        )
+        gamma = strength * rng.uniform(0.3, 1.0, n) * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
+        return cls(pos, gamma)
+
+
+def one_way_channel(
+    antenna_xyz: ArrayLike, tag_xyz: ArrayLike, frequency_hz: ArrayLike, scatterers: Scatterers
+) -> NDArray[np.complex128]:
+    """One-way complex channel antenna -> tag for n links (positions (n, 3), frequency (n,))."""
+    a = np.atleast_2d(np.asarray(antenna_xyz, dtype=float))
+    t = np.atleast_2d(np.asarray(tag_xyz, dtype=float))
+    k = 2.0 * np.pi / wavelength_m(frequency_hz)
+    d = np.maximum(np.linalg.norm(t - a, axis=1), 1e-3)
+    h = np.exp(-1j * k * d) / d
+    if scatterers.positions.shape[0]:
+        r1 = np.maximum(np.linalg.norm(scatterers.positions[None, :, :] - a[:, None, :], axis=2), 1e-3)
+        r2 = np.maximum(np.linalg.norm(scatterers.positions[None, :, :] - t[:, None, :], axis=2), 1e-3)
+        k2 = np.broadcast_to(np.atleast_1d(k), (a.shape[0],))[:, None]
+        h = h + np.sum(scatterers.gamma[None, :] * np.exp(-1j * k2 * (r1 + r2)) / (r1 * r2), axis=1)
+    return h
+
+
+def backscatter_phase(
+    antenna_xyz: ArrayLike,
+    tag_xyz: ArrayLike,
+    frequency_hz: ArrayLike,
+    scatterers: Scatterers | None = None,
+) -> NDArray[np.float64]:
+    """Unwrapped-free round-trip phase ``-angle(h^2)``, continuous with ``4 pi d / lambda``.
+
+    Without scatterers this equals ``4 pi d / lambda`` exactly; with them, the direct-path phase
+    plus the (wrapped) perturbation the scatterers add, so the result stays unwrapped.
+    """
+    a = np.atleast_2d(np.asarray(antenna_xyz, dtype=float))
+    t = np.atleast_2d(np.asarray(tag_xyz, dtype=float))
+    d = np.linalg.norm(t - a, axis=1)
+    direct = 4.0 * np.pi * d / wavelength_m(frequency_hz)
+    if scatterers is None or scatterers.positions.shape[0] == 0:
+        return direct
+    h = one_way_channel(a, t, frequency_hz, scatterers)
+    k = 2.0 * np.pi / wavelength_m(frequency_hz)
+    # Perturbation relative to the direct path, in (-pi, pi] per one-way trip, doubled.
+    ratio = h * np.maximum(d, 1e-3) * np.exp(1j * k * d)
+    return direct - 2.0 * np.angle(ratio)
+
+
+def beam_gain(
+    antenna_xyz: ArrayLike, boresight_rad: ArrayLike, tag_xyz: ArrayLike, exponent: float = 2.0
+) -> NDArray[np.float64]:
+    """Power gain of a patch-like antenna, ``cos(off-boresight angle)^exponent`` in front and a
+    weak back lobe (-20 dB) behind; ``boresight_rad`` is the antenna's heading in the xy-plane."""
+    a = np.atleast_2d(np.asarray(antenna_xyz, dtype=float))
+    t = np.atleast_2d(np.asarray(tag_xyz, dtype=float))
+    v = t[:, :2] - a[:, :2]
+    off = np.arctan2(v[:, 1], v[:, 0]) - np.asarray(boresight_rad, dtype=float)
+    c = np.cos(off)
+    return np.where(c > 0, np.maximum(c, 0.0) ** exponent, 0.0) + 0.01
+
+
+def rssi_dbm(distance_m: ArrayLike, gain: ArrayLike, rng: np.random.Generator, sigma_db: float = 2.0):
+    """Backscatter RSSI: round-trip free-space loss (40 log10 d), antenna gain twice, shadowing."""
+    d = np.maximum(np.asarray(distance_m, dtype=float), 0.05)
+    g = np.asarray(gain, dtype=float)
+    clean = RSSI_AT_1M_DBM - 40.0 * np.log10(d) + 20.0 * np.log10(g)
+    return clean + rng.normal(0.0, sigma_db, np.shape(clean))
+
+
+def read_probability(rssi: ArrayLike, softness_db: float = 3.0) -> NDArray[np.float64]:
+    """Probability that a read at this RSSI is decoded: a soft step at the reader's sensitivity."""
+    return 1.0 / (1.0 + np.exp(-(np.asarray(rssi, dtype=float) - READER_SENSITIVITY_DBM) / softness_db))
+
+
+def report_phase(
+    true_phase_rad: ArrayLike,
+    rng: np.random.Generator,
+    noise_rad: float,
+    wrap_rad: float,
+    random_pi: bool = False,
+) -> NDArray[np.float64]:
+    """What the reader reports: the phase plus Gaussian noise, (optionally) plus a random pi,
+    wrapped into ``[0, wrap_rad)``."""
+    phase = np.asarray(true_phase_rad, dtype=float)
+    phase = phase + rng.normal(0.0, noise_rad, phase.shape)
+    if random_pi:
+        phase = phase + np.pi * rng.integers(0, 2, phase.shape)
+    return wrap_phase(phase, wrap_rad)
+
+
+def poisson_read_times(rng: np.random.Generator, t0_s: float, t1_s: float, rate_hz: float) -> NDArray[np.float64]:
+    """Read attempt times of a reader reading at a random (Poisson) rate between t0 and t1."""
+    n = rng.poisson(max(rate_hz * (t1_s - t0_s), 0.0))
+    return np.sort(rng.uniform(t0_s, t1_s, n))
