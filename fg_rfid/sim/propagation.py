@@ -13,12 +13,14 @@ and frequency, which is what multipath does to real phase measurements.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fg_rfid.signal import wavelength_m, wrap_phase
+from fg_rfid.errors import FgRfidError
+from fg_rfid.signal import ChannelPlan, wavelength_m, wrap_phase
 
 #: Free-space reference for the RSSI model: received power at 1 m on boresight, in dBm.
 RSSI_AT_1M_DBM = -40.0
@@ -143,3 +145,72 @@ def poisson_read_times(rng: np.random.Generator, t0_s: float, t1_s: float, rate_
     """Read attempt times of a reader reading at a random (Poisson) rate between t0 and t1."""
     n = rng.poisson(max(rate_hz * (t1_s - t0_s), 0.0))
     return np.sort(rng.uniform(t0_s, t1_s, n))
+
+
+# Shared by both simulators: their error type, seeding, clock, tag identities, human sway and
+# the reader's hopping.
+
+#: Epoch-like start of the simulated clocks, in ns (November 2023); each recording adds a
+#: seed-dependent offset of up to a day.
+CLOCK_START_NS = 1_700_000_000_000_000_000
+
+
+class SimulationError(FgRfidError):
+    """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""
+
+
+def seeded_rng(seed: int, *names: str) -> np.random.SeedSequence:
+    """The seed sequence of a simulation named ``names`` (simulator, scenario) with ``seed``.
+
+    Built from a SHA-256 of the names and the seed, not Python's ``hash()``, so the same
+    seed gives the same recording in every process and on every machine.
+    """
+    text = ":".join(("fg_rfid.sim", *names, str(int(seed))))
+    digest = hashlib.sha256(text.encode()).digest()
+    return np.random.SeedSequence([int.from_bytes(digest[i : i + 4], "little") for i in range(0, 32, 4)])
+
+
+class HopSchedule:
+    """The carrier frequency of a hopping reader at any time, hops drawn lazily in time order.
+
+    Hops last ``plan.dwell_s``; the first hop began at a random time before the simulation's
+    start (a reader does not switch on when the user does). Each round visits every channel of
+    the plan once, in a new random order (``ChannelPlan.hop_sequence``).
+    """
+
+    def __init__(self, plan: ChannelPlan, rng: np.random.Generator):
+        self.plan = plan
+        self._rng = rng
+        self._single = len(plan.frequencies_hz) == 1
+        self._start_s = 0.0 if self._single else -float(rng.uniform(0.0, plan.dwell_s))
+        self._hops: list[float] = []
+
+    def frequency_at(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Carrier frequency in Hz at times ``t_s`` (seconds since the simulation's start, >= 0)."""
+        t = np.asarray(t_s, dtype=float)
+        if self._single:
+            return np.full(t.shape, self.plan.frequencies_hz[0])
+        index = np.floor((t - self._start_s) / self.plan.dwell_s).astype(np.int64)
+        needed = int(index.max(initial=-1)) + 1
+        while len(self._hops) < needed:
+            self._hops.extend(self.plan.hop_sequence(self._rng, len(self.plan.frequencies_hz)).tolist())
+        return np.asarray(self._hops)[index] if index.size else np.zeros(t.shape)
+
+
+def random_epc(rng: np.random.Generator) -> str:
+    """A 96-bit EPC as 24 upper-case hex digits, with the E280 prefix of common tag chips."""
+    return "E280" + "".join(f"{int(v):X}" for v in rng.integers(0, 16, 20))
+
+
+class SmoothNoise:
+    """A smooth zero-mean random signal of standard deviation ``std``, defined at any time: a
+    sum of ``n`` sinusoids with random frequencies in ``[f_lo_hz, f_hi_hz]`` and random phases.
+    Human wobble and sway: continuous, so nothing jumps where one motion ends and the next begins."""
+
+    def __init__(self, rng: np.random.Generator, std: float, f_lo_hz: float, f_hi_hz: float, n: int = 4):
+        self._amplitude = std * np.sqrt(2.0 / n)
+        self._omega = 2.0 * np.pi * rng.uniform(f_lo_hz, f_hi_hz, n)
+        self._phase = rng.uniform(0.0, 2.0 * np.pi, n)
+
+    def __call__(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        return self._amplitude * np.sin(np.outer(np.asarray(t_s, dtype=float), self._omega) + self._phase).sum(axis=1)
