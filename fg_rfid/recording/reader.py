@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import os
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -25,6 +26,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
+from zstandard import ZstdError
 
 from fg_rfid.errors import RecordingError
 from fg_rfid.recording.schemas import (
@@ -45,6 +47,10 @@ from fg_rfid.recording.types import Commands, DevicePoses, TagPositions, TagRead
 from fg_rfid.signal import FREQUENCY_RANGE_HZ
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: What the mcap library raises on a corrupt file: its own errors, but also struct, zstd and lz4
+#: errors (ZstdError, RuntimeError), and OverflowError or MemoryError for a corrupt record length.
+_CORRUPT_MCAP = (McapError, EOFError, ValueError, AssertionError, KeyError, IndexError, struct.error,
+                 OverflowError, MemoryError, RuntimeError, ZstdError)
 DEFAULT_CHUNK_READS = 65536
 PHASE_TOLERANCE_RAD = 1e-9
 
@@ -111,7 +117,7 @@ class Recording:
                 for record in reader.iter_metadata():
                     if record.name == SETUP_METADATA_NAME:
                         return dict(record.metadata)
-        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError):
+        except (*_CORRUPT_MCAP, OSError):
             self._summary_counts = None
         for record in self._records():
             if isinstance(record, Metadata) and record.name == SETUP_METADATA_NAME:
@@ -124,8 +130,10 @@ class Recording:
     def _records(self) -> Iterator[Any]:
         try:
             with open(self.path, "rb") as f:
-                yield from StreamReader(f, record_size_limit=1 << 30).records
-        except (McapError, EOFError, ValueError, AssertionError) as exc:
+                # No record is longer than the file: a corrupt length must not allocate more.
+                limit = max(self.path.stat().st_size, 1 << 12)
+                yield from StreamReader(f, record_size_limit=limit).records
+        except _CORRUPT_MCAP as exc:
             raise RecordingError(f"{self.path} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
 
     # -- messages ------------------------------------------------------------------------
