@@ -97,6 +97,86 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
         print(f"wrote {args.out}: {listing}")
 
 
+# -- locate / track ---------------------------------------------------------------------
+
+
+def _cmd_locate(args: argparse.Namespace) -> None:
+    from fg_rfid.handheld.locate import locate
+
+    result = locate(args.file, method=args.method, epc=args.epc)
+    if args.json:
+        _print_json(result.to_json())
+        return
+    print(f"{result.method} on {result.mode} recording, EPC {result.epc} ({result.runtime_s:.3f} s)")
+    for e in result.estimates:
+        sd = "" if e.sigma_distance_m is None else f" +- {e.sigma_distance_m:.2f}"
+        sb = "" if e.sigma_bearing_deg is None else f" +- {e.sigma_bearing_deg:.1f}"
+        print(f"  scan {e.scan}: distance {e.distance_m:.2f}{sd} m, bearing {e.bearing_deg:+.1f}{sb} deg")
+    if result.target is not None:
+        t = result.target
+        sx = "" if t.sigma_x is None else f" (sigma {t.sigma_x:.3f}, {t.sigma_y:.3f})"
+        print(f"  target ({t.frame} frame): x {t.x:.3f} m, y {t.y:.3f} m{sx}")
+
+
+def _cmd_track(args: argparse.Namespace) -> None:
+    from fg_rfid.fixed.track import track
+
+    result = track(args.file, method=args.method, epc=args.epc, model=args.model)
+    if args.json:
+        _print_json(result.to_json())
+        return
+    print(f"{result.method}: {len(result.positions)} positions of EPC {result.epc} ({result.runtime_s:.3f} s)")
+    t0 = result.positions[0].t_ns if result.positions else 0
+    for p in result.positions:
+        sig = "" if p.sigma_x is None else f"  sigma ({p.sigma_x:.3f}, {p.sigma_y:.3f})"
+        print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}")
+
+
+# -- import -------------------------------------------------------------------------------
+
+
+def _cmd_import(args: argparse.Namespace) -> None:
+    from fg_rfid.importers import import_logs
+
+    progress = None if args.json else (lambda line: print(line, file=sys.stderr))
+    report = import_logs(
+        args.format, args.inputs, args.out, setup=args.setup, imu=args.imu, commands=args.commands,
+        mapping=args.map, hop_table=args.hop_table, progress=progress,
+    )
+    if args.json:
+        _print_json(report.to_json())
+    else:
+        print(report.to_text())
+
+
+# -- train-nn / bench ---------------------------------------------------------------------
+
+
+def _cmd_train_nn(args: argparse.Namespace) -> None:
+    from nn_init.geometry import arrangement, load_geometry
+    from nn_init.train import train_model
+
+    geometry = arrangement(args.geometry) if args.geometry.upper() in ("A", "B", "C", "D") else load_geometry(args.geometry)
+    kwargs = {"seed": args.seed, "target_mean_error_m": args.target_error, "max_epochs": args.max_epochs}
+    if args.grid_step is not None:
+        kwargs["grid_step_m"] = args.grid_step
+    report = train_model(geometry, args.out, progress=not args.json, **kwargs)
+    if args.json:
+        _print_json({"out": str(args.out), "geometry_fingerprint": geometry.fingerprint(), **report.to_json()})
+    else:
+        print(f"wrote {args.out} (geometry {geometry.fingerprint()}): {report}")
+
+
+def _cmd_bench(args: argparse.Namespace) -> None:
+    from comparisons import bench
+
+    argv = ["--quick"] if args.quick else []
+    if args.out:
+        argv += ["--out", args.out]
+    argv += ["--workers", str(args.workers)]
+    bench.main(argv)
+
+
 # -- parser -----------------------------------------------------------------------------
 
 
@@ -120,6 +200,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_info)
 
     _add_simulate(sub)
+
+    from fg_rfid.importers import READER_FORMATS
+
+    p = sub.add_parser("import", help="turn reader, IMU and command logs into a recording",
+                       description="Turn reader logs (sllurp, Octane/ItemTest CSV, any CSV), an IMU log and handheld command markers into one recording. Every row becomes a message or is reported with its line number and why.")
+    p.add_argument("format", choices=READER_FORMATS, help="the reader log's format")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="reader log file(s)")
+    p.add_argument("--out", required=True, help="the .mcap file to write")
+    p.add_argument("--setup", default=None, help="JSON file of setup keys (CONTRACT.md): mode, antennas, hop_table_hz, ...")
+    p.add_argument("--imu", default=None, help="IMU log CSV: t and yaw, or gyroscope, accelerometer and magnetometer samples (Madgwick)")
+    p.add_argument("--commands", default=None, help="CSV of handheld command markers: time, command, event")
+    p.add_argument("--map", default=None, metavar="FIELD=COLUMN[:UNIT],...", help="column mapping of the csv format, e.g. t=time_s:s,epc=tag,phase=phase_deg:deg,frequency=freq_mhz:mhz,antenna=ant")
+    p.add_argument("--hop-table", default=None, help="the reader's hop table (one frequency per line; ChannelIndex i is line i)")
+    p.add_argument("--json", action="store_true", help="print the counts as one JSON document")
+    p.set_defaults(func=_cmd_import)
+
+    p = sub.add_parser("locate", help="find a static tag", description="Find a static tag in a handheld or known_trajectory recording: one estimate per SCAN.")
+    p.add_argument("file", help="recording (.mcap)")
+    p.add_argument("--method", choices=("fg", "pf", "scan"), default="fg", help="fg: factor graph (default); pf: the published particle filter; scan: single-scan least squares")
+    p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=_cmd_locate)
+
+    p = sub.add_parser("track", help="track a moving tag", description="Track a moving tag in a fixed-antenna recording.")
+    p.add_argument("file", help="recording (.mcap)")
+    p.add_argument("--method", choices=("fg", "nn-kf"), default="fg", help="fg: iSAM2 factor graph (default); nn-kf: the published NN + Kalman pipeline")
+    p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
+    p.add_argument("--model", default=None, help="a trained hyperbola network (default: cached for the recording's geometry, trained on first use)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=_cmd_track)
+
+    p = sub.add_parser("train-nn", help="train the hyperbola network", description="Train the hyperbola network (paper 2, Fig. 6) for an antenna geometry.")
+    p.add_argument("geometry", help="a geometry TOML/JSON file, or A, B, C, D for paper 2's arrangements")
+    p.add_argument("--out", required=True, help="the model file to write (.npz)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target-error", type=float, default=0.02, metavar="M", help="train until the mean grid error is below this (default 0.02 m)")
+    p.add_argument("--max-epochs", type=int, default=None)
+    p.add_argument("--grid-step", type=float, default=None, metavar="M", help="training grid spacing")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=_cmd_train_nn)
+
+    p = sub.add_parser("bench", help="run the comparisons", description="Monte Carlo comparisons of every method; writes tables, JSON and plots.")
+    p.add_argument("--quick", action="store_true", help="a small run (under two minutes)")
+    p.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
+    p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 

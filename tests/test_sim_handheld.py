@@ -119,18 +119,24 @@ def test_random_pi_jumps_add_pi_to_about_half_the_reads():
 
 
 def test_imu_error_statistics_match_the_paper():
-    sim = simulate_handheld("exp2a", 5, imu_drift_deg_per_sqrt_s=0.0)
-    yaw = np.array([m["yaw_rad"] for m in sim.messages[YAW]])
-    assert yaw.min() >= 0.0 and yaw.max() < 2 * math.pi
-    error = np.degrees(wrap_to_pi(yaw - sim.truth.imu_zero_rad - sim.truth.imu["device_yaw_rad"]))
-    assert error.mean() == pytest.approx(0.2, abs=0.1)
-    assert error.std() == pytest.approx(2.0, abs=0.15)
+    errors = []
+    for seed in range(8):
+        sim = simulate_handheld("exp2a", seed, imu_drift_deg_per_sqrt_s=0.0)
+        yaw = np.array([m["yaw_rad"] for m in sim.messages[YAW]])
+        assert yaw.min() >= 0.0 and yaw.max() < 2 * math.pi
+        errors.append(np.degrees(wrap_to_pi(yaw - sim.truth.imu_zero_rad - sim.truth.imu["device_yaw_rad"])))
+    error = np.concatenate(errors)
+    # Paper 1: mean error 0.2 deg, standard deviation 2 deg (mostly slow, as a filter's output is).
+    assert error.mean() == pytest.approx(0.2, abs=0.3)
+    assert error.std() == pytest.approx(2.0, abs=0.25)
+    jitter = np.concatenate([np.diff(e) for e in errors])
+    assert np.std(jitter) / np.sqrt(2) == pytest.approx(0.3, abs=0.05)
     t = np.array([m["t_ns"] for m in sim.messages[YAW]])
     assert np.median(np.diff(t)) == pytest.approx(1e7, rel=1e-3)  # 100 Hz
 
 
 def test_imu_drifts_slowly_by_default():
-    sim = simulate_handheld("exp2a", 5, imu_noise_deg=0.0, imu_bias_deg=0.0)
+    sim = simulate_handheld("exp2a", 5, imu_noise_deg=0.0, imu_bias_deg=0.0, imu_wander_deg=0.0)
     yaw = np.array([m["yaw_rad"] for m in sim.messages[YAW]])
     drift = np.degrees(wrap_to_pi(yaw - sim.truth.imu_zero_rad - sim.truth.imu["device_yaw_rad"]))
     assert 0.0 < np.abs(drift).max() < 3.0
@@ -244,7 +250,7 @@ def test_command_markers_are_well_formed(scenario):
 
 def test_scan_starts_straight_ahead_around_the_user_position():
     sim = simulate_handheld("exp2a", 3, wobble_m=0.0, radius_walk_m=0.0, imu_noise_deg=0.0, imu_bias_deg=0.0,
-                            imu_drift_deg_per_sqrt_s=0.0)
+                            imu_drift_deg_per_sqrt_s=0.0, imu_wander_deg=0.0)
     yaw = sim.messages[YAW]
     yaw_t = np.array([m["t_ns"] for m in yaw])
     for scan in sim.truth.scans:

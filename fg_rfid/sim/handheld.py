@@ -107,7 +107,11 @@ class HandheldOptions:
         move_error_m: a step's absolute length error (standard deviation).
         move_heading_error_deg: standard deviation of the walking direction off the facing.
         imu_rate_hz: IMU yaw sample rate.
-        imu_noise_deg: standard deviation of the IMU's white yaw noise (paper 1: 2 deg).
+        imu_noise_deg: standard deviation of the white sample-to-sample jitter of the IMU's yaw.
+        imu_wander_deg: standard deviation of the slow error of the orientation filter's yaw
+            (magnetic disturbances, gyro integration; it changes over seconds, with frequencies
+            0.05-0.5 Hz). An orientation filter's output is smooth, so its error is mostly slow:
+            with the white jitter it makes the paper's measured 2 deg standard deviation.
         imu_bias_deg: the IMU's constant yaw error (paper 1: mean error 0.2 deg).
         imu_drift_deg_per_sqrt_s: random-walk drift of the IMU yaw.
         truth_rate_hz: rate of ``/truth/user_pose``.
@@ -135,7 +139,8 @@ class HandheldOptions:
     move_error_m: float = 0.03
     move_heading_error_deg: float = 2.0
     imu_rate_hz: float = 100.0
-    imu_noise_deg: float = 2.0
+    imu_noise_deg: float = 0.3
+    imu_wander_deg: float = 2.0
     imu_bias_deg: float = 0.2
     imu_drift_deg_per_sqrt_s: float = 0.05
     truth_rate_hz: float = 50.0
@@ -347,6 +352,7 @@ class HandheldWorld:
         self.imu_zero_rad = float(imu_rng.uniform(0.0, TWO_PI))
         self.imu_bias_rad = math.radians(opt.imu_bias_deg)
         self._imu_drift_rad = 0.0
+        self._imu_wander = SmoothNoise(imu_rng, math.radians(opt.imu_wander_deg), 0.05, 0.5, n=8)
         self._imu_next = 0
         self._truth_next = 0
 
@@ -589,6 +595,7 @@ class HandheldWorld:
             drift = self._imu_drift_rad + np.cumsum(self._imu_rng.normal(0.0, step, t_imu.size))
             self._imu_drift_rad = float(drift[-1])
             noise = self._imu_rng.normal(0.0, math.radians(opt.imu_noise_deg), t_imu.size)
+            noise = noise + self._imu_wander(t_imu)
             measured = wrap_phase(yaw + self.imu_zero_rad + self.imu_bias_rad + drift + noise, TWO_PI)
             t_ns = self._to_ns(t_imu)
             out[YAW] = [{"t_ns": int(t), "yaw_rad": float(v)} for t, v in zip(t_ns, measured)]

@@ -1,0 +1,95 @@
+"""``fg-rfid locate``: finds a static tag from a handheld or known-trajectory recording.
+
+Methods on handheld recordings:
+
+- ``fg``: the factor graph (``fg_rfid.handheld.factor_graph``);
+- ``pf``: the published particle filter (``particle_filter.py``), a baseline;
+- ``scan``: independent single-scan least squares (``scan_ls.py``), with an assumed radius.
+
+Known-trajectory recordings are handed to ``fg_rfid.handheld.known_trajectory``.
+``runtime_s`` is the estimator's own time, without opening the file or splitting the session.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from typing import Any
+
+from fg_rfid.errors import EstimationError
+from fg_rfid.estimate import LocateResult
+from fg_rfid.handheld.session import Session, session_from_recording
+
+METHODS = ("fg", "pf", "scan")
+
+
+def _optional(module: str, name: str, method: str) -> Any:
+    """``module.name``, imported only when needed; a missing module is a clear EstimationError."""
+    try:
+        return getattr(importlib.import_module(module), name)
+    except ModuleNotFoundError as exc:
+        missing = exc.name or module
+        raise EstimationError(
+            f"locate method {method!r} is not available in this build ({module} needs {missing}, which is missing)"
+        ) from None
+
+
+def locate_session(session: Session, method: str = "fg", **options: Any) -> LocateResult:
+    """Runs one estimator on an in-memory handheld :class:`Session`.
+
+    Args:
+        session: the split session.
+        method: ``fg``, ``pf`` or ``scan``.
+        **options: passed to the estimator: ``pf`` takes ``params`` (:class:`PFParams`) and
+            ``seed``; ``scan`` takes ``radius_m`` and ``bounds``; ``fg`` its own.
+
+    Raises:
+        EstimationError: unknown or unavailable method, or the estimator cannot work.
+    """
+    if method not in METHODS:
+        raise EstimationError(f"unknown locate method {method!r}: use one of {', '.join(METHODS)}")
+    if method == "fg":
+        locate_factor_graph = _optional("fg_rfid.handheld.factor_graph", "locate_factor_graph", method)
+        return locate_factor_graph(session, **options)  # reports its own runtime_s
+    start = time.perf_counter()
+    if method == "pf":
+        from fg_rfid.handheld.particle_filter import run_particle_filter
+
+        estimates, target = run_particle_filter(session, **options)
+    else:
+        from fg_rfid.handheld.scan_ls import locate_scans
+
+        estimates, target = locate_scans(session, **options)
+    runtime = time.perf_counter() - start
+    return LocateResult(method=method, mode="handheld", epc=session.epc, runtime_s=runtime,
+                        estimates=estimates, target=target)
+
+
+def locate(path: str | os.PathLike[str], method: str = "fg", epc: str | None = None, **options: Any) -> LocateResult:
+    """Finds the static tag ``epc`` of the recording at ``path``.
+
+    Args:
+        path: a handheld or known_trajectory recording.
+        method: ``fg`` (default), ``pf`` or ``scan``; known_trajectory recordings take ``fg`` only.
+        epc: the tag; default the setup's ``target_epc``, or the only EPC read.
+        **options: estimator options (see :func:`locate_session`).
+
+    Raises:
+        RecordingError: the file is unreadable, of fixed mode, or never reads the EPC.
+        SessionError: the handheld markers cannot be split into segments.
+        EstimationError: unknown or unavailable method, or the estimator cannot work.
+    """
+    from fg_rfid.recording import open_recording
+
+    if method not in METHODS:
+        raise EstimationError(f"unknown locate method {method!r}: use one of {', '.join(METHODS)}")
+    recording = open_recording(path)
+    recording.require_mode("handheld", "known_trajectory")
+    if recording.setup.mode == "known_trajectory":
+        if method != "fg":
+            raise EstimationError(f"locate method {method!r} needs a handheld recording; known_trajectory takes fg")
+        locate_known = _optional("fg_rfid.handheld.known_trajectory", "locate_known_trajectory", method)
+        return locate_known(recording, epc, **options)
+    session = session_from_recording(recording, epc)
+    return locate_session(session, method, **options)

@@ -1,0 +1,295 @@
+"""Session splitting (fg_rfid.handheld.session): markers, unwrapping, rotations, turns, moves."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from fg_rfid.errors import RecordingError, SessionError
+from fg_rfid.handheld.session import (
+    MIN_SCAN_READS,
+    Move,
+    Scan,
+    Turn,
+    build_session,
+    session_from_recording,
+    unwrap_tracking,
+)
+from fg_rfid.recording.types import Commands, TagReads, YawSamples
+from fg_rfid.signal import TWO_PI, wavelength_m, wrap_phase
+
+EPC = "e2801160600002054cc2aa01"
+F0 = 866.9e6
+LAM = float(wavelength_m(F0))
+
+
+@dataclass
+class Synthetic:
+    """A scripted handheld session: arrays as a recording would hold them, plus the truth."""
+
+    reads: TagReads
+    yaw: YawSamples
+    commands: Commands
+    user_xy: list[np.ndarray]  # user position at every SCAN (world)
+    user_heading: list[float]  # user facing direction at every SCAN (world, from +x)
+    target_xy: np.ndarray
+
+
+def synthetic_handheld(
+    target_xy=(0.0, 4.0),
+    turns_deg=(0.0,),
+    steps_m=(0.0,),
+    radius_m=0.5,
+    sweep_deg=45.0,
+    rate_hz=60.0,
+    wrap=TWO_PI,
+    frequencies_hz=(F0,),
+    phase_sigma=0.0,
+    yaw_sigma_deg=0.0,
+    yaw_offset=1.0,
+    seed=0,
+) -> Synthetic:
+    """A user at the origin facing +y runs SCAN, TURN, MOVE per entry of ``turns_deg`` and
+    ``steps_m``, then a final SCAN. Phase follows the contract's model with one offset per
+    frequency; the reader hops frequency every ``1 / len(frequencies_hz)`` of a segment."""
+    rng = np.random.default_rng(seed)
+    target = np.asarray(target_xy, dtype=float)
+    offsets = {f: rng.uniform(0, TWO_PI) for f in frequencies_hz}
+    pos, heading, t = np.zeros(2), np.pi / 2, 0.0
+    rows: list[tuple[float, float, float, float]] = []  # t, phase, freq, yaw (device)
+    yaw_rows: list[tuple[float, float]] = []
+    cmds: list[tuple[float, str, str]] = []
+    users, headings = [], []
+
+    def emit(times, dev_xy, dev_yaw):
+        n = times.size
+        freq = np.asarray(frequencies_hz)[np.minimum((np.arange(n) * len(frequencies_hz)) // n, len(frequencies_hz) - 1)]
+        d = np.linalg.norm(dev_xy - target, axis=1)
+        phase = 4 * np.pi * d / wavelength_m(freq) + np.array([offsets[f] for f in freq]) + rng.normal(0, phase_sigma, n)
+        for ti, ph, fi, yi in zip(times, phase, freq, dev_yaw):
+            rows.append((ti, ph, fi, yi))
+            yaw_rows.append((ti, yi + rng.normal(0, np.radians(yaw_sigma_deg))))
+
+    def scan():
+        nonlocal t
+        users.append(pos.copy())
+        headings.append(heading)
+        s = np.radians(sweep_deg)
+        dur = 4.0
+        times = t + np.arange(0, dur, 1 / rate_hz)
+        u = (times - t) / dur
+        rot = np.where(u < 0.25, 4 * u * s, np.where(u < 0.75, s - 4 * (u - 0.25) * s, -s + 4 * (u - 0.75) * s))
+        ang = heading + rot
+        dev = pos + radius_m * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        cmds.append((t, "SCAN", "start"))
+        emit(times, dev, ang)
+        t += dur
+        cmds.append((t, "SCAN", "end"))
+        t += 0.5
+
+    for turn, step in zip(turns_deg, steps_m):
+        scan()
+        dur = 1.0
+        times = t + np.arange(0, dur, 1 / rate_hz)
+        ang = heading + np.radians(turn) * (times - t) / dur
+        cmds.append((t, "TURN", "start"))
+        emit(times, pos + radius_m * np.stack([np.cos(ang), np.sin(ang)], axis=1), ang)
+        t += dur
+        heading += np.radians(turn)
+        cmds.append((t, "TURN", "end"))
+        t += 0.5
+        times = t + np.arange(0, dur + 1e-9, 1 / rate_hz)
+        v = np.array([np.cos(heading), np.sin(heading)])
+        walk = pos + np.outer((times - t) / dur * step, v)
+        cmds.append((t, "MOVE", "start"))
+        emit(times, walk + radius_m * v, np.full(times.size, heading))
+        t += dur
+        pos = pos + step * v
+        cmds.append((t, "MOVE", "end"))
+        t += 0.5
+    scan()
+
+    arr = np.array(rows)
+    n = arr.shape[0]
+    reads = TagReads(
+        t_ns=np.round(arr[:, 0] * 1e9).astype(np.int64), epc=np.full(n, EPC), antenna=np.ones(n, dtype=np.int64),
+        phase_rad=wrap_phase(arr[:, 1], wrap), frequency_hz=arr[:, 2], rssi_dbm=np.full(n, -60.0),
+        doppler_hz=np.full(n, np.nan),
+    )
+    ya = np.array(yaw_rows)
+    yaw = YawSamples(t_ns=np.round(ya[:, 0] * 1e9).astype(np.int64), yaw_rad=np.mod(ya[:, 1] + yaw_offset, TWO_PI))
+    commands = Commands(
+        t_ns=np.array([round(c[0] * 1e9) for c in cmds], dtype=np.int64),
+        command=np.array([c[1] for c in cmds]), event=np.array([c[2] for c in cmds]),
+    )
+    return Synthetic(reads, yaw, commands, users, headings, target)
+
+
+def _session(syn: Synthetic, wrap=TWO_PI, **kw):
+    return build_session(syn.reads, syn.yaw, syn.commands, phase_wrap_rad=wrap, epc=EPC, **kw)
+
+
+def _commands(*markers):
+    return Commands(
+        t_ns=np.array([int(m[0] * 1e9) for m in markers], dtype=np.int64),
+        command=np.array([m[1] for m in markers]), event=np.array([m[2] for m in markers]),
+    )
+
+
+def test_segments_and_iterations():
+    syn = synthetic_handheld(turns_deg=(20.0, -10.0), steps_m=(1.0, 0.5))
+    s = _session(syn)
+    assert [type(seg).__name__ for seg in s.segments] == ["Scan", "Turn", "Move"] * 2 + ["Scan"]
+    assert len(s.iterations) == 3 and s.iterations[-1].turn is None and s.iterations[-1].move is None
+    assert [sc.index for sc in s.scans] == [0, 1, 2]
+    assert isinstance(s.iterations[0].turn, Turn) and isinstance(s.iterations[1].move, Move)
+    # Reads during TURN and MOVE stay available for later estimators.
+    assert len(s.turns[0]) > 0 and len(s.moves[0]) > 0
+    assert len(s.reads) == len(syn.reads)
+
+
+def test_rotation_turn_and_move_phase():
+    syn = synthetic_handheld(target_xy=(0.0, 5.0), turns_deg=(30.0,), steps_m=(1.2,))
+    s = _session(syn)
+    scan = s.scans[0]
+    # eq. (8): rot relative to the SCAN's start, despite the IMU's offset and wrapping.
+    assert scan.rot_rad[0] == pytest.approx(0.0, abs=1e-9)
+    assert scan.rot_rad.max() == pytest.approx(np.radians(45), abs=np.radians(1.0))
+    assert scan.rot_rad.min() == pytest.approx(-np.radians(45), abs=np.radians(1.0))
+    assert s.turns[0].turn_rad == pytest.approx(np.radians(30), abs=np.radians(0.5))
+    # MOVE: phase change = 4 pi / lambda (|CB| - |CA|) with the device 0.5 m ahead of the user.
+    mv = s.moves[0]
+    v = np.array([np.cos(np.pi / 2 + np.radians(30)), np.sin(np.pi / 2 + np.radians(30))])
+    ca = np.linalg.norm(0.5 * v - syn.target_xy)
+    cb = np.linalg.norm(1.7 * v - syn.target_xy)
+    assert mv.delta_phase_rad == pytest.approx(4 * np.pi / LAM * (cb - ca), abs=1e-6)
+    assert mv.delta_range_m == pytest.approx(cb - ca, abs=1e-6)
+    assert mv.coverage == pytest.approx(1.0, abs=0.02)
+    assert mv.heading_change_rad == pytest.approx(0.0, abs=1e-9)
+    # The second SCAN's facing direction is the first's plus the turn.
+    assert s.scans[1].yaw_start_rad - s.scans[0].yaw_start_rad == pytest.approx(np.radians(30), abs=1e-6)
+
+
+@pytest.mark.parametrize("wrap", [TWO_PI, np.pi])
+def test_unwrap_mod_pi_and_2pi(wrap):
+    syn = synthetic_handheld(target_xy=(1.0, 3.0), wrap=wrap, seed=3)
+    s = _session(syn, wrap=wrap)
+    scan = s.scans[0]
+    dev = syn.user_xy[0] + 0.5 * np.stack([np.cos(np.pi / 2 + scan.rot_rad), np.sin(np.pi / 2 + scan.rot_rad)], axis=1)
+    true = 4 * np.pi / LAM * np.linalg.norm(dev - syn.target_xy, axis=1)
+    diff = scan.phase_rad - true
+    assert np.ptp(diff) < 1e-6  # unwrapped up to one constant
+
+
+@pytest.mark.parametrize("wrap, reads_per_s", [(TWO_PI, 40), (np.pi, 80)])
+def test_tracking_unwrap_survives_fast_walking(wrap, reads_per_s):
+    # A 1.2 m step at the tag in 1 s, from rest to rest (peak 1.9 m/s), Poisson reads: steps of
+    # the phase often exceed half a wrap, where plain unwrapping slips; the rate predictor does not.
+    rng = np.random.default_rng(4)
+    t = np.sort(rng.uniform(0.0, 1.0, reads_per_s))
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    true = 4 * np.pi / LAM * (5.0 - 1.2 * (0.5 - 0.5 * np.cos(np.pi * t))) + rng.normal(0, 0.05, t.size)
+    reported = wrap_phase(true, wrap)
+    run = np.zeros(t.size, dtype=np.int64)
+    got = unwrap_tracking(t_ns, reported, run, np.full(t.size, F0), wrap)
+    assert np.ptp(got - true) < 1e-6
+    assert np.ptp(np.unwrap(reported, period=wrap) - true) > wrap / 2  # plain unwrapping slips here
+
+
+def test_multiple_channels_have_own_runs():
+    freqs = (865.7e6, 866.3e6, 866.9e6, 867.5e6)
+    syn = synthetic_handheld(target_xy=(-1.0, 4.0), frequencies_hz=freqs, turns_deg=(0.0,), steps_m=(1.0,))
+    s = _session(syn)
+    scan = s.scans[0]
+    assert np.unique(scan.run).size == 4
+    for r in np.unique(scan.run):
+        idx = scan.run == r
+        assert np.unique(scan.frequency_hz[idx]).size == 1
+        dev = 0.5 * np.stack([np.cos(np.pi / 2 + scan.rot_rad[idx]), np.sin(np.pi / 2 + scan.rot_rad[idx])], axis=1)
+        true = 4 * np.pi / scan.wavelength_m[idx] * np.linalg.norm(dev - syn.target_xy, axis=1)
+        assert np.ptp(scan.phase_rad[idx] - true) < 1e-6
+    # MOVE range change stitched over the hops, within the hop-bridging approximation.
+    mv = s.moves[0]
+    cb = np.linalg.norm(np.array([0, 1.5]) - syn.target_xy)
+    ca = np.linalg.norm(np.array([0, 0.5]) - syn.target_xy)
+    assert mv.coverage == pytest.approx(0.25, abs=0.05)
+    assert mv.delta_range_m == pytest.approx(cb - ca, abs=0.03)
+
+
+def test_gap_starts_a_new_run():
+    syn = synthetic_handheld()
+    keep = ~((syn.reads.t_s > 1.0) & (syn.reads.t_s < 1.5))
+    s = build_session(syn.reads.select(keep), syn.yaw, syn.commands, epc=EPC)
+    assert np.unique(s.scans[0].run).size == 2
+    assert s.scans[0].largest_run().size == np.bincount(s.scans[0].run).max()
+
+
+def _syn_arrays():
+    syn = synthetic_handheld()
+    return syn.reads, syn.yaw
+
+
+@pytest.mark.parametrize(
+    "markers, message",
+    [
+        ([(0, "SCAN", "start")], "no end marker"),
+        ([(0, "SCAN", "end")], "no matching start"),
+        ([(0, "SCAN", "start"), (1, "TURN", "start"), (2, "TURN", "end")], "cannot nest"),
+        ([(0, "SCAN", "start"), (1, "TURN", "end")], "does not match"),
+        ([(0, "JUMP", "start"), (1, "JUMP", "end")], "unknown handheld command"),
+        ([(0, "SCAN", "begin"), (1, "SCAN", "end")], "unknown command event"),
+        ([], "no command markers"),
+        ([(0, "TURN", "start"), (0.5, "TURN", "end"), (1, "SCAN", "start"), (4, "SCAN", "end")], "before the first SCAN"),
+        ([(0, "SCAN", "start"), (4, "SCAN", "end"), (4.1, "MOVE", "start"), (4.2, "MOVE", "end"),
+          (4.3, "TURN", "start"), (4.4, "TURN", "end")], "SCAN, TURN, MOVE order"),
+    ],
+)
+def test_marker_errors(markers, message):
+    reads, yaw = _syn_arrays()
+    with pytest.raises(SessionError, match=message):
+        build_session(reads, yaw, _commands(*markers), epc=EPC)
+
+
+def test_empty_scan_and_too_few_reads():
+    reads, yaw = _syn_arrays()
+    with pytest.raises(SessionError, match=f"fewer than {MIN_SCAN_READS}"):
+        build_session(reads, yaw, _commands((100, "SCAN", "start"), (101, "SCAN", "end")), epc=EPC)
+    few = _commands((0, "SCAN", "start"), (0.09, "SCAN", "end"))  # 6 reads at 60 Hz
+    with pytest.raises(SessionError, match="6 reads"):
+        build_session(reads, yaw, few, epc=EPC)
+    assert len(build_session(reads, yaw, few, epc=EPC, min_scan_reads=5).scans[0]) == 6
+
+
+def test_no_target_reads_and_no_yaw():
+    reads, yaw = _syn_arrays()
+    cmds = _commands((0, "SCAN", "start"), (4, "SCAN", "end"))
+    with pytest.raises(SessionError, match="no read of the target"):
+        build_session(reads, yaw, cmds, epc="abcd")
+    with pytest.raises(SessionError, match="no IMU yaw"):
+        build_session(reads, yaw.select(np.zeros(len(yaw), dtype=bool)), cmds, epc=EPC)
+
+
+def write_synthetic(path, syn: Synthetic, wrap=TWO_PI):
+    """Writes a synthetic session as a handheld recording."""
+    from fg_rfid.recording import Setup, write_recording
+
+    topics = {
+        "/rfid/reads": syn.reads.to_messages(),
+        "/imu/yaw": [{"t_ns": int(t), "yaw_rad": float(y)} for t, y in zip(syn.yaw.t_ns, syn.yaw.yaw_rad)],
+        "/handheld/command": [{"t_ns": int(t), "command": str(c), "event": str(e)}
+                              for t, c, e in zip(syn.commands.t_ns, syn.commands.command, syn.commands.event)],
+    }
+    write_recording(path, Setup(mode="handheld", phase_wrap_rad=wrap, target_epc=EPC), topics)
+    return path
+
+
+def test_from_recording_and_unknown_epc(tmp_path):
+    from fg_rfid.recording import open_recording
+
+    rec = open_recording(write_synthetic(tmp_path / "h.mcap", synthetic_handheld(turns_deg=(10.0,), steps_m=(0.5,))))
+    s = session_from_recording(rec)
+    assert s.epc == EPC and len(s.scans) == 2 and isinstance(s.scans[0], Scan)
+    with pytest.raises(RecordingError, match="never read"):
+        session_from_recording(rec, epc="abcdef")
