@@ -132,6 +132,28 @@ def _cmd_track(args: argparse.Namespace) -> None:
         print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}")
 
 
+def _cmd_guide(args: argparse.Namespace) -> None:
+    from fg_rfid.handheld.guide import guide
+
+    plot = args.plot or f"guide-{args.scenario}-seed{args.seed}-{args.method}.png"
+    if os.path.dirname(plot):
+        os.makedirs(os.path.dirname(plot), exist_ok=True)
+    result = guide(args.scenario, args.seed, method=args.method, out_png=plot)
+    if args.json:
+        _print_json(result.to_json())
+        return
+    print(f"guide {args.scenario} seed {args.seed} with {args.method}:")
+    for it in result.iterations:
+        e = it.estimate
+        print(
+            f"  scan {it.scan}: estimate {e.distance_m:.2f} m at {e.bearing_deg:+.1f} deg; "
+            f"true {it.true_distance_m:.2f} m at {it.true_bearing_deg:+.1f} deg "
+            f"(errors {it.distance_error_m:+.2f} m, {it.bearing_error_deg:+.1f} deg)"
+        )
+    verdict = "reached the tag" if result.success else "did not reach the tag"
+    print(f"  {verdict}: {result.final_true_distance_m:.2f} m from it after {len(result.iterations)} scans; walk drawn in {plot}")
+
+
 # -- import -------------------------------------------------------------------------------
 
 
@@ -230,6 +252,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="a trained hyperbola network (default: cached for the recording's geometry, trained on first use)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
+
+    from fg_rfid.sim import SCENARIOS
+
+    p = sub.add_parser("guide", help="guide a simulated user to the tag", description="Closed loop (paper 1, section III-C): after each SCAN the device instructs a TURN by the estimated bearing and a MOVE forward; a simulated user follows with a human's error.")
+    p.add_argument("--scenario", required=True, choices=SCENARIOS)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--method", choices=("fg", "pf"), default="fg", help="fg: factor graph (default); pf: the published particle filter")
+    p.add_argument("--plot", default=None, metavar="PNG", help="where to draw the walk (default guide-SCENARIO-seedN-METHOD.png)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=_cmd_guide)
 
     p = sub.add_parser("train-nn", help="train the hyperbola network", description="Train the hyperbola network (paper 2, Fig. 6) for an antenna geometry.")
     p.add_argument("geometry", help="a geometry TOML/JSON file, or A, B, C, D for paper 2's arrangements")

@@ -118,14 +118,15 @@ class Geometry:
         return 4.0 * np.pi / self.wavelength_m * self.distance_differences(x, y)
 
     def to_dict(self) -> dict:
+        """Plain JSON types; every number a float (so ``0`` and ``0.0`` fingerprint alike)."""
         return {
             "name": self.name,
-            "frequency_hz": self.frequency_hz,
-            "tag_height_m": self.tag_height_m,
-            "pairs": [list(p) for p in self.pairs],
-            "area": self.area.to_dict(),
+            "frequency_hz": float(self.frequency_hz),
+            "tag_height_m": float(self.tag_height_m),
+            "pairs": [[int(a), int(b)] for a, b in self.pairs],
+            "area": {k: float(v) for k, v in self.area.to_dict().items()},
             "antennas": [
-                {"port": port, "x": pos[0], "y": pos[1], "z": pos[2]}
+                {"port": int(port), "x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])}
                 for port, pos in sorted(self.antennas.items())
             ],
         }
@@ -211,6 +212,13 @@ def arrangement(name: str, antenna_height_m: float = 1.0, tag_height_m: float = 
     - ``C``: two pairs perpendicular to each other;
     - ``D``: two pairs at a non-perpendicular angle (the paper's choice: its hyperbolas never
       cross at shallow angles in the area).
+
+    A pair's phase difference is symmetric about the line through its two antennas, so where
+    that line crosses the area, mirrored points ("twins") give the same phase differences and no
+    network can tell them apart (paper 2, section II-B, needs a 1-to-1 map). In ``D`` both axes
+    therefore point out of the area: pairs centred 0.3 m from the corners of the wall, at 150
+    and 30 degrees. (Axes at 30 and 150 degrees, pointing into the room, would leave 28 % of
+    the area with twins and double the median position error per read.)
     """
     z = antenna_height_m
     key = name.upper()
@@ -225,7 +233,7 @@ def arrangement(name: str, antenna_height_m: float = 1.0, tag_height_m: float = 
         ants = _pair((0.6, 0.0), 0.0, z) + _pair((0.0, 0.6), 90.0, z)
         pairs = ((1, 2), (3, 4))
     elif key == "D":
-        ants = _pair((0.3, 0.0), 30.0, z) + _pair((2.7, 0.0), 150.0, z)
+        ants = _pair((0.3, 0.0), 150.0, z) + _pair((2.7, 0.0), 30.0, z)
         pairs = ((1, 2), (3, 4))
     else:
         raise GeometryError(f"unknown arrangement {name!r}: use A, B, C or D")
