@@ -1,0 +1,626 @@
+"""Custom factors of fg_rfid: pure residual functions with their Jacobians, and GTSAM wrappers.
+
+Conventions (written once, for every factor here):
+
+- A residual function is pure: ``residual(x_1, ..., x_K, data) -> (r, [J_1, ..., J_K])`` with
+  ``r`` of shape ``(m,)`` and ``J_k = d r / d x_k`` of shape ``(m, dim_k)``, always 2-D, even
+  when ``dim_k`` is 1. ``m`` is the number of measurements the factor batches: GTSAM calls a
+  Python factor once per linearisation, so one factor holds many reads and returns them as one
+  vector (see the note on speed below).
+- Variables: a tag position is a ``gtsam.Point2`` or ``gtsam.Point3`` (plain vectors: the
+  tangent space is the ambient one, so ``J`` is the ordinary derivative); every scalar (a phase
+  offset, a multipath phase state) is a ``double`` in ``gtsam.Values`` (``insert(key, 0.5)``,
+  ``atDouble(key)``), of dimension 1.
+- A residual is ``measured - predicted``. Phase residuals are wrapped into ``[-pi, pi)``
+  (:func:`fg_rfid.signal.wrap_to_pi`), so reads never need unwrapping; wrapping adds a
+  multiple of ``2 pi`` that is locally constant, so its Jacobian is the unwrapped one, and it
+  is exact everywhere except on the seam at ``+-pi``, where a robust noise model keeps the
+  jump harmless.
+- The phase model is the one of CONTRACT.md section 1, round trip::
+
+      phase_i = k_i * ||p - a_i|| + sum_k c_ik * t_k   (mod 2 pi),   k_i = 4 pi / lambda_i
+
+  with ``p`` the tag, ``a_i`` the antenna phase centre at read ``i`` and ``t_k`` scalar phase
+  terms (the offset of the read's antenna port and carrier frequency, a multipath state, ...)
+  entering with known coefficients ``c_ik``. For a ``Point2`` tag the tag's height is a fixed
+  number carried by the data (``PhaseReads.tag_z_m``).
+
+Speed: a ``gtsam.CustomFactor`` calls back into Python, and each call costs tens of
+microseconds whatever its size, so residuals are vectorised over a batch of reads (a few
+hundred factors per problem, not one per read). Every callback fills each ``H[i]`` it is given
+with a 2-D ``(m, dim_i)`` array and returns a 1-D array: anything else crashes GTSAM.
+
+Robustness: ``gtsam.noiseModel.Robust`` applies its m-estimator to the *whole* whitened
+vector of a factor (one weight per factor, the "block" reweighting), not to each entry. A
+factor therefore batches reads that should be accepted or rejected together: the reads of one
+antenna port and frequency taken at one place along the trajectory (a *look*, whose reads
+share one multipath error).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fg_rfid.signal import wrap_to_pi
+
+FloatArray = NDArray[np.float64]
+
+#: Distances below this (metres) are treated as this, so the range Jacobian stays finite when
+#: an antenna passes through the tag estimate.
+MIN_RANGE_M = 1e-6
+
+
+@dataclass(frozen=True)
+class PhaseReads:
+    """A batch of phase reads taken from known antenna positions.
+
+    Attributes:
+        phase_rad: measured phase of each read, any wrap (only ``exp(j phase)`` matters).
+        wavenumber_rad_m: round-trip wavenumber ``4 pi / lambda`` of each read's carrier.
+        antenna_xyz: antenna phase centre ``(n, 3)`` at each read's time.
+        tag_z_m: height of the tag, used when the tag variable is a ``Point2``.
+    """
+
+    phase_rad: FloatArray
+    wavenumber_rad_m: FloatArray
+    antenna_xyz: FloatArray
+    tag_z_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.phase_rad)[0]
+        if np.shape(self.wavenumber_rad_m) != (n,) or np.shape(self.antenna_xyz) != (n, 3):
+            raise ValueError("PhaseReads needs phase (n,), wavenumber (n,) and antenna_xyz (n, 3)")
+
+    def __len__(self) -> int:
+        return int(np.shape(self.phase_rad)[0])
+
+
+def _tag_xyz(tag: ArrayLike, reads: PhaseReads) -> tuple[FloatArray, int]:
+    p = np.asarray(tag, dtype=float).ravel()
+    if p.size == 2:
+        return np.array([p[0], p[1], reads.tag_z_m]), 2
+    if p.size == 3:
+        return p, 3
+    raise ValueError(f"a tag is a Point2 or a Point3, not a vector of {p.size}")
+
+
+def phase_residual(
+    tag: ArrayLike,
+    phase_terms: Sequence[float],
+    coefficients: Sequence[ArrayLike],
+    reads: PhaseReads,
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Wrapped phase residual ``wrap(phase - k ||p - a|| - sum_k c_k t_k)`` of a batch of reads.
+
+    Args:
+        tag: tag position, ``(2,)`` (height ``reads.tag_z_m``) or ``(3,)``.
+        phase_terms: the scalar phase terms ``t_k`` (offsets, multipath states) in radians.
+        coefficients: for each term, its coefficient ``c_k``: a number, or one per read.
+        reads: the batch.
+
+    Returns:
+        ``(r, [J_tag, J_t1, ...])``: ``r`` ``(n,)``; ``J_tag`` ``(n, 2|3)``; ``J_tk`` ``(n, 1)``.
+    """
+    p, dim = _tag_xyz(tag, reads)
+    n = len(reads)
+    if len(coefficients) != len(phase_terms):
+        raise ValueError("phase_residual needs one coefficient per phase term")
+    delta = p - reads.antenna_xyz  # (n, 3)
+    distance = np.maximum(np.sqrt((delta * delta).sum(axis=1)), MIN_RANGE_M)
+    predicted = reads.wavenumber_rad_m * distance
+    term_jacobians = []
+    for ck, tk in zip(coefficients, phase_terms):
+        ck = np.asarray(ck, dtype=float)
+        predicted = predicted + ck * float(tk)
+        term_jacobians.append(-ck.reshape(n, 1) if ck.ndim else np.full((n, 1), -float(ck)))
+    r = wrap_to_pi(reads.phase_rad - predicted)
+    # d||p - a|| / dp = (p - a)^T / ||p - a||, and r = phase - k ||p - a|| - ...
+    j_tag = -(reads.wavenumber_rad_m / distance)[:, None] * delta[:, :dim]
+    return r, [j_tag, *term_jacobians]
+
+
+def cell_phase_residual(
+    tag: ArrayLike,
+    phase_terms: Sequence[float],
+    coefficients: Sequence[ArrayLike],
+    reads: PhaseReads,
+    cell: NDArray[np.int64],
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Circular mean, over each cell of reads, of the read residuals of :func:`phase_residual`.
+
+    Reads that repeat one measurement (one channel, one place) form a cell; the cell's residual
+    ``angle(sum_i exp(j r_i))`` uses every read against its own antenna position, stays right
+    when the reads' residuals straddle the wrap seam, and weighs as one measurement. Its exact
+    derivative is ``sum_i Re(exp(j r_i) / S) dr_i`` with ``S = sum_i exp(j r_i)``.
+
+    Args:
+        tag, phase_terms, coefficients, reads: as :func:`phase_residual`.
+        cell: cell index ``0 .. C-1`` of each read; every cell must hold a read.
+
+    Returns:
+        ``(r, [J_tag, J_t1, ...])`` with ``r`` ``(C,)`` and each ``J`` ``(C, dim)``.
+    """
+    r, jacobians = phase_residual(tag, phase_terms, coefficients, reads)
+    n_cells = int(cell.max()) + 1
+    z = np.exp(1j * r)
+    total = np.bincount(cell, z.real, n_cells) + 1j * np.bincount(cell, z.imag, n_cells)
+    averaging = np.zeros((n_cells, r.size))
+    averaging[cell, np.arange(r.size)] = (z / total[cell]).real
+    stacked = averaging @ np.hstack(jacobians)
+    split = np.cumsum([jac.shape[1] for jac in jacobians])[:-1]
+    return np.angle(total), np.hsplit(stacked, split)
+
+
+def gauss_markov_residual(states: ArrayLike, decay: ArrayLike) -> tuple[FloatArray, list[FloatArray]]:
+    """Residual of a unit-variance first-order Gauss-Markov chain (a sampled Ornstein-Uhlenbeck).
+
+    ``r_0 = u_0`` and ``r_j = u_j - a_j u_{j-1}``; with noise sigmas ``1`` and
+    ``sqrt(1 - a_j^2)`` this is the stationary prior ``cov(u_i, u_j) = exp(-|s_i - s_j| / l)``
+    for ``a_j = exp(-(s_j - s_{j-1}) / l)``.
+
+    Args:
+        states: ``u_0 .. u_{J-1}``.
+        decay: ``a_1 .. a_{J-1}`` in ``[0, 1)``.
+
+    Returns:
+        ``(r, [J_0, ..., J_{J-1}])``: ``r`` ``(J,)`` and one ``(J, 1)`` Jacobian per state.
+    """
+    u = np.asarray(states, dtype=float).ravel()
+    a = np.asarray(decay, dtype=float).ravel()
+    if a.size != u.size - 1:
+        raise ValueError("a Gauss-Markov chain of J states needs J - 1 decay factors")
+    r = u.copy()
+    r[1:] -= a * u[:-1]
+    jacobians = []
+    for j in range(u.size):
+        column = np.zeros((u.size, 1))
+        column[j, 0] = 1.0
+        if j + 1 < u.size:
+            column[j + 1, 0] = -a[j]
+        jacobians.append(column)
+    return r, jacobians
+
+
+def gauss_markov_sigmas(decay: ArrayLike) -> FloatArray:
+    """Noise sigmas that make :func:`gauss_markov_residual` the stationary unit-variance prior."""
+    a = np.asarray(decay, dtype=float).ravel()
+    return np.concatenate([[1.0], np.sqrt(np.maximum(1.0 - a * a, 1e-12))])
+
+
+# -- GTSAM wrappers -----------------------------------------------------------------------------
+
+
+def _read_tag(values: gtsam.Values, key: int, dim: int) -> FloatArray:
+    return values.atPoint2(key) if dim == 2 else values.atPoint3(key)
+
+
+def make_phase_factor(
+    tag_key: int,
+    term_keys: Sequence[int],
+    reads: PhaseReads,
+    noise: gtsam.noiseModel.Base,
+    coefficients: Sequence[ArrayLike] | None = None,
+    tag_dim: int = 2,
+    cell: ArrayLike | None = None,
+) -> gtsam.CustomFactor:
+    """A factor on ``[tag_key, *term_keys]`` whose error is :func:`phase_residual`, or
+    :func:`cell_phase_residual` when ``cell`` is given.
+
+    Args:
+        tag_key: key of the tag's ``Point2`` (``tag_dim=2``) or ``Point3`` (``tag_dim=3``).
+        term_keys: keys of the scalar phase terms (``double``), in the order of ``coefficients``.
+        reads: the batch of reads.
+        noise: a noise model of dimension ``len(reads)``, or the number of cells (typically
+            ``Robust`` over a ``Diagonal``).
+        coefficients: one coefficient (number or per read) for each term; all 1 when omitted.
+        tag_dim: 2 or 3.
+        cell: cell index of each read, to average the reads of each cell.
+    """
+    if tag_dim not in (2, 3):
+        raise ValueError("tag_dim must be 2 or 3")
+    coeffs = [1.0] * len(term_keys) if coefficients is None else list(coefficients)
+    keys = [tag_key, *term_keys]
+    cells = None if cell is None else np.asarray(cell, dtype=np.int64)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+        tag = _read_tag(values, keys[0], tag_dim)
+        terms = [values.atDouble(k) for k in keys[1:]]
+        if cells is None:
+            r, jacobians = phase_residual(tag, terms, coeffs, reads)
+        else:
+            r, jacobians = cell_phase_residual(tag, terms, coeffs, reads, cells)
+        if H is not None:
+            for i, jac in enumerate(jacobians):
+                H[i] = jac
+        return r
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def make_gauss_markov_factor(
+    state_keys: Sequence[int], decay: ArrayLike, sigma: float = 1.0
+) -> gtsam.CustomFactor:
+    """The stationary Gauss-Markov prior of :func:`gauss_markov_residual` on ``state_keys``.
+
+    ``sigma`` scales the process (its stationary standard deviation, in the states' unit).
+    """
+    keys = list(state_keys)
+    a = np.asarray(decay, dtype=float).ravel()
+    noise = gtsam.noiseModel.Diagonal.Sigmas(sigma * gauss_markov_sigmas(a))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+        r, jacobians = gauss_markov_residual([values.atDouble(k) for k in keys], a)
+        if H is not None:
+            for i, jac in enumerate(jacobians):
+                H[i] = jac
+        return r
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+# -- Handheld reader: reads taken on an arc around the user ------------------------------------
+#
+# Conventions of the handheld residuals below, in addition to the module's. A user pose is a
+# gtsam.Pose2 X = (c, theta): c the centre of the arc the device sweeps (the user's position),
+# theta the facing direction from +x, counter-clockwise. Jacobians with respect to a Pose2 are
+# in GTSAM's local (right-multiplied) tangent space,
+#
+#     X (+) xi = X * Expmap(xi),   xi = (dx, dy, dtheta),
+#
+# so to first order c' = c + R(theta) [dx, dy]^T and theta' = theta + dtheta; a Pose2 Jacobian
+# is (n, 3) with columns d r / d xi. Scalars (the arc radius, the RSSI level) and a segment's
+# nuisance terms (phase offsets, wobble, heading error) are gtsam vectors (Vector1, VectorK).
+#
+# Read i of a SCAN, TURN or MOVE puts the device at
+#
+#     P_i = c_i + a [cos psi_i, sin psi_i],   psi_i = theta_a + rot_i + V(t_i) v   (paper eq. 19)
+#
+# with rot_i the IMU yaw at the read minus the yaw at which pose a's facing was taken, and
+# V(t_i) v the IMU's slow heading error since then (a spline with coefficients v). In a SCAN or
+# TURN c_i = c_a; in a MOVE the centre walks from pose a to pose b, c_i = (1 - f_i) c_a + f_i c_b,
+# f_i the part of the step done at the read (eq. 30 generalised to every read). The residual
+# is the contract's phase model,
+#
+#     r_i = phi_i - k_i (|T - P_i| + B(t_i) w) - o_run(i),   k_i = 4 pi / lambda_i,
+#
+# with |T - P_i| in 3-D for a Point3 target (its height relative to the device's plane), o the
+# offset of the read's unwrapped run (one channel, no gap that unwrapping cannot bridge) and
+# B(t_i) w a smooth perturbation of the range (the hand's wobble, a walk that is not the assumed
+# smooth start and stop), a spline under a zero-mean prior. Unlike make_phase_factor's block
+# reweighting, these factors apply the robust loss to every read (robust_whiten): one factor
+# holds a whole SCAN, whose reads must be accepted or rejected one by one.
+
+import math  # noqa: E402  (appended section: the module's head belongs to another part)
+from functools import cached_property  # noqa: E402
+
+
+@dataclass(frozen=True)
+class ArcReads:
+    """Reads that one handheld phase factor explains, as flat arrays (n,).
+
+    Attributes:
+        phase_rad: unwrapped phase, comparable within one run.
+        wavenumber: ``4 pi / lambda`` of each read's carrier, rad/m.
+        rot_rad: device heading relative to the anchor pose's facing.
+        run: index of each read's offset among the factor's offset keys (0 .. m-1).
+        sigma_rad: one-sigma noise of each phase residual (phase noise, IMU noise, multipath).
+        fraction: for a MOVE, the part of the step done at each read (0 at pose a, 1 at pose b);
+            ``None`` for a SCAN or TURN (the centre stays at pose a).
+        basis: (n, K) basis of the human wobble of the device's range, ``delta d_i = basis_i . w``
+            with ``w`` a K-vector variable; ``None`` when the factor models no wobble.
+        heading_basis: (n, L) basis of the IMU's slow heading error during the segment,
+            ``delta psi_i = heading_basis_i . v``; ``None`` when it is not modelled.
+    """
+
+    phase_rad: np.ndarray
+    wavenumber: np.ndarray
+    rot_rad: np.ndarray
+    run: np.ndarray
+    sigma_rad: np.ndarray
+    fraction: np.ndarray | None = None
+    basis: np.ndarray | None = None
+    heading_basis: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.phase_rad.size)
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.run.max()) + 1 if self.run.size else 0
+
+    @cached_property
+    def offset_jacobian(self) -> np.ndarray:
+        """``d r / d o`` (n, runs): -1 where a read belongs to a run; constant, so kept."""
+        jac = np.zeros((len(self), self.n_runs))
+        jac[np.arange(len(self)), self.run] = -1.0
+        return jac
+
+    @cached_property
+    def wobble_jacobian(self) -> np.ndarray | None:
+        """``d r / d w = -k_i B_i`` (n, K); constant, so kept."""
+        return None if self.basis is None else -self.wavenumber[:, None] * self.basis
+
+
+@dataclass
+class ArcPhaseJacobians:
+    """Jacobians of :func:`arc_phase_residual`, each (n, variable dimension)."""
+
+    pose_a: np.ndarray
+    pose_b: np.ndarray | None
+    radius: np.ndarray
+    target: np.ndarray
+    offsets: np.ndarray
+    wobble: np.ndarray | None = None
+    heading_wobble: np.ndarray | None = None
+
+
+def arc_device_positions(pose_a: np.ndarray, radius_m: float, reads: ArcReads,
+                         pose_b: np.ndarray | None = None, heading_wobble: np.ndarray | None = None) -> np.ndarray:
+    """Device positions ``P_i`` (n, 2) of the reads (eq. 19, moving centre for a MOVE)."""
+    psi = pose_a[2] + reads.rot_rad
+    if reads.heading_basis is not None and heading_wobble is not None:
+        psi = psi + reads.heading_basis @ heading_wobble
+    px = pose_a[0] + radius_m * np.cos(psi)
+    py = pose_a[1] + radius_m * np.sin(psi)
+    if pose_b is not None and reads.fraction is not None:
+        px = px + reads.fraction * (pose_b[0] - pose_a[0])
+        py = py + reads.fraction * (pose_b[1] - pose_a[1])
+    return np.column_stack([px, py])
+
+
+def arc_phase_residual(pose_a: np.ndarray, radius_m: float, target: np.ndarray, offsets: np.ndarray,
+                       reads: ArcReads, pose_b: np.ndarray | None = None, wobble: np.ndarray | None = None,
+                       heading_wobble: np.ndarray | None = None, wrap_rad: float | None = None,
+                       jacobians: bool = True) -> tuple[np.ndarray, ArcPhaseJacobians | None]:
+    """Phase residuals ``r_i = phi_i - k_i (|T - P_i| + B_i w) - o_run(i)`` of handheld reads.
+
+    Args:
+        pose_a: ``(x, y, theta)`` of the pose the reads are anchored to.
+        radius_m: the arc radius ``a``.
+        target: ``(x, y)`` or ``(x, y, z)``, z the tag's height above the device's plane.
+        offsets: the offsets of the factor's runs (m,).
+        reads: the reads.
+        pose_b: for a MOVE, ``(x, y, theta)`` of the pose at the end of the step.
+        wobble: the wobble coefficients ``w`` (K,) when ``reads.basis`` is given.
+        heading_wobble: the heading-error coefficients ``v`` (L,) when ``reads.heading_basis`` is.
+        wrap_rad: wrap residuals into ``[-wrap/2, wrap/2)`` (unwrapping not trusted); ``None``
+            keeps them unwrapped.
+        jacobians: compute the Jacobians too.
+
+    Returns:
+        ``(r, jacobians)``; Pose2 Jacobians in the local tangent space (see above).
+    """
+    psi = pose_a[2] + reads.rot_rad
+    turning = reads.heading_basis is not None and heading_wobble is not None
+    if turning:
+        psi = psi + reads.heading_basis @ heading_wobble
+    cos_psi, sin_psi = np.cos(psi), np.sin(psi)
+    moving = pose_b is not None and reads.fraction is not None
+    px = pose_a[0] + radius_m * cos_psi
+    py = pose_a[1] + radius_m * sin_psi
+    if moving:
+        px = px + reads.fraction * (pose_b[0] - pose_a[0])
+        py = py + reads.fraction * (pose_b[1] - pose_a[1])
+    dx, dy = target[0] - px, target[1] - py
+    height = float(target[2]) if target.size == 3 else 0.0
+    d = np.sqrt(dx * dx + dy * dy + height * height)
+    k = reads.wavenumber
+    r = reads.phase_rad - k * d - offsets[reads.run]
+    wobbly = reads.basis is not None and wobble is not None
+    if wobbly:
+        r = r - k * (reads.basis @ wobble)
+    if wrap_rad is not None:
+        r = np.mod(r + 0.5 * wrap_rad, wrap_rad) - 0.5 * wrap_rad
+    if not jacobians:
+        return r, None
+    # d r / d P = k (T - P) / d: moving the device towards the tag shortens the path.
+    scale = k / np.maximum(d, 1e-9)
+    gx, gy = scale * dx, scale * dy
+    h_target = np.column_stack([-gx, -gy] if target.size == 2 else [-gx, -gy, -scale * height])
+    h_radius = (gx * cos_psi + gy * sin_psi)[:, None]
+    h_heading = radius_m * (gy * cos_psi - gx * sin_psi)
+    # Local tangent space: d c / d (dx, dy) = R(theta), so d r / d (dx, dy) = g' R(theta).
+    ca, sa = math.cos(pose_a[2]), math.sin(pose_a[2])
+    along_a, across_a = gx * ca + gy * sa, gy * ca - gx * sa
+    if moving:
+        f = reads.fraction
+        cb, sb = math.cos(pose_b[2]), math.sin(pose_b[2])
+        h_a = np.column_stack([(1.0 - f) * along_a, (1.0 - f) * across_a, h_heading])
+        h_b = np.column_stack([f * (gx * cb + gy * sb), f * (gy * cb - gx * sb), np.zeros_like(f)])
+    else:
+        h_a = np.column_stack([along_a, across_a, h_heading])
+        h_b = None
+    h_wobble = reads.wobble_jacobian if wobbly else None
+    h_heading_wobble = h_heading[:, None] * reads.heading_basis if turning else None
+    return r, ArcPhaseJacobians(h_a, h_b, h_radius, h_target, reads.offset_jacobian, h_wobble, h_heading_wobble)
+
+
+def robust_whiten(residual: np.ndarray, sigma: np.ndarray, loss: str = "huber",
+                  threshold: float = 1.345) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component robust whitening: ``(rho_tilde, scale)`` with ``0.5 rho_tilde^2 = rho(r / sigma)``.
+
+    GTSAM's ``noiseModel.Robust`` weighs a factor's whole residual vector by its norm; a
+    vectorised phase factor needs every read weighed on its own, so the robust cost is applied
+    here. ``rho_tilde_i = sign(e_i) sqrt(2 rho(e_i))``, ``e_i = r_i / sigma_i``, makes the factor's
+    squared error the robust cost itself (Huber or Cauchy with ``threshold`` in sigmas), and
+    ``scale_i = d rho_tilde_i / d r_i`` turns the residual's Jacobian into the factor's.
+    ``loss="gaussian"`` is plain whitening.
+    """
+    e = residual / sigma
+    a = np.abs(e)
+    c = threshold
+    if loss == "gaussian":
+        return e, 1.0 / sigma
+    if loss == "huber":
+        outer = a > c
+        rho2 = np.where(outer, 2.0 * c * a - c * c, e * e)
+        out = np.sign(e) * np.sqrt(rho2)
+        de = np.where(outer, c / np.sqrt(np.maximum(rho2, 1e-300)), 1.0)
+        return out, de / sigma
+    if loss == "cauchy":
+        z = (e / c) ** 2
+        log1p = np.log1p(z)
+        out = np.sign(e) * c * np.sqrt(log1p)
+        # d/de [c sqrt(log(1 + e^2/c^2))] = (|e| / c) / ((1 + z) sqrt(log1p)), which tends to 1 at 0.
+        small = z < 1e-8
+        de = np.where(small, 1.0 - 0.75 * z, (a / c) / ((1.0 + z) * np.sqrt(np.where(small, 1.0, log1p))))
+        return out, de / sigma
+    raise ValueError(f"unknown robust loss {loss!r}: use huber, cauchy or gaussian")
+
+
+def _pose2_vector(pose: gtsam.Pose2) -> np.ndarray:
+    return np.array([pose.x(), pose.y(), pose.theta()])
+
+
+def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,
+                     pose_b_key: int | None = None, target_dim: int = 2, loss: str = "huber",
+                     threshold: float = 1.345, wrap_rad: float | None = None) -> gtsam.CustomFactor:
+    """One GTSAM factor for all the reads of a SCAN, TURN or MOVE (a vector residual).
+
+    Keys, in order: pose a, pose b (MOVE only), radius (Vector1), target (Point2 or Point3) and
+    the segment's nuisance vector: its runs' offsets, its wobble coefficients (when
+    ``reads.basis`` is given), then its heading-error coefficients (when
+    ``reads.heading_basis`` is). The residual is :func:`arc_phase_residual`, robustly whitened
+    per read (:func:`robust_whiten`), so the factor's error is the robust cost itself.
+    """
+    moving = pose_b_key is not None
+    keys = [pose_a_key] + ([pose_b_key] if moving else []) + [radius_key, target_key, nuisance_key]
+    n_pose = 2 if moving else 1
+    m = reads.n_runs
+    k = 0 if reads.basis is None else reads.basis.shape[1]
+    fixed = reads.offset_jacobian if reads.basis is None else np.hstack([reads.offset_jacobian, reads.wobble_jacobian])
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        pose_a = _pose2_vector(values.atPose2(keys[0]))
+        pose_b = _pose2_vector(values.atPose2(keys[1])) if moving else None
+        radius = float(values.atVector(keys[n_pose])[0])
+        target = values.atPoint2(keys[n_pose + 1]) if target_dim == 2 else values.atPoint3(keys[n_pose + 1])
+        nuisance = values.atVector(keys[n_pose + 2])
+        wobble = nuisance[m : m + k] if reads.basis is not None else None
+        heading = nuisance[m + k :] if reads.heading_basis is not None else None
+        r, jac = arc_phase_residual(pose_a, radius, np.asarray(target, dtype=float), nuisance[:m], reads,
+                                    pose_b=pose_b, wobble=wobble, heading_wobble=heading, wrap_rad=wrap_rad,
+                                    jacobians=jacobians is not None)
+        out, scale = robust_whiten(r, reads.sigma_rad, loss, threshold)
+        if jacobians is not None:
+            assert jac is not None
+            s = scale[:, None]
+            nuisance_jacobian = fixed if jac.heading_wobble is None else np.hstack([fixed, jac.heading_wobble])
+            blocks = [jac.pose_a] + ([jac.pose_b] if moving else []) + [jac.radius, jac.target, nuisance_jacobian]
+            for i, block in enumerate(blocks):
+                jacobians[i] = s * block
+        return out
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(reads)), keys, error)
+
+
+def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
+                       sigma_log: float) -> tuple[np.ndarray, np.ndarray]:
+    """``((log |T - c| - log D) / sigma, d r / d T)`` for a range hypothesis ``D`` about ``c``.
+
+    A bank of such priors, geometrically spaced in ``D``, spans a far target's distance, which
+    one SCAN barely observes (a range-parameterised filter bank); only the horizontal range
+    counts for a Point3 target.
+    """
+    delta = np.asarray(target[:2], dtype=float) - centre
+    range2 = max(float(delta @ delta), 1e-12)
+    r = np.array([(0.5 * math.log(range2) - math.log(distance_m)) / sigma_log])
+    jac = np.zeros((1, target.size))
+    jac[0, :2] = delta / (range2 * sigma_log)
+    return r, jac
+
+
+def log_range_prior_factor(target_key: int, centre: np.ndarray, distance_m: float, sigma_log: float,
+                           target_dim: int = 2) -> gtsam.CustomFactor:
+    """A prior that the target is about ``distance_m`` from ``centre`` (log-normal, ``sigma_log``)."""
+    centre = np.asarray(centre, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        target = values.atPoint2(target_key) if target_dim == 2 else values.atPoint3(target_key)
+        r, jac = log_range_residual(np.asarray(target, dtype=float), centre, distance_m, sigma_log)
+        if jacobians is not None:
+            jacobians[0] = jac
+        return r
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [target_key], error)
+
+
+def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided soft bounds: 0 inside ``[lower, upper]``, ``distance outside / sigma`` beyond."""
+    if value < lower:
+        return np.array([(lower - value) / sigma]), np.array([[-1.0 / sigma]])
+    if value > upper:
+        return np.array([(value - upper) / sigma]), np.array([[1.0 / sigma]])
+    return np.zeros(1), np.zeros((1, 1))
+
+
+def bounds_factor(key: int, lower: float, upper: float, sigma: float) -> gtsam.CustomFactor:
+    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius)."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        r, jac = bounds_residual(float(values.atVector(key)[0]), lower, upper, sigma)
+        if jacobians is not None:
+            jacobians[0] = jac
+        return r
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [key], error)
+
+
+#: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
+BACKSCATTER_DB_PER_DECADE = 40.0
+
+
+def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, reference_dbm: float,
+                        rssi_dbm: float, sigma_db: float, closest_m: float = 0.1) -> tuple[np.ndarray, list[np.ndarray]]:
+    """RSSI of a SCAN against the radar equation: ``(L - P0 + 40 log10(range)) / sigma``.
+
+    ``L`` is the SCAN's RSSI with the device pointing at the tag, where it is
+    ``range = sqrt((|T - c| - a)^2 + z^2)`` from it (``z`` the height of a Point3 target); ``P0``
+    the unknown level at 1 m (tag, reader, cable). Jacobians are with respect to the pose (local
+    tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
+    at ``closest_m`` or more (a tag inside the arc would be touched).
+    """
+    delta = np.asarray(target[:2], dtype=float) - pose[:2]
+    height = float(target[2]) if target.size == 3 else 0.0
+    centre_range = max(float(np.hypot(delta[0], delta[1])), 1e-9)
+    u = delta / centre_range
+    ahead = centre_range - radius_m
+    active = ahead > closest_m
+    ahead = max(ahead, closest_m)
+    rng = math.hypot(ahead, height)
+    r = np.array([(rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * math.log10(rng)) / sigma_db])
+    # d r / d range, and d range / d ahead = ahead / range, d range / d z = z / range.
+    slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
+    along = slope * ahead / rng if active else 0.0
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    h_pose = np.array([[-along * (u[0] * c + u[1] * s), -along * (u[1] * c - u[0] * s), 0.0]])
+    h_radius = np.array([[-along]])
+    h_target = np.zeros((1, target.size))
+    h_target[0, :2] = along * u
+    if target.size == 3:
+        h_target[0, 2] = slope * height / rng
+    h_reference = np.array([[-1.0 / sigma_db]])
+    return r, [h_pose, h_radius, h_target, h_reference]
+
+
+def rssi_range_factor(pose_key: int, radius_key: int, target_key: int, reference_key: int, rssi_dbm: float,
+                      sigma_db: float, target_dim: int = 2) -> gtsam.CustomFactor:
+    """:func:`rssi_range_residual` as a GTSAM factor (keys: pose, radius, target, P0)."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        pose = values.atPose2(pose_key)
+        target = values.atPoint2(target_key) if target_dim == 2 else values.atPoint3(target_key)
+        r, jac = rssi_range_residual(np.array([pose.x(), pose.y(), pose.theta()]), float(values.atVector(radius_key)[0]),
+                                     np.asarray(target, dtype=float), float(values.atVector(reference_key)[0]),
+                                     rssi_dbm, sigma_db)
+        if jacobians is not None:
+            for i, block in enumerate(jac):
+                jacobians[i] = block
+        return r
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [pose_key, radius_key, target_key, reference_key], error)

@@ -1,0 +1,75 @@
+"""Figures of fg_rfid's results (matplotlib, Agg: no display needed).
+
+Plotting is kept apart from the estimators: each function takes a result object and a path.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from fg_rfid.handheld.guide import GuideResult
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _ellipse(ax, centre: np.ndarray, cov: np.ndarray, **style) -> None:
+    """Draws the 1-sigma ellipse of a 2x2 covariance."""
+    from matplotlib.patches import Ellipse
+
+    values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
+    values = np.maximum(values, 0.0)
+    angle = math.degrees(math.atan2(vectors[1, 1], vectors[0, 1]))
+    ax.add_patch(Ellipse(centre, 2 * math.sqrt(values[1]), 2 * math.sqrt(values[0]), angle=angle, fill=False, **style))
+
+
+def plot_guide(result: GuideResult, path: str | Path) -> None:
+    """The guided walk (like the paper's Fig. 19): the user's pose at every SCAN, the target,
+    and where each SCAN's estimate put the target, with its 1-sigma ellipse and its distance
+    error. World frame of the simulation, metres."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 7))
+    xs = np.array([it.user_xy[0] for it in result.iterations])
+    ys = np.array([it.user_xy[1] for it in result.iterations])
+    ax.plot(xs, ys, "-o", color="tab:blue", ms=5, label="user at each SCAN")
+    for it in result.iterations:
+        x, y = it.user_xy
+        ax.arrow(x, y, 0.3 * math.cos(it.user_facing_rad), 0.3 * math.sin(it.user_facing_rad),
+                 head_width=0.06, color="tab:blue", length_includes_head=True)
+        est = it.estimate
+        beta = math.radians(est.bearing_deg)
+        rot = it.user_facing_rad - math.pi / 2
+        c, s = math.cos(rot), math.sin(rot)
+        r = np.array([[c, -s], [s, c]])
+        local = np.array([-est.distance_m * math.sin(beta), est.distance_m * math.cos(beta)])
+        guess = np.array([x, y]) + r @ local
+        ax.plot([x, guess[0]], [y, guess[1]], ":", color="tab:green", lw=1)
+        ax.plot(*guess, "x", color="tab:green")
+        if est.covariance is not None:
+            _ellipse(ax, guess, r @ est.covariance @ r.T, color="tab:green", lw=1)
+        ax.annotate(f"{it.distance_error_m:+.2f}", guess, textcoords="offset points", xytext=(4, 4),
+                    fontsize=8, color="tab:red")
+    ax.plot(*result.target_xy, "*", color="tab:red", ms=16, label="target")
+    ax.plot([], [], "x:", color="tab:green", label="estimate, 1-sigma ellipse")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    verdict = "reached" if result.success else "not reached"
+    ax.set_title(f"guide {result.scenario} seed {result.seed}, {result.method}: {verdict}, "
+                 f"final distance {result.final_true_distance_m:.2f} m")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
