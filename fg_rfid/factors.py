@@ -32,9 +32,9 @@ with a 2-D ``(m, dim_i)`` array and returns a 1-D array: anything else crashes G
 
 Robustness: ``gtsam.noiseModel.Robust`` applies its m-estimator to the *whole* whitened
 vector of a factor (one weight per factor, the "block" reweighting), not to each entry. A
-factor therefore batches reads that should be accepted or rejected together: the reads of one
-antenna port and frequency taken at one place along the trajectory (a *look*, whose reads
-share one multipath error).
+factor therefore batches reads that should be accepted or rejected together: the known-trajectory
+estimator's factor is a *look*, the reads one antenna port took at one place along the path,
+on every channel, which share one multipath error.
 """
 
 from __future__ import annotations
@@ -624,3 +624,136 @@ def rssi_range_factor(pose_key: int, radius_key: int, target_key: int, reference
         return r
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [pose_key, radius_key, target_key, reference_key], error)
+
+
+# -- Fixed antennas: a moving tag's reads between two states -----------------------------------
+#
+# Used by ``fg_rfid.fixed.factor_graph``. States ``p_a``, ``p_b`` (Point2 in the tag's plane
+# ``z = plane_z``, or Point3) at times ``t_a``, ``t_b``; a read at ``t`` sees the track linearly
+# interpolated, ``p(t) = (1 - alpha) p_a + alpha p_b`` with ``alpha = (t - t_a) / (t_b - t_a)``.
+# Its phase (paper 2, eq. 1 and 3) is
+#
+#     phi = kappa d + c_s   (mod wrap),   d = || p(t) - a ||,   kappa = 4 pi / lambda
+#
+# with ``c_s`` the unknown constant offset of the read's *segment* (one antenna, one carrier, one
+# run of reads): its antenna's offset plus whole wraps. Within a segment the residuals carry the
+# change of phase over time, the tag's displacement; the pair links carry the hyperbolas. With
+# ``u = (p(t) - a) / d`` restricted to the state's coordinates:
+#
+#     r = wrap(phi - kappa d - c_s),   dr/dp_a = -(1 - alpha) kappa u,   dr/dp_b = -alpha kappa u,
+#     dr/dc_s = -1.
+#
+# ``wrap`` is the reader's: 2 pi, or pi for pi-ambiguous readers.
+
+
+def wrap_centred(angle_rad: ArrayLike, wrap_rad: float = 2.0 * np.pi) -> FloatArray:
+    """An angle (a phase residual) wrapped into ``[-wrap/2, wrap/2)``; :func:`wrap_to_pi` for
+    any reader's wrap."""
+    return np.mod(np.asarray(angle_rad, dtype=float) + 0.5 * wrap_rad, wrap_rad) - 0.5 * wrap_rad
+
+
+def _interpolated_range(p_a: FloatArray, p_b: FloatArray, alpha: FloatArray, antenna_xyz: FloatArray,
+                        plane_z_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``p(t) - a`` in the state's coordinates, ``d``, and ``alpha[:, None]``, for reads at ``alpha``."""
+    dim = p_a.shape[0]
+    w = alpha[:, None]
+    diff = (1.0 - w) * p_a[None, :] + w * p_b[None, :] - antenna_xyz[:, :dim]
+    sq = np.einsum("ij,ij->i", diff, diff)
+    if dim == 2:
+        sq = sq + (plane_z_m - antenna_xyz[:, 2]) ** 2
+    return diff, np.maximum(np.sqrt(sq), MIN_RANGE_M), w
+
+
+def interval_phase_residual(
+    p_a: FloatArray,
+    p_b: FloatArray,
+    offsets_rad: FloatArray,
+    alpha: FloatArray,
+    antenna_xyz: FloatArray,
+    plane_z_m: float,
+    kappa: FloatArray,
+    phase_rad: FloatArray,
+    offset_index: NDArray[np.int64],
+    wrap_rad: float = 2.0 * np.pi,
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Wrapped phase residuals of the reads between two states of a track.
+
+    Args:
+        p_a, p_b: the tag at the two states, (D,), D = 2 (in the plane ``z = plane_z_m``) or 3.
+        offsets_rad: the offsets of the segments the reads belong to, (m,).
+        alpha: each read's fraction of the way from state a to state b, (n,).
+        antenna_xyz: each read's antenna, (n, 3).
+        plane_z_m: the tag's plane (for D = 2).
+        kappa: round-trip wavenumber ``4 pi / lambda`` of each read, (n,).
+        phase_rad: the reported phases, (n,).
+        offset_index: which of ``offsets_rad`` each read has, (n,).
+        wrap_rad: the reader's phase wrap.
+
+    Returns:
+        ``(r, [J_pa, J_pb, J_offsets])``: (n,), (n, D), (n, D), (n, m).
+    """
+    diff, d, w = _interpolated_range(p_a, p_b, alpha, antenna_xyz, plane_z_m)
+    r = wrap_centred(phase_rad - kappa * d - offsets_rad[offset_index], wrap_rad)
+    grad = -(kappa / d)[:, None] * diff
+    j_offsets = np.zeros((alpha.size, offsets_rad.size))
+    j_offsets[np.arange(alpha.size), offset_index] = -1.0
+    return r, [(1.0 - w) * grad, w * grad, j_offsets]
+
+
+def pair_link_residual(
+    offsets_rad: FloatArray,
+    index_a: NDArray[np.int64],
+    index_b: NDArray[np.int64],
+    target_rad: FloatArray,
+    wrap_rad: float = 2.0 * np.pi,
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Pair links ``wrap(target - (c_a - c_b))`` of overlapping segments of an antenna pair.
+
+    Two segments of the antennas ``a``, ``b`` of a pair on one carrier have offsets equal to
+    their antennas' calibrated offsets up to whole wraps, so ``c_a - c_b`` is
+    ``target = o_a - o_b`` modulo the wrap: this makes the pair's phase difference a hyperbola
+    (paper 2, eq. 9-10).
+
+    Args:
+        offsets_rad: segment offsets, (m,).
+        index_a, index_b: the two segments of each link, (L,).
+        target_rad: each link's calibrated offset difference, (L,).
+        wrap_rad: the reader's phase wrap.
+
+    Returns:
+        ``(r, [J_offsets])``: (L,), (L, m).
+    """
+    r = wrap_centred(target_rad - offsets_rad[index_a] + offsets_rad[index_b], wrap_rad)
+    rows = np.arange(index_a.size)
+    jac = np.zeros((index_a.size, offsets_rad.size))
+    jac[rows, index_a] -= 1.0
+    jac[rows, index_b] += 1.0
+    return r, [jac]
+
+
+def radial_velocity_residual(
+    p_a: FloatArray,
+    p_b: FloatArray,
+    v_a: FloatArray,
+    v_b: FloatArray,
+    alpha: FloatArray,
+    antenna_xyz: FloatArray,
+    plane_z_m: float,
+    rate_m_s: FloatArray,
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Radial velocities measured within reader dwells against the interpolated track.
+
+    Within one dwell on an antenna (a few reads over tens of milliseconds) the phase unwraps
+    safely and its slope is ``kappa`` times the radial velocity, unambiguously. With ``p`` and
+    ``v = (1 - alpha) v_a + alpha v_b`` at the dwell's time and ``u`` as above:
+    ``r = rate - u . v``; ``dr/dp = -(v - (u . v) u) / d``, ``dr/dv = -u``.
+
+    Returns:
+        ``(r, [J_pa, J_pb, J_va, J_vb])``: (n,) and (n, D) each.
+    """
+    diff, d, w = _interpolated_range(p_a, p_b, alpha, antenna_xyz, plane_z_m)
+    u = diff / d[:, None]
+    v = (1.0 - w) * v_a[None, :] + w * v_b[None, :]
+    radial = np.einsum("ij,ij->i", u, v)
+    grad_p = -(v - radial[:, None] * u) / d[:, None]
+    return rate_m_s - radial, [(1.0 - w) * grad_p, w * grad_p, -(1.0 - w) * u, -w * u]
