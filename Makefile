@@ -17,10 +17,21 @@ setup: $(STAMP)
 demo: $(STAMP)
 	mkdir -p $(DEMO_OUT)
 	$(BIN)/fg-rfid info data/handheld-exp2a-seed1.mcap
+	@echo "== handheld: the factor graph, then the published particle filter, on the same walk"
+	$(BIN)/fg-rfid locate data/handheld-exp2a-seed1.mcap
+	$(BIN)/fg-rfid locate data/handheld-exp2a-seed1.mcap --method pf
+	@echo "== closed loop: the device guides a simulated user to the tag"
+	$(BIN)/fg-rfid guide --scenario exp2a --seed 1 --plot $(DEMO_OUT)/guide-exp2a-seed1.png
+	@echo "== fixed antennas: a museum visitor (multipath, ETSI hopping, a reference tag)"
 	$(BIN)/fg-rfid info data/fixed-human-seed1.mcap
+	$(BIN)/fg-rfid track data/fixed-human-seed1.mcap --plot $(DEMO_OUT)/track-fg.png --json > $(DEMO_OUT)/track-fg.json
+	$(BIN)/fg-rfid track data/fixed-human-seed1.mcap --method nn-kf --plot $(DEMO_OUT)/track-nn-kf.png --json > $(DEMO_OUT)/track-nn-kf.json
+	@echo "demo: pictures and JSON in $(DEMO_OUT)/"
 
+# Tests use a model cache of their own, so nothing trained by hand on this machine hides a
+# model that a fresh clone would lack.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2
+	FG_RFID_CACHE=$(CURDIR)/.cache/test-models MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2
 
 bench: $(STAMP)
 	$(BIN)/fg-rfid bench

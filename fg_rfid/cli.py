@@ -122,6 +122,8 @@ def _cmd_track(args: argparse.Namespace) -> None:
     from fg_rfid.fixed.track import track
 
     result = track(args.file, method=args.method, epc=args.epc, model=args.model)
+    if args.plot:
+        _plot_track(args.file, result, args.plot)
     if args.json:
         _print_json(result.to_json())
         return
@@ -169,6 +171,22 @@ def _cmd_import(args: argparse.Namespace) -> None:
         _print_json(report.to_json())
     else:
         print(report.to_text())
+
+
+def _plot_track(path: str, result: Any, png: str) -> None:
+    import numpy as np
+
+    from fg_rfid.plots import plot_track
+    from fg_rfid.recording import open_recording
+
+    rec = open_recording(path)
+    truth = rec.truth_tag_positions()
+    mine = np.char.lower(truth.epc.astype(str)) == result.epc.lower()
+    truth = truth.select(mine)
+    antennas = np.array([[a[0], a[1]] for a in rec.setup.antenna_positions().values()])
+    if os.path.dirname(png):
+        os.makedirs(os.path.dirname(png), exist_ok=True)
+    plot_track(result, png, truth.t_ns, np.stack([truth.x, truth.y], axis=1), antennas, rec.setup.area)
 
 
 # -- train-nn / bench ---------------------------------------------------------------------
@@ -250,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("fg", "nn-kf"), default="fg", help="fg: iSAM2 factor graph (default); nn-kf: the published NN + Kalman pipeline")
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
     p.add_argument("--model", default=None, help="a trained hyperbola network (default: cached for the recording's geometry, trained on first use)")
+    p.add_argument("--plot", default=None, metavar="PNG", help="draw the track (against the truth, when the recording has it) with 1-sigma ellipses")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
 

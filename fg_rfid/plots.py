@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from fg_rfid.estimate import TrackResult
     from fg_rfid.handheld.guide import GuideResult
 
 
@@ -70,6 +71,51 @@ def plot_guide(result: GuideResult, path: str | Path) -> None:
                  f"final distance {result.final_true_distance_m:.2f} m")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_track(
+    result: TrackResult,
+    path: str | Path,
+    truth_t_ns: np.ndarray | None = None,
+    truth_xy: np.ndarray | None = None,
+    antennas_xy: np.ndarray | None = None,
+    area: dict[str, float] | None = None,
+    ellipse_every_s: float = 2.0,
+) -> None:
+    """A tracked path against the truth (when given), with 1-sigma ellipses every
+    ``ellipse_every_s`` seconds (like paper 2, Fig. 16). World frame of the antennas, metres."""
+    plt = _pyplot()
+    t, xy = result.as_arrays()
+    fig, ax = plt.subplots(figsize=(5, 8))
+    if area is not None:
+        ax.add_patch(plt.Rectangle((area["x_min"], area["y_min"]), area["x_max"] - area["x_min"],
+                                   area["y_max"] - area["y_min"], fill=False, color="0.6", lw=1, ls="--"))
+    if truth_xy is not None and len(truth_xy):
+        ax.plot(truth_xy[:, 0], truth_xy[:, 1], "k-", lw=2, label="truth")
+    label = f"{result.method}"
+    if truth_xy is not None and truth_t_ns is not None and len(truth_xy) and len(t):
+        true_at = np.stack([np.interp(t, truth_t_ns, truth_xy[:, k]) for k in (0, 1)], axis=1)
+        label += f" (mean error {np.mean(np.linalg.norm(xy - true_at, axis=1)):.3f} m)"
+    ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:blue", lw=1, label=label)
+    last = None
+    for p in result.positions:
+        if p.covariance is None and p.sigma_x is None:
+            continue
+        if last is not None and (p.t_ns - last) * 1e-9 < ellipse_every_s:
+            continue
+        last = p.t_ns
+        cov = p.covariance if p.covariance is not None else np.diag([p.sigma_x**2, p.sigma_y**2])
+        _ellipse(ax, np.array([p.x, p.y]), np.asarray(cov), color="tab:blue", lw=0.8, alpha=0.7)
+    if antennas_xy is not None:
+        ax.plot(antennas_xy[:, 0], antennas_xy[:, 1], "r*", ms=10, label="antennas")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"Tracked tag {result.epc}")
+    ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,216 @@
+"""Tables and plots of a bench results document (see ``comparisons.bench``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLOURS = {"scan": "tab:gray", "pf": "tab:orange", "fg": "tab:blue", "nn-kf": "tab:orange"}
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def write_report(doc: dict[str, Any], out: Path) -> None:
+    """Writes ``README.md`` and the PNG plots of ``doc`` into ``out``."""
+    summary = doc["summary"]
+    machine = doc["machine"]
+    hh = summary["handheld"]
+    md = [
+        "# fg_rfid bench",
+        "",
+        f"Machine: {machine['cpu']} ({machine['cpu_count']} cores), {machine['platform']}; "
+        + ", ".join(f"{k} {v}" for k, v in machine["versions"].items())
+        + f". Wall time {doc['wall_time_s']:.0f} s.",
+        "",
+        "Plan: " + ", ".join(f"{k}={v}" for k, v in doc["plan"].items()),
+        "",
+        "## Handheld: final SCAN of each walk, and every SCAN",
+        "",
+        _table(
+            ["method", "runs", "failed", "final median |d err| m", "final p90 |d err| m", "final median |bearing err| deg",
+             "all-scan median |d err| m", "all-scan median |bearing err| deg", "coverage d", "coverage bearing",
+             "median update ms", "bound d m (final)", "bound bearing deg (final)"],
+            [[m, s["runs"], s["failed_runs"], s["final_median_distance_error_m"], s["final_p90_distance_error_m"],
+              s["final_median_bearing_error_deg"], s["all_median_distance_error_m"], s["all_median_bearing_error_deg"],
+              s["coverage_distance"], s["coverage_bearing"], s["median_update_ms"], s["final_median_bound_distance_m"],
+              s["final_median_bound_bearing_deg"]] for m, s in hh.items()],
+        ),
+        "",
+        "Coverage: share of SCAN estimates whose true value lies within one reported sigma "
+        "(68 % for an honest Gaussian sigma). The bound is the Cramer-Rao bound of the phase model "
+        "with the walk known (every read up to that SCAN, one offset per channel run): no estimator "
+        "that does not know the walk can beat it.",
+        "",
+        "## Guide: closed-loop walks",
+        "",
+        _table(
+            ["method", "walks", "failed", "success rate", "median iterations", "median final true distance m"],
+            [[m, s["walks"], s["failed_runs"], s["success_rate"], s["median_iterations"], s["median_final_true_distance_m"]]
+             for m, s in summary["guide"].items()],
+        ),
+        "",
+        "## Fixed antennas: mean position error per path",
+        "",
+    ]
+    rows = []
+    for method, per_path in summary["fixed"].items():
+        for path, s in per_path.items():
+            rows.append([method, path, s["runs"], s["failed_runs"], s["mean_error_m"], s["median_speed_factor"], s["median_bound_m"]])
+    md.append(_table(["method", "path", "runs", "failed", "mean error m", "x real time", "bound m (1 s of reads)"], rows))
+    failures = [r for rs in doc["records"].values() for r in rs if "failed" in r]
+    if failures:
+        md += ["", "## Failed runs", ""] + [f"- {r.get('scenario', r.get('path'))} seed {r['seed']} {r['method']}: {r['failed']}" for r in failures]
+    md += ["", "## Plots", ""]
+    for png in _plots(doc, out):
+        md.append(f"![{png}]({png})")
+    (out / "README.md").write_text("\n".join(md) + "\n")
+
+
+def _plots(doc: dict[str, Any], out: Path) -> list[str]:
+    written = []
+    records = [r for r in doc["records"]["handheld"] if "failed" not in r]
+    if records:
+        written += [_distance_vs_truth(records, out), _bearing_vs_angle(records, out), _per_iteration(records, out),
+                    _error_vs_bound(records, out)]
+    fixed = [r for r in doc["records"]["fixed"] if "failed" not in r and r.get("track")]
+    if fixed:
+        written.append(_tracks(fixed, out))
+    return written
+
+
+def _distance_vs_truth(records: list[dict[str, Any]], out: Path) -> str:
+    """Paper 1, Fig. 17: absolute distance error against the true distance."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in COLOURS:
+        rs = [r for r in records if r["method"] == method]
+        if rs:
+            ax.scatter([r["true_distance_m"] for r in rs], [abs(r["distance_error_m"]) for r in rs], s=8, alpha=0.5,
+                       color=COLOURS[method], label=method)
+    ax.set_xlabel("true distance (m)")
+    ax.set_ylabel("|distance error| (m)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("Distance error vs true distance (cf. paper 1, Fig. 17)")
+    fig.tight_layout()
+    fig.savefig(out / "handheld_distance_error.png", dpi=110)
+    plt.close(fig)
+    return "handheld_distance_error.png"
+
+
+def _bearing_vs_angle(records: list[dict[str, Any]], out: Path) -> str:
+    """Paper 1, Fig. 16: absolute bearing error against the true angle; the diagonal is where
+    guidance stops converging (eq. 48)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in COLOURS:
+        rs = [r for r in records if r["method"] == method]
+        if rs:
+            ax.scatter([abs(r["true_bearing_deg"]) for r in rs], [abs(r["bearing_error_deg"]) for r in rs], s=8,
+                       alpha=0.5, color=COLOURS[method], label=method)
+    lim = max(45.0, max(abs(r["true_bearing_deg"]) for r in records))
+    ax.plot([0, lim], [0, lim], color="tab:green", lw=1, label="|error| = |angle|")
+    ax.set_xlabel("|true bearing| (deg)")
+    ax.set_ylabel("|bearing error| (deg)")
+    ax.legend()
+    ax.set_title("Bearing error vs true angle (cf. paper 1, Fig. 16)")
+    fig.tight_layout()
+    fig.savefig(out / "handheld_bearing_error.png", dpi=110)
+    plt.close(fig)
+    return "handheld_bearing_error.png"
+
+
+def _per_iteration(records: list[dict[str, Any]], out: Path) -> str:
+    """Paper 1, Fig. 18: normalised distance error per iteration (median and quartiles)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in COLOURS:
+        rs = [r for r in records if r["method"] == method]
+        if not rs:
+            continue
+        scans = sorted({r["scan"] for r in rs})
+        med, lo, hi = [], [], []
+        for k in scans:
+            v = [abs(r["distance_error_m"]) / r["true_distance_m"] for r in rs if r["scan"] == k]
+            med.append(np.median(v))
+            lo.append(np.percentile(v, 25))
+            hi.append(np.percentile(v, 75))
+        ax.plot(scans, med, "o-", color=COLOURS[method], label=method)
+        ax.fill_between(scans, lo, hi, color=COLOURS[method], alpha=0.15)
+    ax.set_xlabel("iteration (SCAN)")
+    ax.set_ylabel("|distance error| / true distance")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("Normalised distance error per iteration (cf. paper 1, Fig. 18)")
+    fig.tight_layout()
+    fig.savefig(out / "handheld_per_iteration.png", dpi=110)
+    plt.close(fig)
+    return "handheld_per_iteration.png"
+
+
+def _error_vs_bound(records: list[dict[str, Any]], out: Path) -> str:
+    """Each SCAN's distance error against the Cramer-Rao bound at that SCAN."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in COLOURS:
+        rs = [r for r in records if r["method"] == method and np.isfinite(r["bound_distance_m"])]
+        if rs:
+            ax.scatter([r["bound_distance_m"] for r in rs], [abs(r["distance_error_m"]) for r in rs], s=8, alpha=0.5,
+                       color=COLOURS[method], label=method)
+    finite = [r["bound_distance_m"] for r in records if np.isfinite(r["bound_distance_m"])]
+    if finite:
+        lo, hi = min(finite), max(finite)
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="error = bound")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("Cramer-Rao bound of distance (m)")
+    ax.set_ylabel("|distance error| (m)")
+    ax.legend()
+    ax.set_title("Handheld distance error vs the physical floor")
+    fig.tight_layout()
+    fig.savefig(out / "handheld_error_vs_bound.png", dpi=110)
+    plt.close(fig)
+    return "handheld_error_vs_bound.png"
+
+
+def _tracks(records: list[dict[str, Any]], out: Path) -> str:
+    """Paper 2, Fig. 16: estimated paths against the truth, one panel per path."""
+    paths = sorted({r["path"] for r in records})
+    fig, axes = plt.subplots(1, len(paths), figsize=(4 * len(paths), 6), squeeze=False)
+    for ax, path in zip(axes[0], paths):
+        truth_drawn = False
+        for r in records:
+            if r["path"] != path:
+                continue
+            tr = r["track"]
+            if not truth_drawn:
+                ax.plot(tr["true_x"], tr["true_y"], "k-", lw=2, label="truth")
+                truth_drawn = True
+            ax.plot(tr["x"], tr["y"], "-", lw=1, color=COLOURS.get(r["method"], "tab:red"),
+                    label=f"{r['method']} ({r['mean_error_m']:.3f} m)")
+        ax.set_xlim(-0.2, 3.2)
+        ax.set_ylim(-0.2, 6.2)
+        ax.set_aspect("equal")
+        ax.set_title(path)
+        ax.set_xlabel("x (m)")
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("y (m)")
+    fig.suptitle("Fixed antennas: tracks vs truth (cf. paper 2, Fig. 16)")
+    fig.tight_layout()
+    fig.savefig(out / "fixed_tracks.png", dpi=110)
+    plt.close(fig)
+    return "fixed_tracks.png"
