@@ -119,3 +119,59 @@ def plot_track(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_track_comparison(
+    results: dict[str, TrackResult],
+    path: str | Path,
+    truth_t_ns: np.ndarray,
+    truth_xy: np.ndarray,
+    antennas_xy: np.ndarray | None = None,
+    area: dict[str, float] | None = None,
+    ellipse_every_s: float = 2.0,
+    title: str = "",
+) -> None:
+    """Several trackers' paths of one recording against the truth, like paper 2, Fig. 16, which
+    compares the estimates before and after its Kalman filter: one panel per method, each with
+    its 1-sigma ellipses every ``ellipse_every_s`` seconds and its error over time below.
+    World frame of the antennas, metres."""
+    plt = _pyplot()
+    methods = list(results)
+    fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 9),
+                             gridspec_kw={"height_ratios": [3, 1]}, squeeze=False)
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
+    for col, (method, colour) in enumerate(zip(methods, colours)):
+        result = results[method]
+        ax, err_ax = axes[0, col], axes[1, col]
+        t, xy = result.as_arrays()
+        if area is not None:
+            ax.add_patch(plt.Rectangle((area["x_min"], area["y_min"]), area["x_max"] - area["x_min"],
+                                       area["y_max"] - area["y_min"], fill=False, color="0.6", lw=1, ls="--"))
+        ax.plot(truth_xy[:, 0], truth_xy[:, 1], "k-", lw=2, label="truth")
+        true_at = np.stack([np.interp(t, truth_t_ns, truth_xy[:, k]) for k in (0, 1)], axis=1)
+        err = np.linalg.norm(xy - true_at, axis=1)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1, label=f"{method}: mean error {err.mean():.3f} m")
+        last = None
+        for p in result.positions:
+            if p.covariance is None and p.sigma_x is None:
+                continue
+            if last is not None and (p.t_ns - last) * 1e-9 < ellipse_every_s:
+                continue
+            last = p.t_ns
+            cov = p.covariance if p.covariance is not None else np.diag([p.sigma_x**2, p.sigma_y**2])
+            _ellipse(ax, np.array([p.x, p.y]), np.asarray(cov), color=colour, lw=0.8, alpha=0.8)
+        if antennas_xy is not None:
+            ax.plot(antennas_xy[:, 0], antennas_xy[:, 1], "r*", ms=10, label="antennas")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=7, loc="upper right")
+        err_ax.plot((t - truth_t_ns[0]) * 1e-9, err, color=colour, lw=1)
+        err_ax.set_xlabel("time (s)")
+        err_ax.set_ylabel("error (m)")
+        err_ax.grid(True, alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,92 @@
+"""Live tracking: a recording replayed through the streaming factor-graph tracker.
+
+``fg-rfid track FILE --live`` prints positions as :func:`track_live` yields them. The tracker
+itself (:class:`fg_rfid.fixed.factor_graph.FactorGraphTracker`) takes reads from any source:
+``push`` them as they come and read ``estimate()``; this module only feeds it a recording,
+optionally at the recording's own pace.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from fg_rfid.estimate import TrackPoint
+from fg_rfid.fixed.factor_graph import FactorGraphOptions, FactorGraphTracker, prepare_recording
+
+
+def track_live(
+    recording: Any,
+    epc: str | None = None,
+    model: Any = None,
+    *,
+    realtime: bool = False,
+    speed: float = 1.0,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    **options: Any,
+) -> Iterator[TrackPoint]:
+    """Replays a fixed-mode recording through the tracker; yields positions as they are estimated.
+
+    Reads are pushed one state interval at a time (``1 / state_rate_hz`` of recording time).
+    Each yielded point is the estimate its state had when it entered the graph (filtered, with
+    its covariance), in time order; a tracker that re-seeds a window after a sharp turn
+    revises earlier states, and those revisions are left to the offline solution
+    (:func:`fg_rfid.fixed.factor_graph.track_factor_graph`), so the stream never goes back in time.
+
+    Args:
+        recording: a ``Recording`` or the path of one.
+        epc: the tag; ``None`` takes the setup's ``target_epc`` or the only EPC read.
+        model: the hyperbola network (``None``: the cached one for the geometry), as for
+            ``track_factor_graph``.
+        realtime: pace the replay by the recording's clock, divided by ``speed``.
+        speed: replay speed factor for ``realtime`` (2.0 is twice as fast as recorded).
+        clock, sleep: the wall clock and the wait (for tests).
+        **options: fields of :class:`FactorGraphOptions`.
+
+    Yields:
+        ``TrackPoint`` in the antennas' world frame.
+
+    Raises:
+        RecordingError: not a fixed-mode recording, or the EPC is never read.
+        EstimationError: a bad option or speed.
+    """
+    from fg_rfid.errors import EstimationError
+
+    if not speed > 0:
+        raise EstimationError(f"speed must be positive, not {speed!r}")
+    opts = FactorGraphOptions.from_keywords(options)
+    rec, chosen, seeder = prepare_recording(recording, epc, model)
+    tracker = FactorGraphTracker(rec.setup, chosen, model=seeder, options=opts)
+    step_ns = int(round(1e9 / opts.state_rate_hz))
+    start_wall: float | None = None
+    start_ns = 0
+    last_ns = -1
+    for chunk in rec.read_chunks():
+        if start_wall is None and len(chunk):
+            start_wall, start_ns = clock(), int(chunk.t_ns[0])
+        bins = (chunk.t_ns - start_ns) // step_ns
+        for lo, hi in zip(*_runs(bins)):
+            part = chunk.select(slice(lo, hi))
+            if realtime:
+                due = start_wall + (int(part.t_ns[-1]) - start_ns) * 1e-9 / speed
+                wait = due - clock()
+                if wait > 0:
+                    sleep(wait)
+            for point in tracker.push(part):
+                if point.t_ns > last_ns:
+                    last_ns = point.t_ns
+                    yield point
+    for point in tracker.flush():
+        if point.t_ns > last_ns:
+            last_ns = point.t_ns
+            yield point
+
+
+def _runs(bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end indices of the runs of equal values of a sorted array."""
+    cuts = np.flatnonzero(np.diff(bins)) + 1
+    return np.r_[0, cuts], np.r_[cuts, bins.size]

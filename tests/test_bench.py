@@ -1,0 +1,28 @@
+"""``fg-rfid bench --quick``: runs every method on the same recordings and writes its outputs."""
+
+import json
+
+from comparisons import bench
+
+
+def test_quick_bench_writes_tables_json_and_plots(tmp_path):
+    doc = bench.run(bench.QUICK, tmp_path, workers=2)
+    written = {p.name for p in tmp_path.iterdir()}
+    assert {"README.md", "results.json", "handheld_distance_error.png", "handheld_bearing_error.png",
+            "handheld_per_iteration.png", "handheld_error_vs_bound.png", "fixed_tracks.png"} <= written
+    back = json.loads((tmp_path / "results.json").read_text())
+    assert back["machine"]["cpu_count"] >= 1 and back["wall_time_s"] > 0
+    hh = doc["summary"]["handheld"]
+    for method in bench.HANDHELD_METHODS:
+        assert hh[method]["failed_runs"] == 0, [r for r in doc["records"]["handheld"] if "failed" in r]
+    # The factor graph beats the published filter on the same walks, and no method beats the bound.
+    assert hh["fg"]["final_median_distance_error_m"] < hh["pf"]["final_median_distance_error_m"]
+    assert hh["fg"]["final_median_distance_error_m"] > hh["fg"]["final_median_bound_distance_m"]
+    fixed = doc["summary"]["fixed"]
+    for method in bench.FIXED_METHODS:
+        for path, s in fixed[method].items():
+            assert s["failed_runs"] == 0 and s["mean_error_m"] is not None, (method, path)
+    assert fixed["fg"]["straight"]["mean_error_m"] < fixed["nn-kf"]["straight"]["mean_error_m"]
+    guide = doc["summary"]["guide"]
+    assert guide["fg"]["failed_runs"] == 0 and guide["fg"]["success_rate"] is not None
+    assert "| fg |" in (tmp_path / "README.md").read_text()

@@ -1,0 +1,152 @@
+"""The fixed-antenna residuals of fg_rfid.factors against numerical derivatives."""
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.utils.numerical_derivative import numericalDerivative11
+
+from fg_rfid.factors import interval_phase_residual, pair_link_residual, radial_velocity_residual, wrap_centred
+
+TOL = 1e-6
+
+
+def _numerical(f, x):
+    return numericalDerivative11(f, np.asarray(x, dtype=float), delta=1e-6)
+
+
+@pytest.fixture
+def reads():
+    rng = np.random.default_rng(7)
+    n, m = 11, 3
+    return dict(
+        alpha=rng.uniform(-0.2, 1.0, n),  # dwells straddling the state are extrapolated a little
+        antenna_xyz=rng.uniform(-0.3, 0.3, (n, 3)) + np.array([1.5, 0.0, 1.0]),
+        kappa=np.full(n, 4 * np.pi / 0.3458),
+        phase=rng.uniform(0.0, 2 * np.pi, n),
+        index=rng.integers(0, m, n),
+        offsets=rng.uniform(0.0, 2 * np.pi, m),
+    )
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_interval_phase_jacobians(reads, dim):
+    rng = np.random.default_rng(dim)
+    p_a, p_b = rng.uniform(0.5, 3.0, dim), rng.uniform(0.5, 3.0, dim)
+    r = reads
+
+    def res(pa=p_a, pb=p_b, off=r["offsets"]):
+        return interval_phase_residual(pa, pb, off, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"])
+
+    value, (j_a, j_b, j_off) = res()
+    assert value.shape == (r["alpha"].size,) and np.all(np.abs(value) <= np.pi)
+    assert np.allclose(j_a, _numerical(lambda x: res(pa=x)[0], p_a), atol=TOL)
+    assert np.allclose(j_b, _numerical(lambda x: res(pb=x)[0], p_b), atol=TOL)
+    assert np.allclose(j_off, _numerical(lambda x: res(off=x)[0], r["offsets"]), atol=TOL)
+
+
+def test_interval_phase_is_zero_on_the_model(reads):
+    r = reads
+    p_a, p_b = np.array([1.0, 2.0]), np.array([1.1, 2.05])
+    w = r["alpha"][:, None]
+    tag = np.c_[(1 - w) * p_a + w * p_b, np.ones(w.size)]
+    d = np.linalg.norm(tag - r["antenna_xyz"], axis=1)
+    phase = np.mod(r["kappa"] * d + r["offsets"][r["index"]], np.pi)  # a pi-ambiguous reader
+    value, _ = interval_phase_residual(p_a, p_b, r["offsets"], r["alpha"], r["antenna_xyz"], 1.0, r["kappa"],
+                                       phase, r["index"], wrap_rad=np.pi)
+    assert np.allclose(value, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_radial_velocity_jacobians(reads, dim):
+    rng = np.random.default_rng(10 + dim)
+    states = [rng.uniform(0.5, 3.0, dim), rng.uniform(0.5, 3.0, dim), rng.normal(size=dim), rng.normal(size=dim)]
+    rate = rng.normal(size=reads["alpha"].size)
+
+    def res(i, x):
+        args = list(states)
+        args[i] = x
+        return radial_velocity_residual(*args, reads["alpha"], reads["antenna_xyz"], 1.0, rate)[0]
+
+    _, jacobians = radial_velocity_residual(*states, reads["alpha"], reads["antenna_xyz"], 1.0, rate)
+    for i, jac in enumerate(jacobians):
+        assert np.allclose(jac, _numerical(lambda x, i=i: res(i, x), states[i]), atol=TOL)
+
+
+def test_radial_velocity_of_a_tag_walking_away():
+    antenna = np.array([[0.0, 0.0, 1.0]])
+    p = np.array([0.0, 2.0])
+    v = np.array([0.0, 0.7])  # straight away from the antenna
+    value, _ = radial_velocity_residual(p, p, v, v, np.array([0.5]), antenna, 1.0, np.array([0.7]))
+    assert value == pytest.approx([0.0], abs=1e-12)
+
+
+def test_pair_link_jacobian_and_wrap(reads):
+    offsets = reads["offsets"]
+    a, b = np.array([0, 2, 1]), np.array([1, 0, 2])
+    target = np.array([0.3, -1.0, 3.0])
+    value, (jac,) = pair_link_residual(offsets, a, b, target)
+    assert np.allclose(jac, _numerical(lambda x: pair_link_residual(x, a, b, target)[0], offsets), atol=TOL)
+    shifted, _ = pair_link_residual(offsets + np.array([2 * np.pi, 0.0, -4 * np.pi]), a, b, target)
+    assert np.allclose(shifted, value)  # offsets are known only up to whole wraps
+
+
+def test_wrap_centred_range():
+    x = np.array([-10.0, -np.pi, 0.0, np.pi, 10.0])
+    for wrap in (np.pi, 2 * np.pi):
+        w = wrap_centred(x, wrap)
+        assert np.all((w >= -wrap / 2) & (w < wrap / 2))
+        assert np.allclose(np.mod(w - x, wrap) * (np.mod(w - x, wrap) < wrap - 1e-9), 0.0)
+
+
+def test_tracker_factor_jacobians_match_numerical():
+    """The assembled interval factor (phase rows, dwell velocities, pair links, robust weights)
+    linearises to the numerical derivative of its whitened error."""
+    from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, FactorGraphTracker
+    from fg_rfid.recording import READS
+    from fg_rfid.recording.types import TagReads
+    from fg_rfid.sim.fixed import simulate_fixed
+
+    sim = simulate_fixed("straight", 3, duration_s=3.0)
+    reads = TagReads.from_messages(sim.messages[READS])
+    # Gaussian rows: with a robust kernel the linearisation holds the IRLS weights constant, as
+    # GTSAM's noiseModel.Robust does, and the numerical derivative would not
+    tracker = FactorGraphTracker(
+        sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry), robust="gaussian"
+    )
+    tracker._origin_ns = int(reads.t_ns[0])
+    k = 3
+    sel = (reads.t_ns >= tracker._t(k)) & (reads.t_ns < tracker._t(k + 1))
+    interval = tracker._interval(k, reads.select(sel))
+    tracker._segmenter.assign(tracker._interval(k - 1, reads.select((reads.t_ns >= tracker._t(k - 1)) & ~sel & (reads.t_ns < tracker._t(k)))))
+    tracker._segmenter.assign(interval)
+    assert interval.n_reads and interval.burst_alpha.size and interval.links
+    factor, seg_ids = tracker._interval_factor(1, interval)
+    values = gtsam.Values()
+    rng = np.random.default_rng(0)
+    truth = sim.truth.position_at(np.array([tracker._t(k), tracker._t(k + 1)]))[:, :2]
+    keys = factor.keys()
+    for key in keys:
+        kind = chr(gtsam.Symbol(key).chr())
+        if kind == "p":
+            index = 0 if key == keys[0] else 1
+            values.insert(key, truth[index] + rng.normal(0, 0.01, 2))
+        elif kind == "v":
+            values.insert(key, rng.normal(0, 0.5, 2))
+        else:
+            values.insert(key, float(rng.uniform(0, 2 * np.pi)))
+    linear = factor.linearize(values)
+    a_matrix, _ = linear.jacobian()
+    col = 0
+    for key in keys:
+        kind = chr(gtsam.Symbol(key).chr())
+        dim = 1 if kind == "c" else 2
+        x0 = values.atDouble(key) if kind == "c" else values.atVector(key)
+
+        def whitened(x, key=key, kind=kind):
+            trial = gtsam.Values(values)
+            trial.update(key, float(x[0]) if kind == "c" else np.asarray(x))
+            return factor.whitenedError(trial)
+
+        numerical = _numerical(whitened, np.atleast_1d(x0))
+        assert np.allclose(a_matrix[:, col:col + dim], numerical, atol=1e-5), kind
+        col += dim
