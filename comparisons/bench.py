@@ -80,15 +80,16 @@ FULL = BenchPlan(
 
 def machine_info() -> dict[str, Any]:
     """Where the figures came from."""
-    import gtsam  # noqa: F401 - version below
     import scipy
 
+    from importlib.metadata import PackageNotFoundError, version
+
     versions = {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__}
-    for name in ("gtsam", "casadi", "torch"):
+    for name in ("gtsam", "casadi", "torch", "mcap"):
         try:
-            versions[name] = __import__(name).__version__
-        except (ImportError, AttributeError):
-            versions[name] = "unknown"
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "not installed"
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

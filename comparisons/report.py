@@ -47,7 +47,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         _table(
             ["method", "runs", "failed", "final median |d err| m", "final p90 |d err| m", "final median |bearing err| deg",
              "all-scan median |d err| m", "all-scan median |bearing err| deg", "coverage d", "coverage bearing",
-             "median update ms", "bound d m (final)", "bound bearing deg (final)"],
+             "time per SCAN ms (estimator total / SCANs)", "bound d m (final)", "bound bearing deg (final)"],
             [[m, s["runs"], s["failed_runs"], s["final_median_distance_error_m"], s["final_p90_distance_error_m"],
               s["final_median_bearing_error_deg"], s["all_median_distance_error_m"], s["all_median_bearing_error_deg"],
               s["coverage_distance"], s["coverage_bearing"], s["median_update_ms"], s["final_median_bound_distance_m"],
