@@ -51,10 +51,7 @@ def read_commands(path: str | os.PathLike[str]) -> R.ParsedInput:
     for line, cells in table.rows():
         parsed.rows_in += 1
         try:
-            if cells is None:
-                raise R.RowRejected("malformed CSV line")
-            if not table.cells_match_header(cells):
-                raise R.RowRejected("row does not have the header's columns", f"{len(cells)} cells")
+            cells = R.row_cells(table, cells)
             t_ns = parse_time_ns(cells[time_index], time_unit)
             command = cells[command_index].upper()  # type: ignore[index]
             event = cells[event_index].lower()  # type: ignore[index]

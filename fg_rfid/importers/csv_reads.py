@@ -148,10 +148,7 @@ def read_mapped_csv(
     for line, cells in table.rows():
         parsed.rows_in += 1
         try:
-            if cells is None:
-                raise R.RowRejected("malformed CSV line")
-            if not table.cells_match_header(cells):
-                raise R.RowRejected("row does not have the header's columns", f"{len(cells)} cells")
+            cells = R.row_cells(table, cells)
             parsed.rows.append(_row_to_read(line, cells, index, mapping, hop_table_hz))
         except R.RowRejected as exc:
             parsed.reject(line, exc)

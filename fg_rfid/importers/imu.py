@@ -135,10 +135,7 @@ def read_imu(path: str | os.PathLike[str]) -> ImuLog:
     for line, cells in table.rows():
         parsed.rows_in += 1
         try:
-            if cells is None:
-                raise R.RowRejected("malformed CSV line")
-            if not table.cells_match_header(cells):
-                raise R.RowRejected("row does not have the header's columns", f"{len(cells)} cells")
+            cells = R.row_cells(table, cells)
             t_ns = parse_time_ns(cells[time_index], time_unit)
             values = tuple(_value(cells[i], unit) for i, unit in columns)
             parsed.rows.append(ImuSample(line, t_ns, values))

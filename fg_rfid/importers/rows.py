@@ -39,6 +39,16 @@ class RowRejected(Exception):
         self.detail = detail
 
 
+def row_cells(table: Any, cells: list[str] | None) -> list[str]:
+    """A CSV row's cells, or ``RowRejected`` when the line is malformed or does not have the
+    header's columns (``table`` is a ``text_files`` CSV table)."""
+    if cells is None:
+        raise RowRejected("malformed CSV line")
+    if not table.cells_match_header(cells):
+        raise RowRejected("row does not have the header's columns", f"{len(cells)} cells")
+    return cells
+
+
 @dataclass(slots=True)
 class ReadRow:
     """A tag read in contract units; ``phase_rad`` is in ``[0, 2 pi)`` until the setup's wrap

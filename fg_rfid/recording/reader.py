@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata
@@ -31,9 +30,7 @@ from zstandard import ZstdError
 from fg_rfid.errors import RecordingError
 from fg_rfid.recording.schemas import (
     COMMAND,
-    COMMANDS,
     DEVICE_POSE,
-    EVENTS,
     READS,
     REQUIRED_TOPICS,
     SETUP_METADATA_NAME,

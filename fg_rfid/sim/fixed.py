@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from contextlib import ExitStack
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ from fg_rfid.sim.propagation import (
     HopSchedule,
     Scatterers,
     SimulationError,
+    options_with_overrides,
     SmoothNoise,
     backscatter_phase,
     beam_gain,
@@ -141,12 +142,7 @@ class FixedOptions:
         Raises:
             SimulationError: an override names no option.
         """
-        base = options if options is not None else cls()
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise SimulationError(f"unknown fixed option(s) {', '.join(unknown)}; options are {', '.join(sorted(names))}")
-        return replace(base, **overrides)
+        return options_with_overrides(cls, options, overrides, "fixed")
 
 
 @dataclass

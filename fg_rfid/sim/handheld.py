@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,7 @@ from fg_rfid.sim.propagation import (
     HopSchedule,
     Scatterers,
     SimulationError,
+    options_with_overrides,
     SmoothNoise,
     backscatter_phase,
     beam_gain,
@@ -166,12 +167,7 @@ class HandheldOptions:
         Raises:
             SimulationError: an override names no option.
         """
-        base = options if options is not None else cls()
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise SimulationError(f"unknown handheld option(s) {', '.join(unknown)}; options are {', '.join(sorted(names))}")
-        return replace(base, **overrides)
+        return options_with_overrides(cls, options, overrides, "handheld")
 
 
 @dataclass(frozen=True)

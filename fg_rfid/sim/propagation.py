@@ -14,7 +14,8 @@ and frequency, which is what multipath does to real phase measurements.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -157,6 +158,20 @@ CLOCK_START_NS = 1_700_000_000_000_000_000
 
 class SimulationError(FgRfidError):
     """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""
+
+
+def options_with_overrides(cls: type, options: Any, overrides: dict[str, Any], what: str) -> Any:
+    """``options`` (or ``cls()``'s defaults) with the named dataclass fields replaced.
+
+    Raises:
+        SimulationError: an override names no field of ``cls``.
+    """
+    base = options if options is not None else cls()
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise SimulationError(f"unknown {what} option(s) {', '.join(unknown)}; options are {', '.join(sorted(names))}")
+    return replace(base, **overrides)
 
 
 def seeded_rng(seed: int, *names: str) -> np.random.SeedSequence:
