@@ -427,7 +427,6 @@ def _c(s: int) -> int:
     return gtsam.symbol("c", s)
 
 
-
 def _circular_mean(angle_rad: NDArray[np.float64], wrap_rad: float) -> float:
     z = np.mean(np.exp(1j * TWO_PI / wrap_rad * np.asarray(angle_rad)))
     return float(np.angle(z) * wrap_rad / TWO_PI)
@@ -471,14 +470,10 @@ class FactorGraphTracker:
         self.model: HyperbolaSeeder = model if model is not None else ExactHyperbolaSolver(self.geometry)
         self.calibration = PhaseOffsetCalibration(parsed.reference_tags, self.geometry.antennas, self.wrap_rad)
         self._antenna_xyz = {p: self.geometry.antenna_position(p) for p in self.geometry.antennas}
-        self._stations = np.array(
-            [0.5 * (self._antenna_xyz[a][:2] + self._antenna_xyz[b][:2]) for a, b in self.geometry.pairs]
-        )
         self._segmenter = _Segmenter(self.geometry.pairs, self.calibration, o.segment_gap_s, o.max_segment_s)
         self._dt_ns = int(round(1e9 / o.state_rate_hz))
         self._dt_s = self._dt_ns * 1e-9
         self._q = np.full(2, o.accel_psd)
-
 
         self._origin_ns: int | None = None
         self._pending_k = 0
@@ -502,8 +497,8 @@ class FactorGraphTracker:
         self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
         self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # of the states held
         self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
-        #: Wall time of every update (one per state, and one per track start), seconds.
-        self.update_times_s: list[float] = []
+        #: Wall time of the latest updates (one per state, and one per track start), seconds.
+        self.update_times_s: deque[float] = deque(maxlen=_UPDATE_TIMES_KEPT)
         #: Counters: intervals that misfit their track, tracks lost, re-seeds at sharp turns,
         #: tracks started (all causes).
         self.misfits = 0
@@ -700,14 +695,16 @@ class FactorGraphTracker:
 
     def _lose_track(self) -> None:
         """Ends a track whose reads stopped fitting it, or that left the area; the states since
-        the misfit began, and those outside the area, are withdrawn from the smoothed track,
-        and the next reads re-acquire."""
+        the misfit began (at least the last ``_WITHDRAW_STATES``: a track runs off before its
+        reads misfit), and those outside the area, are withdrawn from the smoothed track, and
+        the next reads re-acquire."""
         area = self.geometry.area
         for track, k in self._states:
             if track != self._track or self._owner.get(k) != track:
                 continue
             p = self._smoother.calculateEstimatePoint2(_p(track, k))
-            if k > self._k - self._streak or not area.contains(p[:1], p[1:], margin_m=self.options.area_margin_m)[0]:
+            recent = k > self._k - max(self._streak, _WITHDRAW_STATES)
+            if recent or not area.contains(p[:1], p[1:], margin_m=self.options.area_margin_m)[0]:
                 self._owner[k] = None
         self.losses += 1
         self._end_track()
@@ -903,7 +900,7 @@ class FactorGraphTracker:
                 continue
             positions = centre[None, :] + (state_t - t_mid)[:, None] * velocity[None, :]
             graph, values = self._window_graph(track, coarse, positions, np.broadcast_to(velocity, positions.shape))
-            solutions.append(self._solve_window(track, self._buffer, _optimize(graph, values)))
+            solutions.append(self._solve_window(track, self._buffer, _optimize(graph, values, _COARSE_ITERATIONS)))
         if not solutions:
             if decide:
                 self._end_track()
@@ -1063,7 +1060,7 @@ class FactorGraphTracker:
         coarse = self._coarse(window)
         for p_seed, v_seed in seeds[1:]:
             graph, values = self._window_graph(track, coarse, p_seed, v_seed, start)
-            cost, _, result = self._solve_window(track, window, _optimize(graph, values), start)
+            cost, _, result = self._solve_window(track, window, _optimize(graph, values, _COARSE_ITERATIONS), start)
             solutions.append((cost, result))
         best = int(np.argmin([c for c, _ in solutions]))
         if best == 0 or solutions[0][0] - solutions[best][0] < _TURN_MARGIN:
@@ -1317,14 +1314,17 @@ def _fields(options: FactorGraphOptions) -> dict[str, Any]:
     return {f.name: getattr(options, f.name) for f in fields(options)}
 
 
-def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.Values:
+def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int = 0) -> gtsam.Values:
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(_WINDOW_ITERATIONS)
+    params.setMaxIterations(iterations or _WINDOW_ITERATIONS)
     params.setRelativeErrorTol(_WINDOW_RELATIVE_TOL)
     return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
 
 
 # Constants of the method (not options: they follow from the reader and the physics).
+
+#: Update times kept (about three hours at 10 Hz: a day-long stream stays flat).
+_UPDATE_TIMES_KEPT = 100_000
 
 #: Bits of a state key's index holding the interval number; the rest hold the track.
 _TRACK_SHIFT = 32
@@ -1339,6 +1339,8 @@ _BURST_INFLATION = 1.5
 #: ``_MISFIT_MIN_READS``) are beyond this many standard deviations after the update.
 _MISFIT_SIGMAS = 3.0
 _MISFIT_MIN_READS = 4
+#: States withdrawn at least when a track is lost.
+_WITHDRAW_STATES = 5
 #: A track whose estimate leaves the area by more than this is lost.
 _LOST_MARGIN_M = 1.0
 #: Prior spread of the velocity change within an interval when initialising a new state from the
@@ -1380,6 +1382,8 @@ _START_SIGMA_M = 5.0
 _START_SIGMA_M_S = 2.0
 #: Levenberg-Marquardt iterations of a window's batch solution.
 _WINDOW_ITERATIONS = 10
+#: ... and of the coarse pass before it, which only has to reach the fine pass's basin.
+_COARSE_ITERATIONS = 5
 _WINDOW_RELATIVE_TOL = 1e-3
 
 
