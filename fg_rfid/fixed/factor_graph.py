@@ -1099,6 +1099,8 @@ class FactorGraphTracker:
             thresholds.insert(("c", np.full(1, _LINEAR_THRESHOLD)))
             params.setRelinearizeThreshold(thresholds)
             params.relinearizeSkip = o.relinearize_skip
+            # the fixed lag removes factors all the time: reuse their slots, or the graph grows
+            params.findUnusedFactorSlots = True
             self._smoother = gtsam.ISAM2(params) if o.lag_s is None else gtsam.IncrementalFixedLagSmoother(o.lag_s, params)
         return self._smoother
 
