@@ -254,7 +254,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         f"{', '.join(f'{x:.1f}' for x in timing['load_average'])} at the end; "
         f"one process: {timing['sequential_sessions']} sessions re-run one after another): 2 workers: update "
         f"per SCAN median {_fmt(timing['median_update_ms'], 1)} ms, 90th percentile {_fmt(timing['p90_update_ms'], 1)} ms "
-        f"(first SCAN, which builds the hypothesis bank and the single-scan fit, median {_fmt(timing['median_first_update_ms'], 1)} ms); "
+        f"(every SCAN counted; the first, which builds the hypothesis bank and the single-scan fit, median "
+        f"{_fmt(timing['median_first_update_ms'], 1)} ms, the later ones median {_fmt(timing['median_later_update_ms'], 1)} ms); "
         f"TURN and MOVE together median {_fmt(timing['median_segment_ms'], 1)} ms; final smoothing median {_fmt(timing['median_smooth_ms'], 1)} ms.",
         "",
         "## Per iteration",
@@ -307,8 +308,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # The update time again, one session after another in this process: the pool's two workers
     # compete for the cores with each other (and with anything else running).
     sequential = [run_one((s, k, args.channel_plan, args.scatterers)) for s in SCENARIOS for k in range(args.timing_seeds)]
-    sequential_updates = np.array([t for run in sequential for t in run["update_s"][1:]]) * 1e3
-    updates = np.array([t for run in runs for t in run["update_s"][1:]]) * 1e3
+    # Every SCAN's update counts, the first (which builds the hypothesis bank) included.
+    sequential_updates = np.array([t for run in sequential for t in run["update_s"]]) * 1e3
+    updates = np.array([t for run in runs for t in run["update_s"]]) * 1e3
+    later = np.array([t for run in runs for t in run["update_s"][1:]]) * 1e3
     firsts = np.array([run["update_s"][0] for run in runs if run["update_s"]]) * 1e3
     segments = np.array([t for run in runs for t in run["segment_s"]]) * 1e3
     smooths = np.array([run["smooth_s"] for run in runs if "smooth_s" in run]) * 1e3
@@ -329,7 +332,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "timing": {"median_update_ms": float(np.median(updates)), "p90_update_ms": float(np.percentile(updates, 90)),
                    "sequential_median_update_ms": float(np.median(sequential_updates)) if sequential_updates.size else float("nan"),
                    "sequential_sessions": len(sequential), "load_average": list(os.getloadavg()),
-                   "median_first_update_ms": float(np.median(firsts)), "median_segment_ms": float(np.median(segments)),
+                   "median_first_update_ms": float(np.median(firsts)),
+                   "median_later_update_ms": float(np.median(later)), "median_segment_ms": float(np.median(segments)),
                    "median_smooth_ms": float(np.median(smooths)) if smooths.size else float("nan")},
         "target_error_median_m": float(np.median([run["target_error_m"] for run in runs if "target_error_m" in run])),
         "failures": [{"scenario": r["scenario"], "seed": r["seed"], "error": r["fg_failure"]} for r in runs if "fg_failure" in r],

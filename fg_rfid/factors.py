@@ -297,6 +297,10 @@ def make_gauss_markov_factor(
 
 import math  # noqa: E402  (appended section: the module's head belongs to another part)
 from functools import cached_property  # noqa: E402
+from typing import Any  # noqa: E402
+
+from fg_rfid import _kernels  # noqa: E402
+from fg_rfid.dense_lm import custom_factor  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -395,49 +399,94 @@ def arc_phase_residual(pose_a: np.ndarray, radius_m: float, target: np.ndarray, 
     Returns:
         ``(r, jacobians)``; Pose2 Jacobians in the local tangent space (see above).
     """
-    psi = pose_a[2] + reads.rot_rad
-    turning = reads.heading_basis is not None and heading_wobble is not None
-    if turning:
-        psi = psi + reads.heading_basis @ heading_wobble
-    cos_psi, sin_psi = np.cos(psi), np.sin(psi)
+    target = np.asarray(target, dtype=float)
     moving = pose_b is not None and reads.fraction is not None
-    px = pose_a[0] + radius_m * cos_psi
-    py = pose_a[1] + radius_m * sin_psi
-    if moving:
-        px = px + reads.fraction * (pose_b[0] - pose_a[0])
-        py = py + reads.fraction * (pose_b[1] - pose_a[1])
-    dx, dy = target[0] - px, target[1] - py
-    height = float(target[2]) if target.size == 3 else 0.0
-    d = np.sqrt(dx * dx + dy * dy + height * height)
-    k = reads.wavenumber
-    r = reads.phase_rad - k * d - offsets[reads.run]
-    wobbly = reads.basis is not None and wobble is not None
-    if wobbly:
-        r = r - k * (reads.basis @ wobble)
-    if wrap_rad is not None:
-        r = np.mod(r + 0.5 * wrap_rad, wrap_rad) - 0.5 * wrap_rad
-    if not jacobians:
+    layout = _ArcLayout(reads, moving, target.size, wobble is not None, heading_wobble is not None)
+    jac = np.zeros((len(reads), layout.width)) if jacobians else None
+    r = _arc_phase(pose_a, radius_m, target, offsets, reads, pose_b if moving else None,
+                   wobble, heading_wobble, wrap_rad, layout, jac, sigma=np.ones(len(reads)))
+    if jac is None:
         return r, None
-    # d r / d P = k (T - P) / d: moving the device towards the tag shortens the path.
-    scale = k / np.maximum(d, 1e-9)
-    gx, gy = scale * dx, scale * dy
-    h_target = np.column_stack([-gx, -gy] if target.size == 2 else [-gx, -gy, -scale * height])
-    h_radius = (gx * cos_psi + gy * sin_psi)[:, None]
-    h_heading = radius_m * (gy * cos_psi - gx * sin_psi)
-    # Local tangent space: d c / d (dx, dy) = R(theta), so d r / d (dx, dy) = g' R(theta).
-    ca, sa = math.cos(pose_a[2]), math.sin(pose_a[2])
-    along_a, across_a = gx * ca + gy * sa, gy * ca - gx * sa
-    if moving:
-        f = reads.fraction
-        cb, sb = math.cos(pose_b[2]), math.sin(pose_b[2])
-        h_a = np.column_stack([(1.0 - f) * along_a, (1.0 - f) * across_a, h_heading])
-        h_b = np.column_stack([f * (gx * cb + gy * sb), f * (gy * cb - gx * sb), np.zeros_like(f)])
-    else:
-        h_a = np.column_stack([along_a, across_a, h_heading])
-        h_b = None
-    h_wobble = reads.wobble_jacobian if wobbly else None
-    h_heading_wobble = h_heading[:, None] * reads.heading_basis if turning else None
-    return r, ArcPhaseJacobians(h_a, h_b, h_radius, h_target, reads.offset_jacobian, h_wobble, h_heading_wobble)
+    blocks = layout.split(jac)
+    return r, ArcPhaseJacobians(blocks["pose_a"], blocks.get("pose_b"), blocks["radius"], blocks["target"],
+                                blocks["offsets"], blocks.get("wobble"), blocks.get("heading"))
+
+
+@dataclass(frozen=True)
+class _ArcLayout:
+    """Column layout of an arc phase factor's Jacobian, in its key order: pose a, pose b (a
+    MOVE), radius, target, then the nuisance vector (offsets, wobble, heading error)."""
+
+    reads: ArcReads
+    moving: bool
+    target_dim: int
+    wobbly: bool
+    turning: bool
+
+    @cached_property
+    def columns(self) -> dict[str, slice]:
+        reads = self.reads
+        sizes = [("pose_a", 3)] + ([("pose_b", 3)] if self.moving else []) + [("radius", 1), ("target", self.target_dim),
+                                                                              ("offsets", reads.n_runs)]
+        if self.wobbly and reads.basis is not None:
+            sizes.append(("wobble", reads.basis.shape[1]))
+        if self.turning and reads.heading_basis is not None:
+            sizes.append(("heading", reads.heading_basis.shape[1]))
+        out, at = {}, 0
+        for name, size in sizes:
+            out[name] = slice(at, at + size)
+            at += size
+        return out
+
+    @property
+    def width(self) -> int:
+        return max(s.stop for s in self.columns.values())
+
+    def split(self, jac: np.ndarray) -> dict[str, np.ndarray]:
+        return {name: jac[:, cols] for name, cols in self.columns.items()}
+
+    @cached_property
+    def basis(self) -> np.ndarray:
+        return np.ascontiguousarray(self.reads.basis, dtype=float)
+
+    @cached_property
+    def heading_basis(self) -> np.ndarray:
+        return np.ascontiguousarray(self.reads.heading_basis, dtype=float)
+
+    @cached_property
+    def no_basis(self) -> np.ndarray:
+        return np.zeros((len(self.reads), 0))
+
+
+_EMPTY = np.zeros(0)
+_NO_POSE = np.zeros(3)
+_LOSS_CODES = {"gaussian": _kernels.GAUSSIAN, "huber": _kernels.HUBER, "cauchy": _kernels.CAUCHY}
+
+
+def _arc_phase(pose_a: np.ndarray, radius_m: float, target: np.ndarray, offsets: np.ndarray, reads: ArcReads,
+               pose_b: np.ndarray | None, wobble: np.ndarray | None, heading_wobble: np.ndarray | None,
+               wrap_rad: float | None, layout: _ArcLayout, jac: np.ndarray | None, sigma: np.ndarray | None = None,
+               loss: str = "gaussian", threshold: float = 1.0) -> np.ndarray:
+    """The residual of :func:`arc_phase_residual`, whitened by ``sigma`` with the robust
+    ``loss`` (:func:`robust_whiten`; none by default); with ``jac`` (n, layout.width) of zeros
+    given, writes the Jacobian (of the whitened residual) into it. One compiled loop over the
+    reads (``fg_rfid._kernels.arc_phase``)."""
+    wobbly = layout.wobbly and wobble is not None
+    turning = layout.turning and heading_wobble is not None
+    return _kernels.arc_phase(
+        np.asarray(pose_a, dtype=float), _NO_POSE if pose_b is None else np.asarray(pose_b, dtype=float),
+        pose_b is not None, float(radius_m), np.asarray(target, dtype=float), np.asarray(offsets, dtype=float),
+        wobble if wobbly else _EMPTY, heading_wobble if turning else _EMPTY,
+        reads.phase_rad, reads.wavenumber, reads.rot_rad, reads.run,
+        reads.fraction if pose_b is not None else _EMPTY,
+        layout.basis if wobbly else layout.no_basis, layout.heading_basis if turning else layout.no_basis,
+        np.ones(len(reads)) if sigma is None else sigma, -1.0 if wrap_rad is None else float(wrap_rad),
+        _LOSS_CODES["gaussian" if sigma is None else loss], float(threshold),
+        jac if jac is not None else _NO_JACOBIAN,
+    )
+
+
+_NO_JACOBIAN = np.zeros((0, 0))
 
 
 def robust_whiten(residual: np.ndarray, sigma: np.ndarray, loss: str = "huber",
@@ -457,10 +506,14 @@ def robust_whiten(residual: np.ndarray, sigma: np.ndarray, loss: str = "huber",
     if loss == "gaussian":
         return e, 1.0 / sigma
     if loss == "huber":
-        outer = a > c
-        rho2 = np.where(outer, 2.0 * c * a - c * c, e * e)
-        out = np.sign(e) * np.sqrt(rho2)
-        de = np.where(outer, c / np.sqrt(np.maximum(rho2, 1e-300)), 1.0)
+        outer = np.flatnonzero(a > c)
+        if outer.size == 0:
+            return e, 1.0 / sigma
+        # Only the reads beyond the threshold change: 0.5 rho_tilde^2 = c |e| - c^2 / 2.
+        out, de = e.copy(), np.ones_like(e)
+        rho = np.sqrt(2.0 * c * a[outer] - c * c)
+        out[outer] = np.sign(e[outer]) * rho
+        de[outer] = c / rho
         return out, de / sigma
     if loss == "cauchy":
         z = (e / c) ** 2
@@ -477,46 +530,62 @@ def _pose2_vector(pose: gtsam.Pose2) -> np.ndarray:
     return np.array([pose.x(), pose.y(), pose.theta()])
 
 
-def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,
-                     pose_b_key: int | None = None, target_dim: int = 2, loss: str = "huber",
-                     threshold: float = 1.345, wrap_rad: float | None = None) -> gtsam.CustomFactor:
-    """One GTSAM factor for all the reads of a SCAN, TURN or MOVE (a vector residual).
+class ArcPhase:
+    """All the reads of a SCAN, TURN or MOVE as one factor (a vector residual): a
+    :class:`fg_rfid.dense_lm.NativeFactor`, which :func:`arc_phase_factor` wraps for GTSAM.
 
     Keys, in order: pose a, pose b (MOVE only), radius (Vector1), target (Point2 or Point3) and
     the segment's nuisance vector: its runs' offsets, its wobble coefficients (when
     ``reads.basis`` is given), then its heading-error coefficients (when
     ``reads.heading_basis`` is). The residual is :func:`arc_phase_residual`, robustly whitened
     per read (:func:`robust_whiten`), so the factor's error is the robust cost itself.
+
+    It is evaluated for every linearisation and every trial step: one compiled loop computes
+    the whitened residuals and the whole Jacobian in one array.
     """
-    moving = pose_b_key is not None
-    keys = [pose_a_key] + ([pose_b_key] if moving else []) + [radius_key, target_key, nuisance_key]
-    n_pose = 2 if moving else 1
-    m = reads.n_runs
-    k = 0 if reads.basis is None else reads.basis.shape[1]
-    fixed = reads.offset_jacobian if reads.basis is None else np.hstack([reads.offset_jacobian, reads.wobble_jacobian])
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
-        pose_a = _pose2_vector(values.atPose2(keys[0]))
-        pose_b = _pose2_vector(values.atPose2(keys[1])) if moving else None
-        radius = float(values.atVector(keys[n_pose])[0])
-        target = values.atPoint2(keys[n_pose + 1]) if target_dim == 2 else values.atPoint3(keys[n_pose + 1])
-        nuisance = values.atVector(keys[n_pose + 2])
-        wobble = nuisance[m : m + k] if reads.basis is not None else None
-        heading = nuisance[m + k :] if reads.heading_basis is not None else None
-        r, jac = arc_phase_residual(pose_a, radius, np.asarray(target, dtype=float), nuisance[:m], reads,
-                                    pose_b=pose_b, wobble=wobble, heading_wobble=heading, wrap_rad=wrap_rad,
-                                    jacobians=jacobians is not None)
-        out, scale = robust_whiten(r, reads.sigma_rad, loss, threshold)
-        if jacobians is not None:
-            assert jac is not None
-            s = scale[:, None]
-            nuisance_jacobian = fixed if jac.heading_wobble is None else np.hstack([fixed, jac.heading_wobble])
-            blocks = [jac.pose_a] + ([jac.pose_b] if moving else []) + [jac.radius, jac.target, nuisance_jacobian]
-            for i, block in enumerate(blocks):
-                jacobians[i] = s * block
-        return out
+    def __init__(self, reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,
+                 pose_b_key: int | None = None, target_dim: int = 2, loss: str = "huber",
+                 threshold: float = 1.345, wrap_rad: float | None = None):
+        self.reads = reads
+        self.moving = pose_b_key is not None
+        if self.moving and reads.fraction is None:
+            raise ValueError("a MOVE's reads need their fraction of the step")
+        if loss not in _LOSS_CODES:
+            raise ValueError(f"unknown robust loss {loss!r}: use huber, cauchy or gaussian")
+        self.keys = [pose_a_key] + ([pose_b_key] if self.moving else []) + [radius_key, target_key, nuisance_key]
+        self.target_dim = target_dim
+        self.loss, self.threshold, self.wrap_rad = loss, threshold, wrap_rad
+        self.m = reads.n_runs
+        self.k = 0 if reads.basis is None else reads.basis.shape[1]
+        self.wobbly, self.turning = reads.basis is not None, reads.heading_basis is not None
+        self.layout = _ArcLayout(reads, self.moving, target_dim, self.wobbly, self.turning)
+        n_heading = reads.heading_basis.shape[1] if self.turning else 0
+        self.dims = [3] + ([3] if self.moving else []) + [1, target_dim, self.m + self.k + n_heading]
+        self.residual_dim = len(reads)
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(reads)), keys, error)
+    def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        keys, n_pose = self.keys, 2 if self.moving else 1
+        m, k = self.m, self.k
+        pose_a = values.pose2(keys[0])
+        pose_b = values.pose2(keys[1]) if self.moving else None
+        radius = float(values.vector(keys[n_pose])[0])
+        target = values.point(keys[n_pose + 1], self.target_dim)
+        nuisance = values.vector(keys[n_pose + 2])
+        wobble = nuisance[m : m + k] if self.wobbly else None
+        heading = nuisance[m + k :] if self.turning else None
+        jac = np.zeros((len(self.reads), self.layout.width)) if jacobian else None
+        out = _arc_phase(pose_a, radius, target, nuisance[:m], self.reads, pose_b, wobble, heading, self.wrap_rad,
+                         self.layout, jac, sigma=self.reads.sigma_rad, loss=self.loss, threshold=self.threshold)
+        return out, jac
+
+
+def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,
+                     pose_b_key: int | None = None, target_dim: int = 2, loss: str = "huber",
+                     threshold: float = 1.345, wrap_rad: float | None = None) -> gtsam.CustomFactor:
+    """:class:`ArcPhase` as a GTSAM factor."""
+    return custom_factor(ArcPhase(reads, pose_a_key, radius_key, target_key, nuisance_key, pose_b_key, target_dim,
+                                  loss, threshold, wrap_rad))
 
 
 def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
@@ -535,19 +604,27 @@ def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float
     return r, jac
 
 
+class LogRangePrior:
+    """A prior that the target is about ``distance_m`` from ``centre`` (log-normal, ``sigma_log``):
+    :func:`log_range_residual` as a :class:`fg_rfid.dense_lm.NativeFactor`."""
+
+    residual_dim = 1
+
+    def __init__(self, target_key: int, centre: np.ndarray, distance_m: float, sigma_log: float, target_dim: int = 2):
+        self.keys, self.dims = [target_key], [target_dim]
+        self.centre = np.asarray(centre, dtype=float)
+        self.distance_m, self.sigma_log, self.target_dim = distance_m, sigma_log, target_dim
+
+    def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        r, jac = log_range_residual(values.point(self.keys[0], self.target_dim), self.centre, self.distance_m,
+                                    self.sigma_log)
+        return r, jac if jacobian else None
+
+
 def log_range_prior_factor(target_key: int, centre: np.ndarray, distance_m: float, sigma_log: float,
                            target_dim: int = 2) -> gtsam.CustomFactor:
-    """A prior that the target is about ``distance_m`` from ``centre`` (log-normal, ``sigma_log``)."""
-    centre = np.asarray(centre, dtype=float)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
-        target = values.atPoint2(target_key) if target_dim == 2 else values.atPoint3(target_key)
-        r, jac = log_range_residual(np.asarray(target, dtype=float), centre, distance_m, sigma_log)
-        if jacobians is not None:
-            jacobians[0] = jac
-        return r
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [target_key], error)
+    """:class:`LogRangePrior` as a GTSAM factor."""
+    return custom_factor(LogRangePrior(target_key, centre, distance_m, sigma_log, target_dim))
 
 
 def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -559,16 +636,24 @@ def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> t
     return np.zeros(1), np.zeros((1, 1))
 
 
+class Bounds:
+    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius): :func:`bounds_residual`
+    as a :class:`fg_rfid.dense_lm.NativeFactor`."""
+
+    residual_dim = 1
+
+    def __init__(self, key: int, lower: float, upper: float, sigma: float):
+        self.keys, self.dims = [key], [1]
+        self.lower, self.upper, self.sigma = lower, upper, sigma
+
+    def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
+        return r, jac if jacobian else None
+
+
 def bounds_factor(key: int, lower: float, upper: float, sigma: float) -> gtsam.CustomFactor:
-    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius)."""
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
-        r, jac = bounds_residual(float(values.atVector(key)[0]), lower, upper, sigma)
-        if jacobians is not None:
-            jacobians[0] = jac
-        return r
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [key], error)
+    """:class:`Bounds` as a GTSAM factor."""
+    return custom_factor(Bounds(key, lower, upper, sigma))
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
@@ -585,10 +670,11 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
     at ``closest_m`` or more (a tag inside the arc would be touched).
     """
-    delta = np.asarray(target[:2], dtype=float) - pose[:2]
+    # Scalar arithmetic: this runs for every SCAN at every linearisation.
+    dx, dy = float(target[0]) - float(pose[0]), float(target[1]) - float(pose[1])
     height = float(target[2]) if target.size == 3 else 0.0
-    centre_range = max(float(np.hypot(delta[0], delta[1])), 1e-9)
-    u = delta / centre_range
+    centre_range = max(math.hypot(dx, dy), 1e-9)
+    ux, uy = dx / centre_range, dy / centre_range
     ahead = centre_range - radius_m
     active = ahead > closest_m
     ahead = max(ahead, closest_m)
@@ -597,33 +683,38 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     # d r / d range, and d range / d ahead = ahead / range, d range / d z = z / range.
     slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
     along = slope * ahead / rng if active else 0.0
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    h_pose = np.array([[-along * (u[0] * c + u[1] * s), -along * (u[1] * c - u[0] * s), 0.0]])
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    h_pose = np.array([[-along * (ux * c + uy * s), -along * (uy * c - ux * s), 0.0]])
     h_radius = np.array([[-along]])
-    h_target = np.zeros((1, target.size))
-    h_target[0, :2] = along * u
-    if target.size == 3:
-        h_target[0, 2] = slope * height / rng
+    h_target = np.array([[along * ux, along * uy] + ([slope * height / rng] if target.size == 3 else [])])
     h_reference = np.array([[-1.0 / sigma_db]])
     return r, [h_pose, h_radius, h_target, h_reference]
 
 
+class RssiRange:
+    """:func:`rssi_range_residual` as a :class:`fg_rfid.dense_lm.NativeFactor` (keys: pose,
+    radius, target, P0)."""
+
+    residual_dim = 1
+
+    def __init__(self, pose_key: int, radius_key: int, target_key: int, reference_key: int, rssi_dbm: float,
+                 sigma_db: float, target_dim: int = 2):
+        self.keys = [pose_key, radius_key, target_key, reference_key]
+        self.dims = [3, 1, target_dim, 1]
+        self.rssi_dbm, self.sigma_db, self.target_dim = rssi_dbm, sigma_db, target_dim
+
+    def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        pose_key, radius_key, target_key, reference_key = self.keys
+        r, jac = rssi_range_residual(values.pose2(pose_key), float(values.vector(radius_key)[0]),
+                                     values.point(target_key, self.target_dim), float(values.vector(reference_key)[0]),
+                                     self.rssi_dbm, self.sigma_db)
+        return r, np.hstack(jac) if jacobian else None
+
+
 def rssi_range_factor(pose_key: int, radius_key: int, target_key: int, reference_key: int, rssi_dbm: float,
                       sigma_db: float, target_dim: int = 2) -> gtsam.CustomFactor:
-    """:func:`rssi_range_residual` as a GTSAM factor (keys: pose, radius, target, P0)."""
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
-        pose = values.atPose2(pose_key)
-        target = values.atPoint2(target_key) if target_dim == 2 else values.atPoint3(target_key)
-        r, jac = rssi_range_residual(np.array([pose.x(), pose.y(), pose.theta()]), float(values.atVector(radius_key)[0]),
-                                     np.asarray(target, dtype=float), float(values.atVector(reference_key)[0]),
-                                     rssi_dbm, sigma_db)
-        if jacobians is not None:
-            for i, block in enumerate(jac):
-                jacobians[i] = block
-        return r
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [pose_key, radius_key, target_key, reference_key], error)
+    """:class:`RssiRange` as a GTSAM factor."""
+    return custom_factor(RssiRange(pose_key, radius_key, target_key, reference_key, rssi_dbm, sigma_db, target_dim))
 
 
 # -- Fixed antennas: a moving tag's reads between two states -----------------------------------

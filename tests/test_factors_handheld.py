@@ -151,7 +151,8 @@ def test_log_range_rssi_and_bounds_jacobians(seed: int) -> None:
 
 
 @pytest.mark.parametrize("moving", [False, True])
-def test_arc_phase_factor_linearization_matches_numerical(moving: bool) -> None:
+@pytest.mark.parametrize("loss", ["huber", "cauchy", "gaussian"])
+def test_arc_phase_factor_linearization_matches_numerical(moving: bool, loss: str) -> None:
     """The GTSAM factor (robust, whitened, one vector residual) against numerical derivatives
     of its whitened error over every key, in each key's local coordinates."""
     rng = np.random.default_rng(11)
@@ -159,7 +160,7 @@ def test_arc_phase_factor_linearization_matches_numerical(moving: bool) -> None:
     reads = random_reads(rng, 30, runs, moving, nuisance=True)
     keys_pose = [X(0), X(1)] if moving else [X(0)]
     factor = arc_phase_factor(reads, X(0), A(0), T(0), N(0), pose_b_key=X(1) if moving else None,
-                              loss="huber", threshold=1.0)
+                              loss=loss, threshold=1.0)
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose2(0.1, -0.2, 1.3))
     if moving:

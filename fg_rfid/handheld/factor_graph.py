@@ -68,16 +68,17 @@ import numpy as np
 from gtsam.symbol_shorthand import A, N, P, T, X
 from numpy.typing import ArrayLike, NDArray
 
+from fg_rfid import _kernels, dense_lm
 from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import LocateResult, ScanEstimate, TargetEstimate
 from fg_rfid.factors import (
+    ArcPhase,
     ArcReads,
+    Bounds,
+    LogRangePrior,
+    RssiRange,
     arc_device_positions,
-    arc_phase_factor,
     arc_phase_residual,
-    bounds_factor,
-    log_range_prior_factor,
-    rssi_range_factor,
     rssi_range_residual,
 )
 from fg_rfid.handheld.scan_ls import fit_scan, wrap_deg
@@ -201,7 +202,7 @@ class FGParams:
     estimate_height: bool = False
     height_prior_m: tuple[float, float] = (0.5, 0.5)
     max_iterations: int = 30
-    relative_tolerance: float = 1e-3
+    relative_tolerance: float = 5e-3
     window_scans: int | None = 2
     linear_fraction: float = 0.1
 
@@ -271,15 +272,9 @@ class YawTrack:
         if ts.size < 2:
             return np.interp(q, self.t_s, self.yaw), np.full(q.shape, self.noise_rad)
         h = max(self.bandwidth_s, 2.5 / self.rate_hz)
-        u = (ts[None, :] - q[:, None]) / h
-        w = np.exp(-0.5 * u**2) * (np.abs(u) < 4.0)
-        x = np.stack([np.ones_like(u), u, u**2], axis=-1)
-        m = np.einsum("qs,qsi,qsj->qij", w, x, x) + 1e-9 * np.eye(3)
-        b = np.einsum("qs,qsi,s->qi", w, x, ys - ys.mean())
-        coef = np.linalg.solve(m, b[..., None])[..., 0]
-        row = np.linalg.solve(m, np.broadcast_to(np.eye(3)[0], m.shape[:2])[..., None])[..., 0]
-        ell = w * np.einsum("qi,qsi->qs", row, x)
-        return coef[:, 0] + ys.mean(), self.noise_rad * np.sqrt(np.sum(ell**2, axis=1))
+        mean = float(ys.mean())
+        fitted, norm = _kernels.local_quadratic(np.ascontiguousarray(q, dtype=float), ts, ys - mean, h)
+        return fitted + mean, self.noise_rad * norm
 
     def still(self, lo_ns: int, hi_ns: int, longest_s: float = 0.6) -> tuple[float, float] | None:
         """Mean yaw of a still interval (its last ``longest_s``) and its sigma; ``None`` if it
@@ -369,49 +364,8 @@ def track_unwrap(t_s: NDArray[np.float64], wrapped: NDArray[np.float64], wrap_ra
         ``(unwrapped, starts, score)``: ``score`` is the sum of the squared normalised
         innovations plus a penalty per split, lower for a better-fitting track.
     """
-    n = wrapped.size
-    out = np.empty(n)
-    starts = np.zeros(n, dtype=bool)
-    score = 0.0
-    if n == 0:
-        return out, starts, score
-    # White-acceleration process noise: a phase acceleration of ~100 rad/s^2 (raw) or ~50
-    # (residual of a model) sustained over a few tenths of a second.
-    q = 1000.0 if model_aided else 4000.0
-    r = phase_sigma_rad**2
-    ambiguous = wrap_rad / 6.0
-    x0, x1 = float(wrapped[0]), 0.0
-    p11_start = 100.0 if model_aided else 400.0
-    p00, p01, p11 = r, 0.0, p11_start
-    out[0] = x0
-    for i in range(1, n):
-        dt = float(t_s[i] - t_s[i - 1])
-        # x = F x,  P = F P F' + Q
-        x0 += dt * x1
-        p00, p01 = p00 + 2.0 * dt * p01 + dt * dt * p11 + q * dt**3 / 3.0, p01 + dt * p11 + q * dt**2 / 2.0
-        p11 += q * dt
-        y = float(wrapped[i])
-        cand = y + wrap_rad * round((x0 - y) / wrap_rad)
-        s = p00 + r
-        # Too uncertain a prediction, or a read far from it (the nearest wrap may be the wrong
-        # one): the wrap cannot be told, so the read starts a new run.
-        if math.sqrt(s) > ambiguous or abs(cand - x0) > 1.5 * ambiguous:
-            # A new run: its phase is this read; its rate starts from the last estimate, as
-            # uncertain as at a run's start.
-            starts[i] = True
-            score += _SPLIT_SCORE
-            x0, p00, p01, p11 = y, r, 0.0, p11_start
-            out[i] = y
-            continue
-        # K = P H' / S,  x += K (z - H x),  P -= K H P
-        k0, k1 = p00 / s, p01 / s
-        innovation = cand - x0
-        score += innovation * innovation / s
-        x0 += k0 * innovation
-        x1 += k1 * innovation
-        p00, p01, p11 = p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01
-        out[i] = cand
-    return out, starts, score
+    return _kernels.track_unwrap(np.ascontiguousarray(t_s, dtype=float), np.ascontiguousarray(wrapped, dtype=float),
+                                 float(wrap_rad), bool(model_aided), float(phase_sigma_rad), _SPLIT_SCORE)
 
 
 #: Score of splitting a run (a new offset): worth a few sigma of innovation.
@@ -470,7 +424,10 @@ class _Hypothesis:
     anchor: gtsam.CustomFactor
     range_m: float
     prior_cost: float = 0.0
+    anchor_native: Any = None
     graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
+    #: For every factor of ``graph``, its native factor or None (see ``HandheldGraph.natives``).
+    natives: list[Any] = field(default_factory=list)
     n_factors: int = 0
     summary: list[Any] = field(default_factory=list)
     summary_error: float = 0.0
@@ -544,6 +501,8 @@ class HandheldGraph:
         self.params = params or FGParams()
         self.phase_wrap_rad = float(phase_wrap_rad)
         self.graph = gtsam.NonlinearFactorGraph()
+        #: For every factor of ``graph``, the native factor it wraps (``dense_lm``), or None.
+        self.natives: list[Any] = []
         self.hypotheses: list[_Hypothesis] = []
         self.scans: list[_ScanRecord] = []
         self.estimates: list[ScanEstimate] = []
@@ -566,6 +525,15 @@ class HandheldGraph:
             self._yaw = YawTrack(yaw, self.params.yaw_bandwidth_s, noise)
         return self._yaw
 
+    def _add(self, factor: gtsam.NonlinearFactor | Any) -> None:
+        """Adds a GTSAM factor, or a native one (``fg_rfid.dense_lm.NativeFactor``) wrapped."""
+        if isinstance(factor, gtsam.NonlinearFactor):
+            self.graph.add(factor)
+            self.natives.append(None)
+        else:
+            self.graph.add(dense_lm.custom_factor(factor))
+            self.natives.append(factor)
+
     def _new_pose(self, t_ns: int, yaw_rad: float, yaw_sigma: float) -> _Pose:
         pose = _Pose(X(len(self._poses)), int(t_ns), float(yaw_rad), float(yaw_sigma))
         self._poses.append(pose)
@@ -579,7 +547,7 @@ class HandheldGraph:
                                   + math.radians(p.heading_drift_deg_per_sqrt_s) ** 2 * dt)
         measured = gtsam.Pose2(forward_m, 0.0, new.yaw_rad - prev.yaw_rad)
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_forward, sigma_lateral, sigma_heading]))
-        self.graph.add(gtsam.BetweenFactorPose2(prev.key, new.key, measured, noise))
+        self._add(gtsam.BetweenFactorPose2(prev.key, new.key, measured, noise))
 
     def _wander_var(self, dt_s: float) -> float:
         """Variance of the IMU wander's change over ``dt_s`` (rad^2)."""
@@ -719,7 +687,7 @@ class HandheldGraph:
         sigma = np.sqrt(p.phase_noise_rad**2 + sharing * p.multipath_rad**2 + (jac.pose_a[:, 2] * rot_sigma) ** 2)
         reads = replace(reads, sigma_rad=sigma)
         self.phase_reads.append(reads)
-        self.graph.add(arc_phase_factor(
+        self._add(ArcPhase(
             reads, anchor.key, radius_key, T(0), nuisance_key, pose_b_key=None if end is None else end.key,
             target_dim=self._target_dim, loss=p.robust_loss, threshold=p.robust_threshold,
             wrap_rad=self.phase_wrap_rad if p.wrap_residuals else None,
@@ -727,7 +695,7 @@ class HandheldGraph:
         m, k, n_heading = reads.n_runs, reads.basis.shape[1], seg.heading_sigma.size
         coef_sigma = wobble_sigma_m / math.sqrt(_BSPLINE_MEAN_SQUARE)
         sigmas = np.concatenate([np.full(m, _FREE_SIGMA), np.full(k, coef_sigma), seg.heading_sigma])
-        self.graph.add(gtsam.PriorFactorVector(nuisance_key, np.zeros(sigmas.size), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+        self._add(gtsam.PriorFactorVector(nuisance_key, np.zeros(sigmas.size), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
         for h in self.hypotheses:
             hv = h.values
             pb = _pose_vec(hv.atPose2(end.key)) if end is not None else None
@@ -765,7 +733,7 @@ class HandheldGraph:
         scatter = 1.4826 * float(np.median(np.abs(rssi[pointing] - level)))
         # A median's variance is pi/2 times a mean's.
         sigma_db = math.sqrt(0.5 * math.pi * scatter**2 / independent + p.rssi_sigma_db**2)
-        self.graph.add(rssi_range_factor(pose.key, radius_key, T(0), P(0), level, sigma_db, self._target_dim))
+        self._add(RssiRange(pose.key, radius_key, T(0), P(0), level, sigma_db, self._target_dim))
         for h in self.hypotheses:
             if not h.values.exists(P(0)):
                 r, _ = rssi_range_residual(_pose_vec(h.values.atPose2(pose.key)), float(h.values.atVector(radius_key)[0]),
@@ -774,7 +742,7 @@ class HandheldGraph:
         if not self._rssi_started:
             self._rssi_started = True
             mean, spread = p.rssi_level_prior_dbm
-            self.graph.add(gtsam.PriorFactorVector(P(0), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, spread)))
+            self._add(gtsam.PriorFactorVector(P(0), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, spread)))
 
     def _target_of(self, values: gtsam.Values) -> NDArray[np.float64]:
         return np.asarray(values.atPoint2(T(0)) if self._target_dim == 2 else values.atPoint3(T(0)), dtype=float)
@@ -816,23 +784,23 @@ class HandheldGraph:
         if first and unwrapped is None:
             raise EstimationError(f"SCAN {scan.index} has no channel run with {p.min_run_reads} or more reads: nothing to fit")
         if first:
-            self.graph.add(gtsam.PriorFactorPose2(pose.key, gtsam.Pose2(0.0, 0.0, math.pi / 2),
+            self._add(gtsam.PriorFactorPose2(pose.key, gtsam.Pose2(0.0, 0.0, math.pi / 2),
                                                   gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
             if self._target_dim == 2:
-                self.graph.add(gtsam.PriorFactorPoint2(T(0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, p.target_range_m)))
+                self._add(gtsam.PriorFactorPoint2(T(0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, p.target_range_m)))
             else:
                 # Only the height's size is observable (the range depends on its square), so
                 # the height is taken positive, about a shelf's from a hand's.
                 mean, sigma = p.height_prior_m
-                self.graph.add(gtsam.PriorFactorPoint3(T(0), np.array([0.0, 0.0, mean]), gtsam.noiseModel.Diagonal.Sigmas(
+                self._add(gtsam.PriorFactorPoint3(T(0), np.array([0.0, 0.0, mean]), gtsam.noiseModel.Diagonal.Sigmas(
                     np.array([p.target_range_m, p.target_range_m, sigma]))))
         else:
             self._link(prev, pose, 0.0, p.turn_shift_m, p.turn_shift_m)
-        self.graph.add(gtsam.PriorFactorVector(radius_key, np.array([p.radius_prior_m[0]]),
+        self._add(gtsam.PriorFactorVector(radius_key, np.array([p.radius_prior_m[0]]),
                                                gtsam.noiseModel.Isotropic.Sigma(1, p.radius_prior_m[1])))
-        self.graph.add(bounds_factor(radius_key, *p.radius_bounds_m, sigma=0.02))
+        self._add(Bounds(radius_key, *p.radius_bounds_m, sigma=0.02))
         if self.scans:
-            self.graph.add(gtsam.BetweenFactorVector(self.scans[-1].radius_key, radius_key, np.zeros(1),
+            self._add(gtsam.BetweenFactorVector(self.scans[-1].radius_key, radius_key, np.zeros(1),
                                                      gtsam.noiseModel.Isotropic.Sigma(1, p.radius_walk_m)))
         if first:
             assert unwrapped is not None
@@ -877,9 +845,11 @@ class HandheldGraph:
             # 0.5 ((log r - log d + 2 s^2) / s)^2 + 2 log d + const: a log-normal factor centred
             # at d exp(-2 s^2), plus a constant that enters the hypothesis's weight.
             centre = d * math.exp(-2.0 * p.range_sigma_log**2)
-            anchor = log_range_prior_factor(T(0), np.zeros(2), centre, p.range_sigma_log, self._target_dim)
-            hypothesis = _Hypothesis(values, anchor, d, prior_cost=2.0 * math.log(d))
-            hypothesis.graph.add(anchor)
+            anchor = LogRangePrior(T(0), np.zeros(2), centre, p.range_sigma_log, self._target_dim)
+            hypothesis = _Hypothesis(values, dense_lm.custom_factor(anchor), d, prior_cost=2.0 * math.log(d),
+                                     anchor_native=anchor)
+            hypothesis.graph.add(hypothesis.anchor)
+            hypothesis.natives.append(anchor)
             self.hypotheses.append(hypothesis)
 
     def _anchor(self) -> _Pose:
@@ -987,9 +957,7 @@ class HandheldGraph:
         keys = [T(0), self.scans[-1].pose.key]
         for h in self.hypotheses:
             try:
-                active = self._update(h)
-                joint = gtsam.Marginals(h.graph, active).jointMarginalCovariance(keys)
-                h.covariance = np.block([[joint.at(i, j) for j in keys] for i in keys])
+                h.covariance = self._update(h).covariance(keys)
                 # Laplace evidence, exp(-error) sqrt(det Sigma), with the full covariance's
                 # determinant approximated by the target's: the rest of the graph is alike in
                 # every hypothesis.
@@ -1043,17 +1011,20 @@ class HandheldGraph:
             _copy_value(h.values, out, key)
         return out
 
-    def _update(self, h: _Hypothesis) -> gtsam.Values:
-        """Adds the new factors to the hypothesis's active graph and solves it, warm-started;
-        returns the active variables' solution (and keeps its error)."""
+    def _update(self, h: _Hypothesis) -> dense_lm.DenseSolution:
+        """Adds the new factors to the hypothesis's active graph and solves it, warm-started
+        (:func:`fg_rfid.dense_lm.solve`: the window is a few dozen variables, where dense
+        algebra beats GTSAM's sparse elimination and gives the covariance for free); keeps the
+        solution and its error."""
         for i in range(h.n_factors, self.graph.size()):
             h.graph.add(self.graph.at(i))
+            h.natives.append(self.natives[i])
         h.n_factors = self.graph.size()
-        optimizer = gtsam.LevenbergMarquardtOptimizer(h.graph, self._active_values(h), self._lm_params())
-        solved = optimizer.optimize()
-        h.error = float(optimizer.error())
-        h.values.update(solved)
-        return solved
+        solution = dense_lm.solve(h.graph, self._active_values(h), self.params.max_iterations,
+                                  self.params.relative_tolerance, natives=h.natives)
+        h.error = solution.error
+        h.values.update(solution.values)
+        return solution
 
     def _marginalize(self, h: _Hypothesis, boundary: int) -> None:
         """Replaces the hypothesis's factors older than ``boundary`` (an index into the shared
@@ -1088,6 +1059,7 @@ class HandheldGraph:
         h.graph = gtsam.NonlinearFactorGraph(recent)
         for factor in h.summary:
             h.graph.add(factor)
+        h.natives = [h.anchor_native] + self.natives[boundary:] + [None] * len(h.summary)
 
     def smooth(self) -> None:
         """Re-solves every hypothesis on the whole graph (every read of the session), from its
@@ -1099,6 +1071,7 @@ class HandheldGraph:
             full.add(h.anchor)
             h.values = gtsam.LevenbergMarquardtOptimizer(full, h.values, self._lm_params()).optimize()
             h.graph, h.summary, h.window_start, h.n_factors = full, [], 0, self.graph.size()
+            h.natives = self.natives + [h.anchor_native]
             h.summary_error = 0.0
         self._smoothed_at = self.graph.size()
 
@@ -1154,7 +1127,6 @@ class HandheldGraph:
         w = np.array([h.weight for h in self.hypotheses])
         targets = np.array([self._target_of(h.values) for h in self.hypotheses])
         mean = w @ targets
-        self.smooth()
         covs = [gtsam.Marginals(h.graph, h.values).marginalCovariance(T(0)) for h in self.hypotheses]
         cov = sum(wi * (c + np.outer(x - mean, x - mean)) for wi, x, c in zip(w, targets, covs))
         tangential = np.array([-mean[1], mean[0]])
