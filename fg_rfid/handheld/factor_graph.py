@@ -38,7 +38,10 @@ Inference
     (a range-parameterised bank: each hypothesis adds a log-normal prior on the first SCAN's
     distance), weighted by its Laplace evidence; hypotheses merge when they converge together
     and are dropped when the data rule them out. Each is solved by Levenberg-Marquardt,
-    warm-started, after every SCAN; once one is left, factors older than the last
+    warm-started, after every SCAN, on dense normal equations (``fg_rfid.dense_lm``: a window of
+    a few dozen variables, where GTSAM's sparse machinery and its Python callbacks cost more than
+    the arithmetic; the phase factors' inner loops are compiled, ``fg_rfid._kernels``); once one
+    is left, factors older than the last
     ``window_scans`` iterations are summarised by their marginal, so an update costs the same
     however long the walk, and ``smooth()`` re-solves everything at the end. Sigmas come from
     the joint marginal of the target and the current pose through the Jacobian of (distance,
@@ -158,8 +161,11 @@ class FGParams:
         height_prior_m: mean and sigma of that height's prior (the range depends on the height
             squared, flat at zero, so a prior at zero would pin it there).
         max_iterations: Levenberg-Marquardt iterations per solve.
-        relative_tolerance: Levenberg-Marquardt stops when the cost falls by less than this
-            fraction (a cost change of 1e-3 relative is far below the noise).
+        relative_tolerance: Levenberg-Marquardt stops after a step whose predicted decrease is
+            below this fraction of the cost (5e-3 of a cost of a few tens: about a tenth, a few
+            tenths of a sigma in the worst direction; the next SCAN's update and the final
+            smoothing continue from there). Measured on the Monte Carlo of
+            ``comparisons/handheld_fg.py``: 1e-3 gave the same errors and coverage.
         window_scans: factors older than the last this many iterations are summarised by
             their marginal (``None`` keeps every factor live) once the target is known to
             ``linear_fraction`` of its distance.
@@ -945,8 +951,8 @@ class HandheldGraph:
         """Brings every hypothesis up to date with the new factors, weighs the hypotheses by
         their evidence, drops the ruled-out and merges the coinciding.
 
-        Each hypothesis is solved with Levenberg-Marquardt, warm-started from its previous
-        solution, on its active graph: every factor of the last ``window_scans`` iterations, and
+        Each hypothesis is solved with Levenberg-Marquardt (``fg_rfid.dense_lm``), warm-started
+        from its previous solution, on its active graph: every factor of the last ``window_scans`` iterations, and
         a linear prior (a marginal, ``LinearContainerFactor``) summarising the older ones once
         the bank has settled on one hypothesis. That keeps a SCAN's update at a few factors
         however long the walk; ``smooth()`` re-solves the whole graph at the end. (An iSAM2
