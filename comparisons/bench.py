@@ -196,14 +196,14 @@ def handheld_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
     return records
 
 
-def guide_job(job: tuple[str, int, str, dict[str, Any]]) -> dict[str, Any]:
-    """One closed-loop walk."""
+def guide_job(job: tuple[str, int, str, dict[str, Any], str | None]) -> dict[str, Any]:
+    """One closed-loop walk; with a PNG path, its picture (the paper's Fig. 19) too."""
     from fg_rfid.handheld.guide import guide
 
-    scenario, seed, method, options = job
+    scenario, seed, method, options, png = job
     start = time.perf_counter()
     try:
-        result = guide(scenario, seed, method=method, **options)
+        result = guide(scenario, seed, method=method, out_png=png, **options)
     except Exception as exc:  # noqa: BLE001
         return {"scenario": scenario, "seed": seed, "method": method, "failed": f"{type(exc).__name__}: {exc}"}
     doc = result.to_json()
@@ -215,6 +215,7 @@ def guide_job(job: tuple[str, int, str, dict[str, Any]]) -> dict[str, Any]:
         "iterations": len(doc["iterations"]),
         "final_true_distance_m": doc.get("final_true_distance_m"),
         "wall_s": time.perf_counter() - start,
+        "png": None if png is None else Path(png).name,
     }
 
 
@@ -331,7 +332,9 @@ def run(plan: BenchPlan, out_dir: str | Path, workers: int = 2) -> dict[str, Any
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     hh_jobs = [(s, seed, dict(plan.handheld_options)) for s in plan.handheld_scenarios for seed in plan.handheld_seeds]
-    guide_jobs = [(s, seed, m, {}) for s in plan.guide_scenarios for seed in plan.guide_seeds for m in GUIDE_METHODS]
+    # The first seed of every scenario is drawn, for each method (the same walk's start).
+    guide_jobs = [(s, seed, m, {}, str(out / f"guide_{s}_seed{seed}_{m}.png") if seed == plan.guide_seeds[0] else None)
+                  for s in plan.guide_scenarios for seed in plan.guide_seeds for m in GUIDE_METHODS]
     fx_jobs = [
         (p, seed, dict(plan.fixed_human_options if p == "human" else plan.fixed_options))
         for p in plan.fixed_paths

@@ -81,6 +81,15 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
     md += ["", "## Plots", ""]
     for png in _plots(doc, out):
         md.append(f"![{png}]({png})")
+    walks = [r for r in doc["records"]["guide"] if r.get("png")]
+    if walks:
+        md += ["", "## Guided walks (paper 1, Fig. 19)", "",
+               "The user's pose at every SCAN, the target, and where each SCAN's estimate put it with its "
+               "1-sigma ellipse and its distance error; one walk per scenario and method, from the same start.", ""]
+        for r in walks:
+            md.append(f"{r['scenario']} seed {r['seed']}, {r['method']}: "
+                      f"{'reached the tag' if r.get('success') else 'did not reach the tag'}")
+            md += ["", f"![{r['png']}]({r['png']})", ""]
     (out / "README.md").write_text("\n".join(md) + "\n")
 
 

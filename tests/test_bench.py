@@ -25,4 +25,9 @@ def test_quick_bench_writes_tables_json_and_plots(tmp_path):
     assert fixed["fg"]["straight"]["mean_error_m"] < fixed["nn-kf"]["straight"]["mean_error_m"]
     guide = doc["summary"]["guide"]
     assert guide["fg"]["failed_runs"] == 0 and guide["fg"]["success_rate"] is not None
-    assert "| fg |" in (tmp_path / "README.md").read_text()
+    readme = (tmp_path / "README.md").read_text()
+    assert "| fg |" in readme
+    # The guided walks are drawn (the paper's Fig. 19), one per scenario and method.
+    for method in bench.GUIDE_METHODS:
+        png = f"guide_{bench.QUICK.guide_scenarios[0]}_seed{bench.QUICK.guide_seeds[0]}_{method}.png"
+        assert png in written and f"]({png})" in readme
