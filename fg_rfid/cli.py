@@ -12,10 +12,11 @@ import json
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from fg_rfid.errors import FgRfidError
+from fg_rfid.errors import EstimationError, FgRfidError
 
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 70
@@ -118,10 +119,17 @@ def _cmd_locate(args: argparse.Namespace) -> None:
         print(f"  target ({t.frame} frame): x {t.x:.3f} m, y {t.y:.3f} m{sx}")
 
 
-def _cmd_track(args: argparse.Namespace) -> None:
+def _cmd_track(args: argparse.Namespace) -> int | None:
+    if args.three_d and args.method != "fg":
+        raise EstimationError(f"--3d needs --method fg: {args.method} maps to positions in the tag's plane")
+    options = {"state_dim": 3} if args.three_d else {}
+    if args.live:
+        return _track_live(args, options)
+    if args.speed is not None:
+        raise EstimationError("--speed is the replay speed of --live; add --live, or leave --speed out")
     from fg_rfid.fixed.track import track
 
-    result = track(args.file, method=args.method, epc=args.epc, model=args.model)
+    result = track(args.file, method=args.method, epc=args.epc, model=args.model, **options)
     if args.plot:
         _plot_track(args.file, result, args.plot)
     if args.json:
@@ -131,7 +139,70 @@ def _cmd_track(args: argparse.Namespace) -> None:
     t0 = result.positions[0].t_ns if result.positions else 0
     for p in result.positions:
         sig = "" if p.sigma_x is None else f"  sigma ({p.sigma_x:.3f}, {p.sigma_y:.3f})"
-        print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}")
+        height = "" if p.z is None else f"  z {p.z:6.3f} m" + ("" if p.sigma_z is None else f" (sigma {p.sigma_z:.3f})")
+        print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}{height}")
+
+
+def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None:
+    """``track --live``: replays the recording at its pace, one line per position as it is
+    estimated (``t_s x y sigma_x sigma_y``, then ``z sigma_z`` with ``--3d``; t from the first
+    read); with ``--json`` the lines go to stderr and the positions to one JSON document at the
+    end. Ctrl-C ends the replay with the positions so far (exit 130)."""
+    if args.method != "fg":
+        raise EstimationError(
+            f"--live needs --method fg: {args.method} averages 5 s windows of the whole recording offline"
+        )
+    from fg_rfid.estimate import TrackResult
+    from fg_rfid.fixed.streaming import track_live
+    from fg_rfid.recording import open_recording
+
+    rec = open_recording(args.file)
+    rec.require_mode("fixed")
+    epc = rec.resolve_epc(args.epc)
+    first = rec.read_chunks(chunk_size=1)
+    t0_ns = int(next(first).t_ns[0])
+    first.close()
+    lines = sys.stderr if args.json else sys.stdout
+    slept = 0.0
+
+    def sleep(seconds: float) -> None:
+        nonlocal slept
+        tic = time.perf_counter()
+        try:
+            time.sleep(seconds)
+        finally:
+            slept += time.perf_counter() - tic
+
+    positions = []
+    stream = track_live(rec, epc, args.model, realtime=True, speed=args.speed or 1.0, sleep=sleep, **options)
+    tic = time.perf_counter()
+    interrupted = False
+    try:
+        for p in stream:
+            positions.append(p)
+            print(_live_line(p, t0_ns), file=lines, flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        stream.close()
+    # the tracker's own time: the replay's waits left out
+    result = TrackResult(method="fg", epc=epc, runtime_s=time.perf_counter() - tic - slept, positions=positions)
+    if interrupted:
+        print(f"fg-rfid track: interrupted after {len(positions)} positions", file=sys.stderr)
+    if args.plot and positions:
+        _plot_track(args.file, result, args.plot)
+    if args.json:
+        _print_json(result.to_json())
+    return 130 if interrupted else None
+
+
+def _live_line(p: Any, t0_ns: int) -> str:
+    """``t_s x y sigma_x sigma_y [z sigma_z]`` in seconds and metres; ``nan`` for a missing sigma."""
+    def num(value: float | None) -> float:
+        return math.nan if value is None else value
+
+    line = f"{(p.t_ns - t0_ns) * 1e-9:9.2f} {p.x:8.3f} {p.y:8.3f} {num(p.sigma_x):7.3f} {num(p.sigma_y):7.3f}"
+    return line if p.z is None else f"{line} {p.z:8.3f} {num(p.sigma_z):7.3f}"
 
 
 def _cmd_guide(args: argparse.Namespace) -> None:
@@ -220,6 +291,16 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 # -- parser -----------------------------------------------------------------------------
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line on stderr, like every other error."""
 
@@ -269,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
     p.add_argument("--model", default=None, help="a trained hyperbola network (default: cached for the recording's geometry, trained on first use)")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw the track (against the truth, when the recording has it) with 1-sigma ellipses")
+    p.add_argument("--live", action="store_true", help="replay the recording at its own pace and print each position as it is estimated: t_s x y sigma_x sigma_y (fg only; with --json on stderr)")
+    p.add_argument("--speed", type=_positive_float, default=None, metavar="X", help="replay speed of --live (default 1: as recorded; 10: ten times faster)")
+    p.add_argument("--3d", dest="three_d", action="store_true", help="estimate the tag's height too (fg: Point3 states, held near the setup's tag_height_m); adds z and sigma_z")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
 

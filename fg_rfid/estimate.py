@@ -94,7 +94,11 @@ class LocateResult:
 
 @dataclass
 class TrackPoint:
-    """A moving tag's position at one time, in the antennas' world frame."""
+    """A moving tag's position at one time, in the antennas' world frame.
+
+    ``covariance`` is the 2x2 covariance of (x, y), when the method has one; ``z`` and
+    ``sigma_z`` are set by trackers that estimate the height too (and only then in the JSON).
+    """
 
     t_ns: int
     x: float
@@ -102,15 +106,20 @@ class TrackPoint:
     sigma_x: float | None = None
     sigma_y: float | None = None
     covariance: np.ndarray | None = None
+    z: float | None = None
+    sigma_z: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        doc = {
             "t_ns": int(self.t_ns),
             "x": _num(self.x),
             "y": _num(self.y),
             "sigma_x": _num(self.sigma_x),
             "sigma_y": _num(self.sigma_y),
         }
+        if self.z is not None:
+            doc.update(z=_num(self.z), sigma_z=_num(self.sigma_z))
+        return doc
 
 
 @dataclass

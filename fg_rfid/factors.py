@@ -784,11 +784,26 @@ def interval_phase_residual(
         ``(r, [J_pa, J_pb, J_offsets])``: (n,), (n, D), (n, D), (n, m).
     """
     diff, d, w = _interpolated_range(p_a, p_b, alpha, antenna_xyz, plane_z_m)
-    r = wrap_centred(phase_rad - kappa * d - offsets_rad[offset_index], wrap_rad)
-    grad = -(kappa / d)[:, None] * diff
-    j_offsets = np.zeros((alpha.size, offsets_rad.size))
-    j_offsets[np.arange(alpha.size), offset_index] = -1.0
-    return r, [(1.0 - w) * grad, w * grad, j_offsets]
+    r = _phase_rows(d, kappa, phase_rad, offsets_rad[offset_index], wrap_rad)
+    grad = _phase_gradient(diff, d, kappa)
+    return r, [(1.0 - w) * grad, w * grad, _offset_jacobian(offset_index, offsets_rad.size)]
+
+
+def _phase_rows(d: FloatArray, kappa: FloatArray, phase_rad: FloatArray, read_offsets_rad: FloatArray,
+                wrap_rad: float) -> FloatArray:
+    return wrap_centred(phase_rad - kappa * d - read_offsets_rad, wrap_rad)
+
+
+def _phase_gradient(diff: FloatArray, d: FloatArray, kappa: FloatArray) -> FloatArray:
+    """The phase residuals' gradient along the interpolated ``p(t)``: ``-kappa u``."""
+    return -(kappa / d)[:, None] * diff
+
+
+def _offset_jacobian(offset_index: NDArray[np.int64], n_offsets: int) -> FloatArray:
+    """``dr/dc = -1`` of each read's segment offset."""
+    jac = np.zeros((offset_index.size, n_offsets))
+    jac[np.arange(offset_index.size), offset_index] = -1.0
+    return jac
 
 
 def pair_link_residual(
@@ -814,12 +829,21 @@ def pair_link_residual(
     Returns:
         ``(r, [J_offsets])``: (L,), (L, m).
     """
-    r = wrap_centred(target_rad - offsets_rad[index_a] + offsets_rad[index_b], wrap_rad)
+    r = _link_rows(offsets_rad, index_a, index_b, target_rad, wrap_rad)
+    return r, [_link_jacobian(index_a, index_b, offsets_rad.size)]
+
+
+def _link_rows(offsets_rad: FloatArray, index_a: NDArray[np.int64], index_b: NDArray[np.int64],
+               target_rad: FloatArray, wrap_rad: float) -> FloatArray:
+    return wrap_centred(target_rad - offsets_rad[index_a] + offsets_rad[index_b], wrap_rad)
+
+
+def _link_jacobian(index_a: NDArray[np.int64], index_b: NDArray[np.int64], n_offsets: int) -> FloatArray:
     rows = np.arange(index_a.size)
-    jac = np.zeros((index_a.size, offsets_rad.size))
+    jac = np.zeros((index_a.size, n_offsets))
     jac[rows, index_a] -= 1.0
     jac[rows, index_b] += 1.0
-    return r, [jac]
+    return jac
 
 
 def radial_velocity_residual(
@@ -843,8 +867,127 @@ def radial_velocity_residual(
         ``(r, [J_pa, J_pb, J_va, J_vb])``: (n,) and (n, D) each.
     """
     diff, d, w = _interpolated_range(p_a, p_b, alpha, antenna_xyz, plane_z_m)
-    u = diff / d[:, None]
     v = (1.0 - w) * v_a[None, :] + w * v_b[None, :]
+    u = diff / d[:, None]
     radial = np.einsum("ij,ij->i", u, v)
-    grad_p = -(v - radial[:, None] * u) / d[:, None]
+    grad_p = _radial_gradient(u, v, radial, d)
     return rate_m_s - radial, [(1.0 - w) * grad_p, w * grad_p, -(1.0 - w) * u, -w * u]
+
+
+def _radial_gradient(u: FloatArray, v: FloatArray, radial: FloatArray, d: FloatArray) -> FloatArray:
+    """The radial-velocity residuals' gradient along ``p(t)``: ``-(v - (u . v) u) / d``."""
+    return -(v - radial[:, None] * u) / d[:, None]
+
+
+# -- Fixed antennas: every row of one interval at once -----------------------------------------
+
+
+@dataclass(frozen=True)
+class IntervalRows:
+    """The constant part of every residual of one interval between two states, stacked: its
+    reads' phases (:func:`interval_phase_residual`), its dwells' radial velocities
+    (:func:`radial_velocity_residual`) and its pair links (:func:`pair_link_residual`), rows in
+    that order, with the offsets' Jacobian, which is constant. Made once per factor by
+    :meth:`build`, so that a linearisation (:func:`interval_rows_residual`) is a few array
+    operations on the whole interval."""
+
+    n_reads: int
+    n_bursts: int
+    alpha: FloatArray  # (n + b, 1) of reads and dwells, then zeros for the links
+    beta: FloatArray  # 1 - alpha
+    weights: FloatArray  # (n + b, 2): [beta, alpha] of reads and dwells, p(t) = weights @ [p_a, p_b]
+    antenna: FloatArray  # (n + b, D): the antennas in the state's coordinates
+    plane_sq: FloatArray  # (n + b,): (plane_z - antenna z)^2 for D = 2, zeros for D = 3
+    kappa: FloatArray
+    phase_rad: FloatArray
+    offset_index: NDArray[np.int64]
+    rate_m_s: FloatArray
+    link_a: NDArray[np.int64]
+    link_b: NDArray[np.int64]
+    link_target_rad: FloatArray
+    j_offsets: FloatArray  # (rows, m)
+    wrap_rad: float
+
+    @classmethod
+    def build(
+        cls,
+        dim: int,
+        alpha: FloatArray,
+        antenna_xyz: FloatArray,
+        plane_z_m: float,
+        kappa: FloatArray,
+        phase_rad: FloatArray,
+        offset_index: NDArray[np.int64],
+        n_offsets: int,
+        burst_alpha: FloatArray,
+        burst_xyz: FloatArray,
+        rate_m_s: FloatArray,
+        link_a: NDArray[np.int64],
+        link_b: NDArray[np.int64],
+        link_target_rad: FloatArray,
+        wrap_rad: float = 2.0 * np.pi,
+    ) -> IntervalRows:
+        """The arguments of the three residuals (see them), for states of dimension ``dim``."""
+        xyz = np.concatenate([antenna_xyz, burst_xyz]).reshape(-1, 3)
+        n_links = link_a.size
+        w = np.concatenate([alpha, burst_alpha, np.zeros(n_links)])[:, None]
+        plane_sq = (plane_z_m - xyz[:, 2]) ** 2 if dim == 2 else np.zeros(xyz.shape[0])
+        j_offsets = np.concatenate([
+            _offset_jacobian(offset_index, n_offsets),
+            np.zeros((burst_alpha.size, n_offsets)),
+            _link_jacobian(link_a, link_b, n_offsets),
+        ])
+        return cls(
+            n_reads=alpha.size, n_bursts=burst_alpha.size, alpha=w, beta=1.0 - w,
+            weights=np.hstack([1.0 - w, w])[: xyz.shape[0]], antenna=xyz[:, :dim],
+            plane_sq=plane_sq, kappa=kappa, phase_rad=phase_rad, offset_index=offset_index, rate_m_s=rate_m_s,
+            link_a=link_a, link_b=link_b, link_target_rad=link_target_rad, j_offsets=j_offsets,
+            wrap_rad=float(wrap_rad),
+        )
+
+    @property
+    def size(self) -> int:
+        return self.j_offsets.shape[0]
+
+
+def interval_rows_residual(
+    rows: IntervalRows,
+    p_a: FloatArray,
+    p_b: FloatArray,
+    offsets_rad: FloatArray,
+    v_a: FloatArray | None = None,
+    v_b: FloatArray | None = None,
+    jacobians: bool = True,
+) -> tuple[FloatArray, list[FloatArray | None] | None]:
+    """Every residual of an interval: :func:`interval_phase_residual`,
+    :func:`radial_velocity_residual` (when it has dwells; they need ``v_a``, ``v_b``) and
+    :func:`pair_link_residual`, stacked.
+
+    Returns:
+        ``(r, [J_pa, J_pb, J_va, J_vb, J_offsets])``: (rows,), (rows, D) each (``J_va``, ``J_vb``
+        are ``None`` without dwells), (rows, m); ``(r, None)`` with ``jacobians=False``.
+    """
+    n, b = rows.n_reads, rows.n_bursts
+    ends = n + b
+    diff = rows.weights @ np.array((p_a, p_b)) - rows.antenna
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff) + rows.plane_sq)
+    np.maximum(d, MIN_RANGE_M, out=d)
+    r = np.empty(rows.size)
+    r[:n] = _phase_rows(d[:n], rows.kappa, rows.phase_rad, offsets_rad[rows.offset_index], rows.wrap_rad)
+    if b:
+        v = rows.weights[n:] @ np.array((v_a, v_b))
+        u = diff[n:] / d[n:, None]
+        radial = np.einsum("ij,ij->i", u, v)
+        r[n:ends] = rows.rate_m_s - radial
+    if rows.link_a.size:
+        r[ends:] = _link_rows(offsets_rad, rows.link_a, rows.link_b, rows.link_target_rad, rows.wrap_rad)
+    if not jacobians:
+        return r, None
+    grad = np.zeros((rows.size, diff.shape[1]))
+    grad[:n] = _phase_gradient(diff[:n], d[:n], rows.kappa)
+    j_va = j_vb = None
+    if b:
+        grad[n:ends] = _radial_gradient(u, v, radial, d[n:])
+        j_va, j_vb = np.zeros_like(grad), np.zeros_like(grad)
+        j_va[n:ends], j_vb[n:ends] = -rows.beta[n:ends] * u, -rows.alpha[n:ends] * u
+    return r, [rows.beta * grad, rows.alpha * grad, j_va, j_vb, rows.j_offsets]

@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 from gtsam.utils.numerical_derivative import numericalDerivative11
 
-from fg_rfid.factors import interval_phase_residual, pair_link_residual, radial_velocity_residual, wrap_centred
+from fg_rfid.factors import (
+    IntervalRows,
+    interval_phase_residual,
+    interval_rows_residual,
+    pair_link_residual,
+    radial_velocity_residual,
+    wrap_centred,
+)
 
 TOL = 1e-6
 
@@ -90,6 +97,35 @@ def test_pair_link_jacobian_and_wrap(reads):
     assert np.allclose(shifted, value)  # offsets are known only up to whole wraps
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_interval_rows_stack_the_three_residuals(reads, dim):
+    r = reads
+    rng = np.random.default_rng(20 + dim)
+    p_a, p_b, v_a, v_b = rng.uniform(0.5, 3.0, dim), rng.uniform(0.5, 3.0, dim), rng.normal(size=dim), rng.normal(size=dim)
+    b_alpha, b_xyz, rate = rng.uniform(0.0, 1.0, 2), r["antenna_xyz"][:2] + 0.1, rng.normal(size=2)
+    link_a, link_b, target = np.array([0, 2]), np.array([1, 0]), np.array([0.3, -1.0])
+    m = r["offsets"].size
+    rows = IntervalRows.build(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"], m,
+                              b_alpha, b_xyz, rate, link_a, link_b, target)
+    value, (j_pa, j_pb, j_va, j_vb, j_off) = interval_rows_residual(rows, p_a, p_b, r["offsets"], v_a, v_b)
+    phase, (ph_a, ph_b, ph_off) = interval_phase_residual(p_a, p_b, r["offsets"], r["alpha"], r["antenna_xyz"], 1.0,
+                                                          r["kappa"], r["phase"], r["index"])
+    radial, (ra_a, ra_b, ra_va, ra_vb) = radial_velocity_residual(p_a, p_b, v_a, v_b, b_alpha, b_xyz, 1.0, rate)
+    link, (li_off,) = pair_link_residual(r["offsets"], link_a, link_b, target)
+    none = np.zeros((link.size, dim))
+    assert np.allclose(value, np.r_[phase, radial, link], atol=1e-12)
+    assert np.allclose(j_pa, np.r_[ph_a, ra_a, none]) and np.allclose(j_pb, np.r_[ph_b, ra_b, none])
+    assert np.allclose(j_va, np.r_[0 * ph_a, ra_va, none]) and np.allclose(j_vb, np.r_[0 * ph_b, ra_vb, none])
+    assert np.allclose(j_off, np.r_[ph_off, np.zeros((radial.size, m)), li_off])
+    alone, nothing = interval_rows_residual(rows, p_a, p_b, r["offsets"], v_a, v_b, jacobians=False)
+    assert nothing is None and np.array_equal(alone, value)
+    # an interval without dwells has no velocity Jacobians
+    plain = IntervalRows.build(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"], m,
+                               np.zeros(0), np.zeros((0, 3)), np.zeros(0), link_a, link_b, target)
+    value, (_, _, j_va, j_vb, _) = interval_rows_residual(plain, p_a, p_b, r["offsets"])
+    assert j_va is None and j_vb is None and np.allclose(value, np.r_[phase, link], atol=1e-12)
+
+
 def test_wrap_centred_range():
     x = np.array([-10.0, -np.pi, 0.0, np.pi, 10.0])
     for wrap in (np.pi, 2 * np.pi):
@@ -98,9 +134,11 @@ def test_wrap_centred_range():
         assert np.allclose(np.mod(w - x, wrap) * (np.mod(w - x, wrap) < wrap - 1e-9), 0.0)
 
 
-def test_tracker_factor_jacobians_match_numerical():
+@pytest.mark.parametrize("state_dim", [2, 3])
+def test_tracker_factor_jacobians_match_numerical(state_dim):
     """The assembled interval factor (phase rows, dwell velocities, pair links, robust weights)
-    linearises to the numerical derivative of its whitened error."""
+    linearises to the numerical derivative of its whitened error, for Point2 and Point3 states;
+    the factor's memory of its last evaluation never returns a stale one."""
     from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, FactorGraphTracker
     from fg_rfid.recording import READS
     from fg_rfid.recording.types import TagReads
@@ -111,7 +149,8 @@ def test_tracker_factor_jacobians_match_numerical():
     # Gaussian rows: with a robust kernel the linearisation holds the IRLS weights constant, as
     # GTSAM's noiseModel.Robust does, and the numerical derivative would not
     tracker = FactorGraphTracker(
-        sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry), robust="gaussian"
+        sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry), robust="gaussian",
+        state_dim=state_dim,
     )
     tracker._origin_ns = int(reads.t_ns[0])
     k = 3
@@ -123,23 +162,23 @@ def test_tracker_factor_jacobians_match_numerical():
     factor, seg_ids = tracker._interval_factor(1, interval)
     values = gtsam.Values()
     rng = np.random.default_rng(0)
-    truth = sim.truth.position_at(np.array([tracker._t(k), tracker._t(k + 1)]))[:, :2]
+    truth = sim.truth.position_at(np.array([tracker._t(k), tracker._t(k + 1)]))[:, :state_dim]
     keys = factor.keys()
     for key in keys:
         kind = chr(gtsam.Symbol(key).chr())
         if kind == "p":
             index = 0 if key == keys[0] else 1
-            values.insert(key, truth[index] + rng.normal(0, 0.01, 2))
+            values.insert(key, truth[index] + rng.normal(0, 0.01, state_dim))
         elif kind == "v":
-            values.insert(key, rng.normal(0, 0.5, 2))
+            values.insert(key, rng.normal(0, 0.5, state_dim))
         else:
             values.insert(key, float(rng.uniform(0, 2 * np.pi)))
     linear = factor.linearize(values)
-    a_matrix, _ = linear.jacobian()
+    a_matrix, b_vector = linear.jacobian()
     col = 0
     for key in keys:
         kind = chr(gtsam.Symbol(key).chr())
-        dim = 1 if kind == "c" else 2
+        dim = 1 if kind == "c" else state_dim
         x0 = values.atDouble(key) if kind == "c" else values.atVector(key)
 
         def whitened(x, key=key, kind=kind):
@@ -150,3 +189,8 @@ def test_tracker_factor_jacobians_match_numerical():
         numerical = _numerical(whitened, np.atleast_1d(x0))
         assert np.allclose(a_matrix[:, col:col + dim], numerical, atol=1e-5), kind
         col += dim
+    # after evaluations elsewhere, back at the first point: the same linearisation
+    again, b_again = factor.linearize(values).jacobian()
+    assert np.array_equal(again, a_matrix) and np.array_equal(b_again, b_vector)
+    fresh, _ = tracker._interval_factor(1, interval)
+    assert np.array_equal(fresh.linearize(values).jacobian()[0], a_matrix)

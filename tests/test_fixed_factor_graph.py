@@ -107,6 +107,81 @@ def test_live_replay_keeps_time_order_and_pace(straight):
     assert points[-1].sigma_x is not None
 
 
+def test_point3_states_estimate_a_tag_above_the_antennas(tmp_path):
+    # the antennas at 1 m, the tag carried at 1.3 m (the setup's tag plane)
+    path = tmp_path / "above.mcap"
+    sim = simulate_fixed("straight", 2, out=path, duration_s=15.0, antenna_height_m=1.0, tag_height_m=1.3)
+    model = ExactHyperbolaSolver(sim.truth.geometry)
+    flat = track_factor_graph(path, model=model)
+    result = track_factor_graph(path, model=model, state_dim=3)
+    assert len(result.positions) == len(flat.positions)
+    assert _errors(result, sim.truth).mean() < min(0.03, _errors(flat, sim.truth).mean() + 0.005)
+    t, _ = result.as_arrays()
+    z = np.array([p.z for p in result.positions])
+    sigma_z = np.array([p.sigma_z for p in result.positions])
+    assert np.all(sigma_z > 0)
+    assert np.all(np.abs(z - sim.truth.position_at(t)[:, 2]) < 3.0 * sigma_z)
+    assert result.positions[0].covariance.shape == (2, 2)
+    doc = result.to_json()["positions"][0]
+    assert set(doc) == {"t_ns", "x", "y", "sigma_x", "sigma_y", "z", "sigma_z"} and doc["z"] == pytest.approx(z[0])
+
+
+def test_point3_height_is_unobservable_at_the_antennas_height(straight):
+    # every antenna and the tag at 1 m: the range is flat in z there, only the height prior
+    # holds it (pooled over neighbouring states), and x, y come out as with Point2 states
+    path, sim = straight
+    model = ExactHyperbolaSolver(sim.truth.geometry)
+    flat = track_factor_graph(path, model=model)
+    result = track_factor_graph(path, model=model, state_dim=3, height_sigma_m=0.5)
+    _, xy = result.as_arrays()
+    assert np.allclose(xy, flat.as_arrays()[1], atol=1e-3)
+    sigma_xy = np.array([[p.sigma_x, p.sigma_y] for p in result.positions])
+    sigma_z = np.array([p.sigma_z for p in result.positions])
+    assert np.all(sigma_z > 0.1) and np.all(sigma_z > 5.0 * sigma_xy.max(axis=1))
+    assert np.allclose([p.z for p in result.positions], sim.truth.geometry.tag_height_m, atol=0.05)
+
+
+def _reference_dwells(interval, wrap, phase_sigma):
+    """Dwell velocities one dwell at a time: each antenna's reads, cut at carrier changes and
+    gaps of 15 ms, unwrapped, and the slope of phase over time."""
+    alpha, rate, sigma = [], [], []
+    for port in np.unique(interval.port):
+        index = np.flatnonzero(interval.port == port)
+        cuts = np.flatnonzero((np.diff(interval.t_ns[index]) > 15e6) | (np.diff(interval.freq_key[index]) != 0)) + 1
+        for dwell in np.split(index, cuts):
+            t = (interval.t_ns[dwell] - interval.t_ns[dwell[0]]) * 1e-9
+            if dwell.size < 2 or t[-1] < 0.008:
+                continue
+            phase = np.unwrap(interval.phase_rad[dwell], period=wrap)
+            spread = np.sum((t - t.mean()) ** 2)
+            kappa = interval.kappa[dwell[0]]
+            alpha.append(interval.alpha[dwell].mean())
+            rate.append(np.sum((t - t.mean()) * (phase - phase.mean())) / spread / kappa)
+            sigma.append(1.5 * phase_sigma / (kappa * np.sqrt(spread)))
+    return np.array(alpha), np.array(rate), np.array(sigma)
+
+
+@pytest.mark.parametrize("wrap", [2 * np.pi, np.pi])
+def test_dwell_velocities_match_one_dwell_at_a_time(straight, wrap):
+    _, sim = straight
+    reads = TagReads.from_messages(sim.messages[READS])
+    reads = reads.select(reads.epc == sim.truth.target_epc)
+    tracker = FactorGraphTracker(sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry))
+    tracker.wrap_rad = wrap
+    tracker._origin_ns = int(reads.t_ns[0])
+    step = (reads.t_ns - reads.t_ns[0]) // tracker._dt_ns
+    dwells = 0
+    for k in range(0, int(step[-1]), 3):
+        part = reads.select(step == k)
+        part.phase_rad = np.mod(part.phase_rad, wrap)
+        interval = tracker._interval(k, part)
+        alpha, rate, sigma = _reference_dwells(interval, wrap, tracker.options.phase_sigma_rad)
+        assert np.allclose(interval.burst_alpha, alpha) and np.allclose(interval.burst_rate, rate, atol=1e-9)
+        assert np.allclose(interval.burst_sigma, sigma)
+        dwells += alpha.size
+    assert dwells > 50
+
+
 def test_fixed_lag_keeps_the_solver_bounded():
     sim = simulate_fixed("human", 6, duration_s=45.0)
     reads = TagReads.from_messages(sim.messages[READS])
@@ -154,5 +229,7 @@ def test_bad_options_are_estimation_errors(straight):
         track_factor_graph(path, model=ExactHyperbolaSolver(sim.truth.geometry), state_rate=10)
     with pytest.raises(EstimationError, match="lag_s"):
         track_factor_graph(path, model=ExactHyperbolaSolver(sim.truth.geometry), lag_s=1.0)
+    with pytest.raises(EstimationError, match="state_dim"):
+        track_factor_graph(path, model=ExactHyperbolaSolver(sim.truth.geometry), state_dim=4)
     with pytest.raises(EstimationError, match="speed"):
         next(track_live(path, model=ExactHyperbolaSolver(sim.truth.geometry), realtime=True, speed=0.0))

@@ -10,6 +10,14 @@ States (one every ``1 / state_rate_hz`` seconds while the tag is read)
     GTSAM's white-noise-on-acceleration factor (``WnoaMotionFactorPoint2``, power spectral
     density ``accel_psd``). A read at time ``t`` in ``[t_k, t_k+1)`` sees the track linearly
     interpolated between ``p_k`` and ``p_k+1``.
+Height (``state_dim=3``)
+    Point3 positions and 3-D velocities (``WnoaMotionFactorPoint3``), every state's height held
+    near the tag's plane by a prior of ``height_sigma_m`` (the seeds stay 2-D: the network maps
+    to the plane). How well the phase sees the height depends on the antennas: when they all
+    stand at one height, the range ``sqrt(dx^2 + dy^2 + dz^2)`` is even in ``dz`` and flat in it
+    at the antennas' height, so the height is unobservable there (and mirror-ambiguous about
+    it elsewhere); the states' ``sigma_z`` then stays near ``height_sigma_m`` and x, y are as
+    with Point2 states. Antennas at different heights make it observable.
 
 Segments
     The reads of one antenna on one carrier frequency, split where the antenna misses the tag
@@ -35,7 +43,8 @@ Pair links (``fg_rfid.factors.pair_link_residual``)
     and carrier, as they arrive), else zero (calibrated).
 
 All residuals of one interval (its reads, dwells and the links its new segments bring) form
-one vector-valued ``gtsam.CustomFactor``: one Python call per interval and linearisation.
+one vector-valued ``gtsam.CustomFactor`` (``fg_rfid.factors.interval_rows_residual`` on the
+interval's ``IntervalRows``, prepared once): one Python call per interval and linearisation.
 
 The wrapped phase gives the likelihood a basin of about a quarter wavelength (of range, for
 each antenna) around the truth, and local minima beyond; the rest of the tracker is about
@@ -66,14 +75,22 @@ Lost tracks
     outside the area, end the track: its misfit states are withdrawn and the next reads
     re-acquire. So does ``track_gap_s`` without reads.
 
-Speed: ``comparisons/fixed_fg.py`` measures it. A Python callback costs tens of microseconds
-plus a copy of the solver's values, so the fixed lag also keeps every update cheap.
+Speed: ``comparisons/fixed_fg.py`` measures it. On its 10-minute human path (6000 states, 2-core
+Xeon) the offline run takes about 15 s, 40 times faster than real time: 5-6 s in the fixed-lag
+iSAM2 updates (0.8 ms of GTSAM's own work per state: every update re-eliminates most of the
+window, as the oldest state is marginalised, and about one in twenty relinearises all of it),
+3-4 s in the turn checks' window solutions (about 100 checks, each 4 coarse and 1-5 fine
+Levenberg-Marquardt solutions of 1.2 s of reads), 1.5 s in marginal covariances and estimate
+back-substitution, the rest in Python bookkeeping. A factor's Python callback costs about 50 us
+per linearisation (25 us for its error alone); a factor linearised again at the point it was
+last evaluated at (iSAM2's batch steps relinearise every factor, most of them where they were)
+answers from memory, and turn-model seeds that reach the same coarse solution share one fine
+solution.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
@@ -87,7 +104,7 @@ from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError, RecordingError
 from fg_rfid.estimate import TrackPoint, TrackResult
-from fg_rfid.factors import interval_phase_residual, pair_link_residual, radial_velocity_residual
+from fg_rfid.factors import IntervalRows, interval_phase_residual, interval_rows_residual
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m
@@ -128,6 +145,10 @@ class FactorGraphOptions:
         keep_history: keep every state's estimate for :meth:`FactorGraphTracker.smoothed`
             (turn off for endless streams; the estimates are still returned by ``push``).
         final_iterations: extra iSAM2 iterations at the end of an offline run.
+        state_dim: 2 (positions in the tag's plane, Point2) or 3 (Point3: the height is
+            estimated too, see the module's docstring).
+        height_sigma_m: with ``state_dim=3``, standard deviation of the tag's height about the
+            plane ``tag_height_m`` (a prior on every state).
     """
 
     state_rate_hz: float = 10.0
@@ -151,12 +172,17 @@ class FactorGraphOptions:
     covariance_every_s: float = 0.5
     keep_history: bool = True
     final_iterations: int = 3
+    state_dim: int = 2
+    height_sigma_m: float = 0.5
 
     def __post_init__(self) -> None:
         if self.robust not in ("huber", "cauchy", "gaussian"):
             raise EstimationError(f"robust must be huber, cauchy or gaussian, not {self.robust!r}")
+        if self.state_dim not in (2, 3):
+            raise EstimationError(f"state_dim must be 2 or 3, not {self.state_dim!r}")
         positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "segment_gap_s",
-                    "max_segment_s", "track_gap_s", "acquisition_s", "max_acquisition_s", "robust_width")
+                    "max_segment_s", "track_gap_s", "acquisition_s", "max_acquisition_s", "robust_width",
+                    "height_sigma_m")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise EstimationError(f"option {name} must be positive, not {getattr(self, name)!r}")
@@ -410,6 +436,17 @@ class _Segmenter:
         self._waiting = still
 
 
+@dataclass
+class _Window:
+    """The factors of a window of consecutive intervals, without the prior on its first state,
+    and, per interval, the segments whose initial offsets it gives (their first reads)."""
+
+    track: int
+    intervals: list[_Interval]
+    factors: gtsam.NonlinearFactorGraph
+    first_seen: list[list[int]]
+
+
 def _key(kind: str, track: int, k: int) -> int:
     """Key of a track's state variable: ``p`` position, ``v`` velocity."""
     return gtsam.symbol(kind, (track << _TRACK_SHIFT) | k)
@@ -470,10 +507,18 @@ class FactorGraphTracker:
         self.model: HyperbolaSeeder = model if model is not None else ExactHyperbolaSolver(self.geometry)
         self.calibration = PhaseOffsetCalibration(parsed.reference_tags, self.geometry.antennas, self.wrap_rad)
         self._antenna_xyz = {p: self.geometry.antenna_position(p) for p in self.geometry.antennas}
+        self._antenna_table = np.zeros((max(self._antenna_xyz) + 1, 3))  # port -> position
+        for port, xyz in self._antenna_xyz.items():
+            self._antenna_table[port] = xyz
         self._segmenter = _Segmenter(self.geometry.pairs, self.calibration, o.segment_gap_s, o.max_segment_s)
         self._dt_ns = int(round(1e9 / o.state_rate_hz))
         self._dt_s = self._dt_ns * 1e-9
-        self._q = np.full(2, o.accel_psd)
+        self._dim = o.state_dim
+        self._plane_z = float(self.geometry.tag_height_m)
+        self._q = np.full(self._dim, o.accel_psd)
+        self._wnoa = gtsam.WnoaMotionFactorPoint2 if self._dim == 2 else gtsam.WnoaMotionFactorPoint3
+        # x and y free (zero precision), z about the plane
+        self._height_noise = gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, o.height_sigma_m**-2]))
 
         self._origin_ns: int | None = None
         self._pending_k = 0
@@ -490,7 +535,7 @@ class FactorGraphTracker:
         self._ahead: _Interval | None = None  # the newest interval, held back one interval
         self._recent: deque[_Interval] = deque()  # the current track's latest intervals
         self._turn_ns: int | None = None  # time of a sharp turn waiting to be checked
-        self._before_turn: tuple[int, NDArray, NDArray] = (0, np.zeros(2), np.zeros(2))  # (t, p, v)
+        self._before_turn: tuple[int, NDArray, NDArray] = (0, np.zeros(self._dim), np.zeros(self._dim))  # (t, p, v)
         self._states: deque[tuple[int, int]] = deque()  # (track, k) the solver holds, oldest first
         self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
         self._live_segments: dict[int, int] = {}  # segment -> last read, of the current track
@@ -616,7 +661,7 @@ class FactorGraphTracker:
             port=reads.antenna,
             freq_key=np.round(reads.frequency_hz).astype(np.int64),
             alpha=(reads.t_ns - self._t(k)) / self._dt_ns,
-            antenna_xyz=np.array([self._antenna_xyz[int(p)] for p in reads.antenna]).reshape(-1, 3),
+            antenna_xyz=self._antenna_table[reads.antenna],
             kappa=4.0 * np.pi / wavelength_m(reads.frequency_hz),
             phase_rad=reads.phase_rad.astype(float),
         )
@@ -631,27 +676,43 @@ class FactorGraphTracker:
         velocity ``slope / kappa``: unambiguous, unlike the phase from one dwell to the next,
         which is what recovers the track when the tag turns sharply.
         """
-        alpha, xyz, rate, sigma = [], [], [], []
-        for index in _bursts(interval):
-            if index.size < _MIN_BURST_READS:
-                continue
-            t = (interval.t_ns[index] - interval.t_ns[index[0]]) * 1e-9
-            if t[-1] < _MIN_BURST_S:
-                continue
-            spread = float(np.sum((t - t.mean()) ** 2))
-            phase = np.unwrap(interval.phase_rad[index], period=self.wrap_rad)
-            slope = float(np.sum((t - t.mean()) * (phase - phase.mean())) / spread)
-            kappa = float(interval.kappa[index[0]])
-            alpha.append(float(np.mean(interval.alpha[index])))
-            xyz.append(interval.antenna_xyz[index[0]])
-            rate.append(slope / kappa)
-            # the same reads are phase residuals too: inflated so as not to count them twice
-            sigma.append(_BURST_INFLATION * self.options.phase_sigma_rad / (kappa * math.sqrt(spread)))
-        if alpha:
-            interval.burst_alpha = np.asarray(alpha)
-            interval.burst_xyz = np.asarray(xyz)
-            interval.burst_rate = np.asarray(rate)
-            interval.burst_sigma = np.asarray(sigma)
+        if interval.n_reads < _MIN_BURST_READS:
+            return
+        # the dwells: runs of reads of one antenna on one carrier without a long gap (the reads
+        # are in time order; a stable sort by antenna keeps them so)
+        order = np.argsort(interval.port, kind="stable")
+        t_ns, port, freq = interval.t_ns[order], interval.port[order], interval.freq_key[order]
+        new = np.empty(order.size, dtype=bool)
+        new[0] = True
+        new[1:] = (np.diff(port) != 0) | (np.diff(t_ns) > _BURST_GAP_S * 1e9) | (np.diff(freq) != 0)
+        starts = np.flatnonzero(new)
+        size = np.diff(starts, append=order.size)
+        dwell = np.cumsum(new) - 1
+        t = (t_ns - t_ns[starts][dwell]) * 1e-9
+        keep = (size >= _MIN_BURST_READS) & (t[starts + size - 1] >= _MIN_BURST_S)
+        if not np.any(keep):
+            return
+        # unwrapped within each dwell (np.unwrap's rule, restarted at every dwell)
+        phase = interval.phase_rad[order]
+        step = np.diff(phase)
+        half = 0.5 * self.wrap_rad
+        wrapped = np.mod(step + half, self.wrap_rad) - half
+        wrapped[(wrapped == -half) & (step > 0)] = half
+        total = np.zeros(order.size)
+        np.cumsum(np.where((np.abs(step) < half) | new[1:], 0.0, wrapped - step), out=total[1:])
+        phase = phase + total - total[starts][dwell]
+        t_mean = np.add.reduceat(t, starts) / size
+        phase_mean = np.add.reduceat(phase, starts) / size
+        dt = t - t_mean[dwell]
+        spread = np.add.reduceat(dt**2, starts)[keep]
+        slope = np.add.reduceat(dt * (phase - phase_mean[dwell]), starts)[keep] / spread
+        first = order[starts[keep]]
+        kappa = interval.kappa[first]
+        interval.burst_alpha = (np.add.reduceat(interval.alpha[order], starts) / size)[keep]
+        interval.burst_xyz = interval.antenna_xyz[first]
+        interval.burst_rate = slope / kappa
+        # the same reads are phase residuals too: inflated so as not to count them twice
+        interval.burst_sigma = _BURST_INFLATION * self.options.phase_sigma_rad / (kappa * np.sqrt(spread))
 
     def _close_interval(self) -> list[TrackPoint]:
         k = self._pending_k
@@ -690,8 +751,8 @@ class FactorGraphTracker:
         return self._extend(interval, following)
 
     def _inside(self, k: int) -> bool:
-        p = self._smoother.calculateEstimatePoint2(_p(self._track, k))
-        return bool(self.geometry.area.contains(p[:1], p[1:], margin_m=_LOST_MARGIN_M)[0])
+        p = self._position(_p(self._track, k))
+        return bool(self.geometry.area.contains(p[:1], p[1:2], margin_m=_LOST_MARGIN_M)[0])
 
     def _lose_track(self) -> None:
         """Ends a track whose reads stopped fitting it, or that left the area; the states since
@@ -702,9 +763,9 @@ class FactorGraphTracker:
         for track, k in self._states:
             if track != self._track or self._owner.get(k) != track:
                 continue
-            p = self._smoother.calculateEstimatePoint2(_p(track, k))
+            p = self._position(_p(track, k))
             recent = k > self._k - max(self._streak, _WITHDRAW_STATES)
-            if recent or not area.contains(p[:1], p[1:], margin_m=self.options.area_margin_m)[0]:
+            if recent or not area.contains(p[:1], p[1:2], margin_m=self.options.area_margin_m)[0]:
                 self._owner[k] = None
         self.losses += 1
         self._end_track()
@@ -730,8 +791,8 @@ class FactorGraphTracker:
         ids = list(dict.fromkeys(interval.segment.tolist()))
         column = {sid: i for i, sid in enumerate(ids)}
         r, _ = interval_phase_residual(
-            self._smoother.calculateEstimatePoint2(_p(track, k)),
-            self._smoother.calculateEstimatePoint2(_p(track, k + 1)),
+            self._position(_p(track, k)),
+            self._position(_p(track, k + 1)),
             np.array([self._smoother.calculateEstimateDouble(_c(sid)) for sid in ids]),
             interval.alpha, interval.antenna_xyz, self.geometry.tag_height_m, interval.kappa, interval.phase_rad,
             np.array([column[sid] for sid in interval.segment.tolist()]), self.wrap_rad,
@@ -749,58 +810,61 @@ class FactorGraphTracker:
         link_ids = [sid for a, b, _ in interval.links for sid in (a, b)]
         seg_ids = list(dict.fromkeys([*interval.segment.tolist(), *link_ids]))
         column = {sid: i for i, sid in enumerate(seg_ids)}
-        offset_index = np.array([column[sid] for sid in interval.segment.tolist()], dtype=np.int64)
-        link_a = np.array([column[a] for a, _, _ in interval.links], dtype=np.int64)
-        link_b = np.array([column[b] for _, b, _ in interval.links], dtype=np.int64)
-        link_target = np.array([t for _, _, t in interval.links], dtype=float)
         o = self.options
-        reads, bursts, links = slice(0, n), slice(n, n + n_bursts), slice(n + n_bursts, n + n_bursts + n_links)
-        rows, m = n + n_bursts + n_links, len(seg_ids)
-        phase_sigma, link_sigma = np.full(n, o.phase_sigma_rad), np.full(n_links, o.link_sigma_rad)
-        alpha, xyz, kappa, phase = interval.alpha, interval.antenna_xyz, interval.kappa, interval.phase_rad
-        b_alpha, b_xyz, b_rate, b_sigma = interval.burst_alpha, interval.burst_xyz, interval.burst_rate, interval.burst_sigma
-        plane_z, wrap, loss, width = self.geometry.tag_height_m, self.wrap_rad, o.robust, o.robust_width
+        rows = IntervalRows.build(
+            self._dim, interval.alpha, interval.antenna_xyz, self._plane_z, interval.kappa, interval.phase_rad,
+            np.array([column[sid] for sid in interval.segment.tolist()], dtype=np.int64), len(seg_ids),
+            interval.burst_alpha, interval.burst_xyz, interval.burst_rate,
+            np.array([column[a] for a, _, _ in interval.links], dtype=np.int64),
+            np.array([column[b] for _, b, _ in interval.links], dtype=np.int64),
+            np.array([t for _, _, t in interval.links], dtype=float), self.wrap_rad,
+        )
+        sigma = np.concatenate([np.full(n, o.phase_sigma_rad), interval.burst_sigma, np.full(n_links, o.link_sigma_rad)])
+        # every read (and link) weighed on its own against multipath (noiseModel.Robust on the
+        # factor would weigh the interval as a whole); the radial velocities Gaussian: they are
+        # what recovers a sharp turn
+        bursts = slice(n, n + n_bursts)
+        loss, width = o.robust, o.robust_width
         k = interval.k
         velocity_keys = [_v(track, k), _v(track, k + 1)] if n_bursts else []
         seg_keys = [_c(sid) for sid in seg_ids]
         keys = [_p(track, k), _p(track, k + 1), *velocity_keys, *seg_keys]
-        first_offset = 2 + len(velocity_keys)
-        whitened, scale = np.empty(rows), np.empty(rows)
-        j_pa, j_pb = np.zeros((rows, 2)), np.zeros((rows, 2))
-        j_va, j_vb = np.zeros((rows, 2)), np.zeros((rows, 2))
-        j_off = np.zeros((rows, m))
+        at_position = _AT_POSITION[self._dim]
+        at_double, at_vector = gtsam.Values.atDouble, gtsam.Values.atVector
+        n_offsets = len(seg_keys)
+        # the last evaluation: iSAM2 relinearises every factor at once now and then (its batch
+        # step), most at the point they were last linearised at, and Levenberg-Marquardt
+        # evaluates the error where it then linearises
+        last: list[Any] = [b"", None, None]  # (inputs, whitened, Jacobian blocks)
 
         def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> NDArray[np.float64]:
-            p_a = values.atPoint2(keys[0])
-            p_b = values.atPoint2(keys[1])
-            offsets = np.array([values.atDouble(key) for key in seg_keys])
-            r, (j_pa[reads], j_pb[reads], j_off[reads]) = interval_phase_residual(
-                p_a, p_b, offsets, alpha, xyz, plane_z, kappa, phase, offset_index, wrap
-            )
-            # every read weighed on its own against multipath (noiseModel.Robust on the factor
-            # would weigh the interval as a whole)
-            whitened[reads], scale[reads] = _robust_rows(r, phase_sigma, loss, width)
+            p_a, p_b = at_position(values, keys[0]), at_position(values, keys[1])
+            offsets = np.array([at_double(values, key) for key in seg_keys])
+            v_a = v_b = None
             if n_bursts:
-                v_a, v_b = values.atVector(keys[2]), values.atVector(keys[3])
-                r, (j_pa[bursts], j_pb[bursts], j_va[bursts], j_vb[bursts]) = radial_velocity_residual(
-                    p_a, p_b, v_a, v_b, b_alpha, b_xyz, plane_z, b_rate
-                )
-                # Gaussian: the radial velocities are what recovers a sharp turn
-                whitened[bursts], scale[bursts] = r / b_sigma, 1.0 / b_sigma
-            r, (j_off[links],) = pair_link_residual(offsets, link_a, link_b, link_target, wrap)
-            whitened[links], scale[links] = _robust_rows(r, link_sigma, loss, width)
+                v_a, v_b = at_vector(values, keys[2]), at_vector(values, keys[3])
+                inputs = b"".join((p_a.tobytes(), p_b.tobytes(), v_a.tobytes(), v_b.tobytes(), offsets.tobytes()))
+            else:
+                inputs = b"".join((p_a.tobytes(), p_b.tobytes(), offsets.tobytes()))
+            if inputs == last[0] and (jacobians is None or last[2] is not None):
+                whitened, blocks = last[1], last[2]
+            else:
+                r, jac = interval_rows_residual(rows, p_a, p_b, offsets, v_a, v_b, jacobians=jacobians is not None)
+                whitened, scale = _robust_rows(r, sigma, loss, width, gaussian=bursts)
+                blocks = None
+                if jac is not None:
+                    scale = scale[:, None]
+                    j_pa, j_pb, j_va, j_vb, j_off = jac
+                    blocks = [j_pa * scale, j_pb * scale] + ([j_va * scale, j_vb * scale] if n_bursts else [])
+                    weighted = j_off * scale
+                    blocks += [weighted[:, i : i + 1] for i in range(n_offsets)]
+                last[:] = inputs, whitened, blocks
             if jacobians is not None:
-                jacobians[0] = j_pa * scale[:, None]
-                jacobians[1] = j_pb * scale[:, None]
-                if n_bursts:
-                    jacobians[2] = j_va * scale[:, None]
-                    jacobians[3] = j_vb * scale[:, None]
-                weighted = j_off * scale[:, None]
-                for i in range(m):
-                    jacobians[first_offset + i] = weighted[:, i : i + 1]
-            return whitened.copy()
+                for i, block in enumerate(blocks):
+                    jacobians[i] = block
+            return whitened
 
-        return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows), keys, error), seg_ids
+        return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows.size), keys, error), seg_ids
 
     def _initial_offsets(
         self, interval: _Interval, p_a: NDArray, p_b: NDArray, values: gtsam.Values, segments: Iterable[int] | None = None
@@ -808,63 +872,101 @@ class FactorGraphTracker:
         """Initial offsets of segments (default: the interval's new ones): the circular mean of
         what their reads in the interval leave after the distance along the seeded or
         predicted track."""
-        for sid in interval.new_segments if segments is None else segments:
-            sel = interval.segment == sid
-            r, _ = interval_phase_residual(
-                p_a, p_b, np.zeros(1), interval.alpha[sel], interval.antenna_xyz[sel],
-                self.geometry.tag_height_m, interval.kappa[sel], interval.phase_rad[sel],
-                np.zeros(int(sel.sum()), dtype=np.int64), self.wrap_rad,
-            )
-            values.insert(_c(sid), _circular_mean(r, self.wrap_rad))
+        segments = interval.new_segments if segments is None else segments
+        if not segments:
+            return
+        r, _ = interval_phase_residual(
+            p_a, p_b, np.zeros(1), interval.alpha, interval.antenna_xyz, self._plane_z, interval.kappa,
+            interval.phase_rad, np.zeros(interval.n_reads, dtype=np.int64), self.wrap_rad,
+        )
+        for sid in segments:
+            values.insert(_c(sid), _circular_mean(r[interval.segment == sid], self.wrap_rad))
 
     def _motion_factor(self, track: int, k: int) -> gtsam.NonlinearFactor:
         """White-noise-acceleration prior between states k and k+1 (GTSAM's WNOA factor)."""
-        return gtsam.WnoaMotionFactorPoint2(
+        return self._wnoa(
             gtsam.StateData(_p(track, k), _v(track, k), self._stamp(self._t(k))),
             gtsam.StateData(_p(track, k + 1), _v(track, k + 1), self._stamp(self._t(k + 1))),
             self._q,
         )
 
-    def _window_graph(
-        self,
-        track: int,
-        intervals: Sequence[_Interval],
-        positions: NDArray,
-        velocities: NDArray,
-        start: tuple[NDArray, NDArray, NDArray, NDArray] | None = None,
-    ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """Batch graph of consecutive intervals and initial values from a seed trajectory.
+    def _height_prior(self, key: int) -> gtsam.NonlinearFactor:
+        """Point3 states: the tag's height about its plane (``height_sigma_m``), x and y free."""
+        return gtsam.PriorFactorPoint3(key, np.array([0.0, 0.0, self._plane_z]), self._height_noise)
 
-        Args:
-            track: the track the states belong to.
-            intervals: consecutive intervals, with their segments and links.
-            positions, velocities: the seed, one row per state (len(intervals) + 1).
-            start: prior ``(p, P, v, V)`` (means and covariances) on the first state; ``None``
-                for a weak one. Links to segments that have no read in the window are left out.
-        """
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        k0 = intervals[0].k
-        if start is None:
-            start = (positions[0], np.eye(2) * _START_SIGMA_M**2, np.zeros(2), np.eye(2) * _START_SIGMA_M_S**2)
-        p0, p_cov, v0, v_cov = start
-        graph.add(gtsam.PriorFactorPoint2(_p(track, k0), p0, gtsam.noiseModel.Gaussian.Covariance(p_cov)))
-        graph.add(gtsam.PriorFactorVector(_v(track, k0), v0, gtsam.noiseModel.Gaussian.Covariance(v_cov)))
-        values.insert(_p(track, k0), positions[0])
-        values.insert(_v(track, k0), velocities[0])
+    def _lift(self, xy: NDArray, velocity: bool = False) -> NDArray:
+        """Plane coordinates (..., 2) of a seed as state coordinates: on the plane, or moving
+        along it, for Point3 states."""
+        if self._dim == 2:
+            return xy
+        z = np.zeros(xy.shape[:-1] + (1,)) if velocity else np.full(xy.shape[:-1] + (1,), self._plane_z)
+        return np.concatenate([xy, z], axis=-1)
+
+    def _xyz(self, p: NDArray) -> NDArray:
+        """A state's position as a point of the world frame."""
+        return p if self._dim == 3 else np.append(p, self._plane_z)
+
+    def _position(self, key: int) -> NDArray:
+        """The solver's estimate of a position variable."""
+        if self._dim == 2:
+            return self._smoother.calculateEstimatePoint2(key)
+        return self._smoother.calculateEstimatePoint3(key)
+
+    def _window(self, track: int, intervals: Sequence[_Interval]) -> _Window:
+        """The factors of a batch graph of consecutive intervals (with their segments and links),
+        to be solved from one seed or several. Links to segments that have no read in the window
+        are left out."""
+        factors = gtsam.NonlinearFactorGraph()
         seen: set[int] = set()
-        for i, interval in enumerate(intervals):
+        first_seen = []
+        for interval in intervals:
             k = interval.k
-            values.insert(_p(track, k + 1), positions[i + 1])
-            values.insert(_v(track, k + 1), velocities[i + 1])
-            graph.add(self._motion_factor(track, k))
+            factors.add(self._motion_factor(track, k))
+            if self._dim == 3:
+                factors.add(self._height_prior(_p(track, k + 1)))
             first = [sid for sid in dict.fromkeys(interval.segment.tolist()) if sid not in seen]
-            self._initial_offsets(interval, positions[i], positions[i + 1], values, first)
+            first_seen.append(first)
             seen.update(first)
             links = [link for link in interval.links if link[0] in seen and link[1] in seen]
             factor, _ = self._interval_factor(track, replace(interval, links=links))
             if factor is not None:
-                graph.add(factor)
+                factors.add(factor)
+        return _Window(track, list(intervals), factors, first_seen)
+
+    def _window_graph(
+        self,
+        window: _Window,
+        positions: NDArray,
+        velocities: NDArray,
+        start: tuple[NDArray, NDArray, NDArray, NDArray] | None = None,
+    ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """A window's batch graph and initial values from a seed trajectory.
+
+        Args:
+            window: the intervals and their factors.
+            positions, velocities: the seed, one row per state (len(intervals) + 1).
+            start: prior ``(p, P, v, V)`` (means and covariances) on the first state; ``None``
+                for a weak one.
+        """
+        track, intervals = window.track, window.intervals
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        k0, dim = intervals[0].k, self._dim
+        if start is None:
+            p_sigma = np.r_[np.full(2, _START_SIGMA_M), np.full(dim - 2, self.options.height_sigma_m)]
+            start = (positions[0], np.diag(p_sigma**2), np.zeros(dim), np.eye(dim) * _START_SIGMA_M_S**2)
+        p0, p_cov, v0, v_cov = start
+        prior = gtsam.PriorFactorPoint2 if dim == 2 else gtsam.PriorFactorPoint3
+        graph.add(prior(_p(track, k0), p0, gtsam.noiseModel.Gaussian.Covariance(p_cov)))
+        graph.add(gtsam.PriorFactorVector(_v(track, k0), v0, gtsam.noiseModel.Gaussian.Covariance(v_cov)))
+        graph.push_back(window.factors)
+        values.insert(_p(track, k0), positions[0])
+        values.insert(_v(track, k0), velocities[0])
+        for i, (interval, first) in enumerate(zip(intervals, window.first_seen)):
+            k = interval.k
+            values.insert(_p(track, k + 1), positions[i + 1])
+            values.insert(_v(track, k + 1), velocities[i + 1])
+            self._initial_offsets(interval, positions[i], positions[i + 1], values, first)
         return graph, values
 
     def _state_times_s(self, intervals: Sequence[_Interval]) -> NDArray[np.float64]:
@@ -891,16 +993,19 @@ class FactorGraphTracker:
         state_t = self._state_times_s(self._buffer)
         t_mid = 0.5 * (state_t[0] + state_t[-1])
         # coarse to fine: segments of about one reader dwell first (a wide basin), then the real ones
-        coarse = self._coarse(self._buffer)
         track = self._track + 1
-        solutions = []
+        coarse = fine = None
+        solutions, solved = [], []
         for centre in self._hypothesis_centres():
+            centre = self._lift(centre)
             velocity = self._burst_velocity(self._buffer, centre)
             if velocity is None or np.linalg.norm(velocity) > _MAX_SPEED_M_S:
                 continue
+            if coarse is None:
+                coarse, fine = self._window(track, self._coarse(self._buffer)), self._window(track, self._buffer)
             positions = centre[None, :] + (state_t - t_mid)[:, None] * velocity[None, :]
-            graph, values = self._window_graph(track, coarse, positions, np.broadcast_to(velocity, positions.shape))
-            solutions.append(self._solve_window(track, self._buffer, _optimize(graph, values, _COARSE_ITERATIONS)))
+            graph, values = self._window_graph(coarse, positions, np.broadcast_to(velocity, positions.shape))
+            solutions.append(self._solve_window(fine, _optimize(graph, values, _COARSE_ITERATIONS)[0], solved=solved))
         if not solutions:
             if decide:
                 self._end_track()
@@ -926,15 +1031,26 @@ class FactorGraphTracker:
         return coarse
 
     def _solve_window(
-        self, track: int, intervals: Sequence[_Interval], rough: gtsam.Values, start=None
+        self, window: _Window, rough: gtsam.Values, start=None, solved: list | None = None
     ) -> tuple[float, gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """The window's batch solution with its real segments, from a rough solution; its cost."""
+        """The window's batch solution (with its real segments) from a rough solution; its cost.
+
+        ``solved`` keeps the solutions of one window: a rough solution that coincides with an
+        earlier one (several seeds often reach the same coarse optimum) takes its solution.
+        """
+        track, intervals = window.track, window.intervals
         ks = [iv.k for iv in intervals] + [intervals[-1].k + 1]
-        positions = np.array([rough.atPoint2(_p(track, k)) for k in ks])
+        positions = np.array([_AT_POSITION[self._dim](rough, _p(track, k)) for k in ks])
         velocities = np.array([rough.atVector(_v(track, k)) for k in ks])
-        graph, values = self._window_graph(track, intervals, positions, velocities, start)
-        result = _optimize(graph, values)
-        return graph.error(result), graph, result
+        state = np.concatenate([positions.ravel(), velocities.ravel()])
+        for earlier, solution in solved or []:
+            if np.abs(earlier - state).max() < _SAME_START:
+                return solution
+        graph, values = self._window_graph(window, positions, velocities, start)
+        result, cost = _optimize(graph, values)
+        if solved is not None:
+            solved.append((state, (cost, graph, result)))
+        return cost, graph, result
 
     def _hypothesis_centres(self) -> list[NDArray[np.float64]]:
         """One position per plausible whole-wrap reading of the pairs' phase differences over the
@@ -973,11 +1089,14 @@ class FactorGraphTracker:
 
     def _burst_velocity(self, intervals: Sequence[_Interval], position: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """The velocity from the dwells' radial velocities for a tag near ``position``: least
-        squares on ``u . v = rate`` (the stations see the tag from different directions)."""
+        squares on ``u . v = rate`` (the stations see the tag from different directions), along
+        the plane (for Point3 states too: antennas near the tag's height hardly see its vertical
+        velocity)."""
         rows, rates, weights = [], [], []
+        tag = self._xyz(position)
         for interval in intervals:
             for xyz, rate, sigma in zip(interval.burst_xyz, interval.burst_rate, interval.burst_sigma):
-                los = np.r_[position, self.geometry.tag_height_m] - xyz
+                los = tag - xyz
                 rows.append(los[:2] / np.linalg.norm(los))
                 rates.append(rate)
                 weights.append(1.0 / sigma)
@@ -985,7 +1104,7 @@ class FactorGraphTracker:
             return None
         w = np.asarray(weights)
         velocity, *_ = np.linalg.lstsq(np.asarray(rows) * w[:, None], np.asarray(rates) * w, rcond=None)
-        return velocity
+        return self._lift(velocity, velocity=True)
 
     # -- sharp turns -------------------------------------------------------------------
 
@@ -1005,7 +1124,7 @@ class FactorGraphTracker:
                 k_before = k - _TURN_LAG_STATES
                 self._before_turn = (
                     self._t(k_before),
-                    self._smoother.calculateEstimatePoint2(_p(track, k_before)),
+                    self._position(_p(track, k_before)),
                     before,
                 )
             return []
@@ -1030,7 +1149,7 @@ class FactorGraphTracker:
         track = self._track
         ks = [iv.k for iv in window] + [window[-1].k + 1]
         times = np.array([self._t(k) for k in ks])
-        positions = np.array([self._smoother.calculateEstimatePoint2(_p(track, k)) for k in ks])
+        positions = np.array([self._position(_p(track, k)) for k in ks])
         velocities = np.array([self._smoother.calculateEstimateVector(_v(track, k)) for k in ks])
         after = [iv for iv in window if self._t(iv.k) >= turn_ns + _TURN_AVOID_S * 1e9]
         v_post = self._burst_velocity(after, positions[-1]) if after else None
@@ -1054,19 +1173,21 @@ class FactorGraphTracker:
             v_seed[late] = v_post
             seeds.append((p_seed, v_seed))
         # the current solution, in its own basin: the real segments only
-        graph, values = self._window_graph(track, window, positions, velocities, start)
-        result = _optimize(graph, values)
-        solutions = [(graph.error(result), result)]
-        coarse = self._coarse(window)
+        fine = self._window(track, window)
+        graph, values = self._window_graph(fine, positions, velocities, start)
+        result, cost = _optimize(graph, values)
+        solutions = [(cost, result)]
+        coarse = self._window(track, self._coarse(window))
+        solved: list = []
         for p_seed, v_seed in seeds[1:]:
-            graph, values = self._window_graph(track, coarse, p_seed, v_seed, start)
-            cost, _, result = self._solve_window(track, window, _optimize(graph, values, _COARSE_ITERATIONS), start)
+            graph, values = self._window_graph(coarse, p_seed, v_seed, start)
+            cost, _, result = self._solve_window(fine, _optimize(graph, values, _COARSE_ITERATIONS)[0], start, solved)
             solutions.append((cost, result))
         best = int(np.argmin([c for c, _ in solutions]))
         if best == 0 or solutions[0][0] - solutions[best][0] < _TURN_MARGIN:
             return []
         result = solutions[best][1]
-        p_best = np.array([result.atPoint2(_p(track, k)) for k in ks])
+        p_best = np.array([_AT_POSITION[self._dim](result, _p(track, k)) for k in ks])
         v_best = np.array([result.atVector(_v(track, k)) for k in ks])
         return self._reseed(window, p_best, v_best, start)
 
@@ -1080,8 +1201,8 @@ class FactorGraphTracker:
             self._segmenter.assign(copy)
             intervals.append(copy)
         track = self._track + 1
-        graph, values = self._window_graph(track, intervals, positions, velocities, start)
-        result = _optimize(graph, values)
+        graph, values = self._window_graph(self._window(track, intervals), positions, velocities, start)
+        result, _ = _optimize(graph, values)
         self.reseeds += 1
         return self._start_track(track, intervals, graph, result)
 
@@ -1094,8 +1215,8 @@ class FactorGraphTracker:
             # offsets and velocities enter the residuals linearly (up to the wrap): only the
             # positions need relinearising
             thresholds = gtsam.ISAM2ThresholdMap()
-            thresholds.insert(("p", np.full(2, o.relinearize_threshold)))
-            thresholds.insert(("v", np.full(2, _LINEAR_THRESHOLD)))
+            thresholds.insert(("p", np.full(o.state_dim, o.relinearize_threshold)))
+            thresholds.insert(("v", np.full(o.state_dim, _LINEAR_THRESHOLD)))
             thresholds.insert(("c", np.full(1, _LINEAR_THRESHOLD)))
             params.setRelinearizeThreshold(thresholds)
             params.relinearizeSkip = o.relinearize_skip
@@ -1108,8 +1229,7 @@ class FactorGraphTracker:
         self, track: int, intervals: Sequence[_Interval], graph: gtsam.NonlinearFactorGraph, result: gtsam.Values
     ) -> list[TrackPoint]:
         """Puts a solved window into the solver as a new track."""
-        o = self.options
-        solver = self._solver()
+        self._solver()
         ks = [iv.k for iv in intervals] + [intervals[-1].k + 1]
         stamps = {}
         for k in ks:
@@ -1149,29 +1269,27 @@ class FactorGraphTracker:
         outside it; the dwells' radial velocities are unambiguous and bring it back in.
         """
         t_state = self._t(intervals[0].k + 1)
-        u, rate, var = [], [], []
-        for interval in intervals:
-            if interval.burst_alpha.size == 0:
-                continue
-            los = np.r_[p_k, self.geometry.tag_height_m] - interval.burst_xyz
-            u.append(los[:, :2] / np.linalg.norm(los, axis=1, keepdims=True))
-            rate.append(interval.burst_rate)
-            away = (self._t(interval.k) + interval.burst_alpha * self._dt_ns - t_state) * 1e-9
-            var.append(interval.burst_sigma**2 + (_TURN_RATE_M_S2 * away) ** 2)
-        if not u:
+        dwelt = [iv for iv in intervals if iv.burst_alpha.size]
+        if not dwelt:
             return v_k
-        u, rate, var = np.concatenate(u), np.concatenate(rate), np.concatenate(var)
-        prior = np.eye(2) * _TURN_SIGMA_M_S**2
-        # v = v_k + P U' (U P U' + R)^-1 (rate - U v_k)
-        gain = prior @ u.T @ np.linalg.inv(u @ prior @ u.T + np.diag(var))
-        turned = v_k + gain @ (rate - u @ v_k)
-        return turned if np.linalg.norm(turned) <= _MAX_SPEED_M_S else v_k
+        xyz = dwelt[0].burst_xyz if len(dwelt) == 1 else np.concatenate([iv.burst_xyz for iv in dwelt])
+        los = self._xyz(p_k) - xyz
+        u = los[:, : self._dim] / np.sqrt(np.einsum("ij,ij->i", los, los))[:, None]
+        rate = np.concatenate([iv.burst_rate for iv in dwelt])
+        away = np.concatenate([(self._t(iv.k) + iv.burst_alpha * self._dt_ns - t_state) * 1e-9 for iv in dwelt])
+        var = np.concatenate([iv.burst_sigma for iv in dwelt]) ** 2 + (_TURN_RATE_M_S2 * away) ** 2
+        # v = v_k + P U' (U P U' + R)^-1 (rate - U v_k), P = _TURN_SIGMA_M_S^2 I
+        pu = _TURN_SIGMA_M_S**2 * u
+        innovation = pu @ u.T
+        innovation[np.diag_indices_from(innovation)] += var
+        turned = v_k + pu.T @ np.linalg.solve(innovation, rate - u @ v_k)
+        return turned if turned @ turned <= _MAX_SPEED_M_S**2 else v_k
 
     def _extend(self, interval: _Interval, following: _Interval | None = None) -> list[TrackPoint]:
         """Adds the state at the interval's end and the interval's factor: one iSAM2 update."""
         tic = time.perf_counter()
         track, k = self._track, interval.k
-        p_k = self._smoother.calculateEstimatePoint2(_p(track, k))
+        p_k = self._position(_p(track, k))
         v_k = self._smoother.calculateEstimateVector(_v(track, k))
         v_next = self._turned_velocity([interval] if following is None else [interval, following], p_k, v_k)
         p_next = p_k + 0.5 * (v_k + v_next) * self._dt_s
@@ -1186,6 +1304,8 @@ class FactorGraphTracker:
         ]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(self._motion_factor(track, k))
+        if self._dim == 3:
+            graph.add(self._height_prior(_p(track, k + 1)))
         factor, seg_ids = self._interval_factor(track, interval)
         if factor is not None:
             graph.add(factor)
@@ -1257,15 +1377,17 @@ class FactorGraphTracker:
         now; ``None`` takes the one stored when the state entered the graph (see
         ``covariance_every_s``); ``False`` none."""
         key = _p(track, k)
-        p = self._smoother.calculateEstimatePoint2(key)
+        p = self._position(key)
         if covariance is None:
             cov = self._covariances.get((track, k))
         else:
             cov = self._marginal(key) if covariance else None
-        sx = sy = None
-        if cov is not None:
-            sx, sy = math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
-        return TrackPoint(t_ns=int(self._t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sx, sigma_y=sy, covariance=cov)
+        sigma = [None] * self._dim if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0)).tolist()
+        point = TrackPoint(t_ns=int(self._t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sigma[0], sigma_y=sigma[1],
+                           covariance=None if cov is None else cov[:2, :2])
+        if self._dim == 3:
+            point.z, point.sigma_z = float(p[2]), sigma[2]
+        return point
 
     def _store_covariance(self, track: int, k: int) -> None:
         """Keeps a new state's covariance: its marginal every ``covariance_every_s``, the last
@@ -1278,49 +1400,45 @@ class FactorGraphTracker:
             self._last_covariance = (t, self._marginal(_p(track, k)))
         self._covariances[(track, k)] = self._last_covariance[1]
 
-def _bursts(interval: _Interval) -> list[NDArray[np.int64]]:
-    """The read indices of every dwell of an interval: one antenna, one carrier, no long gap."""
-    out: list[NDArray[np.int64]] = []
-    for port in np.unique(interval.port):
-        index = np.flatnonzero(interval.port == port)
-        cuts = np.flatnonzero(
-            (np.diff(interval.t_ns[index]) > _BURST_GAP_S * 1e9) | (np.diff(interval.freq_key[index]) != 0)
-        ) + 1
-        out.extend(np.split(index, cuts))
-    return out
-
-
 def _robust_rows(
-    residual: NDArray[np.float64], sigma: NDArray[np.float64], kernel: str, width: float
+    residual: NDArray[np.float64], sigma: NDArray[np.float64], kernel: str, width: float, gaussian: slice | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Row-by-row robust whitening with the IRLS weights of ``gtsam.noiseModel.Robust``:
-    ``(sqrt(w) r / sigma, sqrt(w) / sigma)``, the weight held constant in the Jacobian.
+    ``(sqrt(w) r / sigma, sqrt(w) / sigma)``, the weight held constant in the Jacobian; the rows
+    ``gaussian`` keep ``w = 1``.
 
     Not ``fg_rfid.factors.robust_whiten`` (the exact robust cost): with wrapped phase its
     flatter curvature for large residuals makes Gauss-Newton step past the basin of a quarter
     wavelength; measured on the simulated paths it loses the track several times as often.
     """
     e = residual / sigma
-    a = np.abs(e)
     if kernel == "huber":
-        w = np.where(a <= width, 1.0, width / np.maximum(a, 1e-300))
+        w = np.minimum(1.0, width / np.maximum(np.abs(e), 1e-300))
     elif kernel == "cauchy":
         w = 1.0 / (1.0 + (e / width) ** 2)
     else:
-        w = np.ones_like(e)
+        return e, 1.0 / sigma
+    if gaussian is not None:
+        w[gaussian] = 1.0
     root = np.sqrt(w)
     return root * e, root / sigma
+
+
+#: A position variable of ``gtsam.Values`` by the states' dimension.
+_AT_POSITION = {2: gtsam.Values.atPoint2, 3: gtsam.Values.atPoint3}
 
 
 def _fields(options: FactorGraphOptions) -> dict[str, Any]:
     return {f.name: getattr(options, f.name) for f in fields(options)}
 
 
-def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int = 0) -> gtsam.Values:
+def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int = 0) -> tuple[gtsam.Values, float]:
+    """Levenberg-Marquardt on a window: the solution and its cost."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(iterations or _WINDOW_ITERATIONS)
     params.setRelativeErrorTol(_WINDOW_RELATIVE_TOL)
-    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    return optimizer.optimize(), optimizer.error()
 
 
 # Constants of the method (not options: they follow from the reader and the physics).
@@ -1372,6 +1490,9 @@ _LINEAR_THRESHOLD = 0.5
 _COARSE_SEGMENT_S = 0.1
 #: Segment ids of the coarse pass, apart from the real ones.
 _COARSE_IDS = 1 << 40
+#: Rough window solutions closer than this (m, m/s) are one start for the fine solution: the
+#: seeds of a turn check mostly reach the same coarse optimum, to its solver's precision.
+_SAME_START = 1e-5
 #: A seed must reproduce the distance differences it was made from this well.
 _SEED_DD_TOLERANCE_M = 0.01
 #: Aligned samples, and dwells, an acquisition needs.

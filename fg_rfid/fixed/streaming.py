@@ -1,9 +1,9 @@
 """Live tracking: a recording replayed through the streaming factor-graph tracker.
 
-``fg-rfid track FILE --live`` prints positions as :func:`track_live` yields them. The tracker
-itself (:class:`fg_rfid.fixed.factor_graph.FactorGraphTracker`) takes reads from any source:
-``push`` them as they come and read ``estimate()``; this module only feeds it a recording,
-optionally at the recording's own pace.
+``fg-rfid track FILE --live [--speed X]`` prints positions, one line each, as :func:`track_live`
+yields them. The tracker itself (:class:`fg_rfid.fixed.factor_graph.FactorGraphTracker`) takes
+reads from any source: ``push`` them as they come and read ``estimate()``; this module only
+feeds it a recording, optionally at the recording's own pace (or ``X`` times faster).
 """
 
 from __future__ import annotations
