@@ -120,7 +120,11 @@ def pairwise_cost(residual: NDArray[np.float64], run_matrix: NDArray[np.float64]
     return (centred**2) @ run_matrix @ counts
 
 
-@lru_cache(maxsize=32)
+def _round_up(value: int, step: int) -> int:
+    return -(-value // step) * step
+
+
+@lru_cache(maxsize=64)
 def _solver(n: int, runs: int) -> ca.Function:
     """An ipopt solver of cost (11) for ``n`` reads in ``runs`` runs; data enter as parameters."""
     x = ca.SX.sym("x", 2)
@@ -198,9 +202,21 @@ def fit_scan(
     if not seeds:
         seeds = [grid.reshape(-1, 2)[int(np.argmin(cost_grid))]]
 
-    solver = _solver(phase.size, m.shape[1])
+    # Building an ipopt solver costs tens of milliseconds, solving one a few: solvers are built
+    # for sizes rounded up (reads to 64, runs to 8) and the data padded with reads that cost
+    # nothing whatever the target (wavenumber 0, phase 0, in a run of their own, far from the
+    # target so that the range stays smooth); empty runs get a count of 1 (no members, no cost).
+    n_pad, runs_pad = _round_up(phase.size, 64), _round_up(m.shape[1] + 1, 8)
+    solver = _solver(n_pad, runs_pad)
     centred_phase = phase - (m @ ((phase @ m) / counts))
-    params = np.concatenate([centred_phase, k, p_dev[:, 0], p_dev[:, 1], m.ravel(order="F"), counts])
+    pad = n_pad - phase.size
+    m_pad = np.zeros((n_pad, runs_pad))
+    m_pad[: phase.size, : m.shape[1]] = m
+    m_pad[phase.size :, m.shape[1]] = 1.0
+    counts_pad = np.maximum(m_pad.sum(axis=0), 1.0)
+    far = np.full(pad, 1e3)
+    params = np.concatenate([centred_phase, np.zeros(pad), k, np.zeros(pad), p_dev[:, 0], far, p_dev[:, 1], far,
+                             m_pad.ravel(order="F"), counts_pad])
     lbx, ubx = ([-np.inf, -np.inf], [np.inf, np.inf]) if bounds is None else ([bounds[0], bounds[2]], [bounds[1], bounds[3]])
     best: tuple[float, NDArray[np.float64]] | None = None
     for seed in seeds:
