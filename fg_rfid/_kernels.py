@@ -201,3 +201,403 @@ def local_quadratic(q: np.ndarray, ts: np.ndarray, ys: np.ndarray, h: float) -> 
             acc += ell * ell
         norm[i] = math.sqrt(acc)
     return fitted, norm
+
+
+# -- Fixed antennas (fg_rfid.fixed.factor_graph) ---------------------------------------------
+#
+# The fixed-antenna tracker linearises one interval's factor (a dozen reads, a few dwells) in
+# every iSAM2 update, measures every interval's dwells, and solves windows of 50-80 variables
+# some ten times per sharp turn: small problems, where numpy's and GTSAM's per-call overheads
+# are most of the cost. The model and its Jacobians are documented in ``fg_rfid/factors.py``.
+
+#: Rows of a fixed-antenna interval, by kind: a read's phase, a dwell's radial velocity, a pair link.
+READ, DWELL, LINK = 0, 1, 2
+
+
+@njit(cache=True)
+def interval_rows(
+    x: np.ndarray, kind: np.ndarray, alpha: np.ndarray, antenna: np.ndarray, plane_sq: np.ndarray,
+    kappa: np.ndarray, measured: np.ndarray, sigma: np.ndarray, state_cols: np.ndarray, offset_cols: np.ndarray,
+    wrap: float, min_range: float, loss: int, width: float,
+    jac: np.ndarray, hessian: np.ndarray, gradient: np.ndarray,
+) -> np.ndarray:
+    """Whitened rows of fixed-antenna intervals (``fg_rfid.factors.IntervalRows``) at ``x``.
+
+    Each row reads its variables out of ``x``: ``state_cols`` (rows, 4) the first columns of
+    ``p_a, p_b, v_a, v_b``, ``offset_cols`` (rows, 2) its offset (a read) or the link's two.
+    ``measured`` is the phase of a read, the radial velocity of a dwell, the target of a link.
+    Rows are whitened by ``sigma``, the read and link rows with the IRLS weights of the robust
+    ``loss`` (``fg_rfid.factors.IntervalFactor``). With ``jac`` of shape (rows, x.size) (zeros
+    on entry) their Jacobian is written into it; with ``hessian`` of shape (x.size, x.size)
+    and ``gradient`` (x.size), ``J'J`` and ``-J'r`` are added to them (a dense solver's normal
+    equations). With ``sigma`` empty and ``loss`` GAUSSIAN the raw residuals and Jacobian come
+    out. The model is documented in ``fg_rfid/factors.py`` (``interval_phase_residual``,
+    ``radial_velocity_residual``, ``pair_link_residual``).
+    """
+    rows = kind.size
+    dim = antenna.shape[1]
+    out = np.empty(rows)
+    fill = jac.shape[0] == rows
+    accumulate = hessian.shape[0] == x.size
+    half = 0.5 * wrap
+    u = np.empty(3)
+    g = np.empty(3)
+    cols = np.empty(14, dtype=np.int64)
+    vals = np.empty(14)
+    for i in range(rows):
+        t = kind[i]
+        c_pa, c_pb, c_va, c_vb = state_cols[i, 0], state_cols[i, 1], state_cols[i, 2], state_cols[i, 3]
+        a = alpha[i]
+        b = 1.0 - a
+        if t == LINK:
+            r = measured[i] - x[offset_cols[i, 0]] + x[offset_cols[i, 1]]
+            r = (r + half) % wrap - half
+        else:
+            sq = 0.0
+            for j in range(dim):
+                u[j] = b * x[c_pa + j] + a * x[c_pb + j] - antenna[i, j]
+                sq += u[j] * u[j]
+            d = max(math.sqrt(sq + plane_sq[i]), min_range)
+            if t == READ:
+                # r = wrap(phi - kappa d - c), dr/dp(t) = -kappa u / d
+                r = measured[i] - kappa[i] * d - x[offset_cols[i, 0]]
+                r = (r + half) % wrap - half
+                scale = -kappa[i] / d
+                for j in range(dim):
+                    g[j] = scale * u[j]
+            else:
+                # r = rate - u . v, dr/dp(t) = -(v - (u . v) u) / d, dr/dv(t) = -u
+                radial = 0.0
+                for j in range(dim):
+                    u[j] /= d
+                    radial += u[j] * (b * x[c_va + j] + a * x[c_vb + j])
+                r = measured[i] - radial
+                for j in range(dim):
+                    g[j] = -((b * x[c_va + j] + a * x[c_vb + j]) - radial * u[j]) / d
+        sigma_i = sigma[i] if sigma.size else 1.0
+        e = r / sigma_i
+        if t == DWELL or loss == GAUSSIAN:
+            out[i] = e
+            s = 1.0 / sigma_i
+        else:
+            if loss == HUBER:
+                w = min(1.0, width / max(abs(e), 1e-300))
+            else:
+                w = 1.0 / (1.0 + (e / width) ** 2)
+            root = math.sqrt(w)
+            out[i] = root * e
+            s = root / sigma_i
+        if not (fill or accumulate):
+            continue
+        m = 0
+        if t == LINK:
+            cols[0], vals[0] = offset_cols[i, 0], -s
+            cols[1], vals[1] = offset_cols[i, 1], s
+            m = 2
+        else:
+            for j in range(dim):
+                cols[m], vals[m] = c_pa + j, b * g[j] * s
+                cols[m + 1], vals[m + 1] = c_pb + j, a * g[j] * s
+                m += 2
+            if t == READ:
+                cols[m], vals[m] = offset_cols[i, 0], -s
+                m += 1
+            else:
+                for j in range(dim):
+                    cols[m], vals[m] = c_va + j, -b * u[j] * s
+                    cols[m + 1], vals[m + 1] = c_vb + j, -a * u[j] * s
+                    m += 2
+        if fill:
+            for q in range(m):
+                jac[i, cols[q]] += vals[q]
+        if accumulate:
+            for q in range(m):
+                gradient[cols[q]] -= vals[q] * out[i]
+                for q2 in range(m):
+                    hessian[cols[q], cols[q2]] += vals[q] * vals[q2]
+    return out
+
+
+@njit(cache=True)
+def _numpy_sum(values: np.ndarray, start: int, end: int) -> float:
+    """``np.add.reduce(values[start:end])`` to the last bit: the first value plus numpy's
+    pairwise sum of the rest (eight accumulators from eight terms on)."""
+    total = values[start]
+    n = end - start - 1
+    first = start + 1
+    if n < 8:
+        rest = 0.0
+        for i in range(first, end):
+            rest += values[i]
+        return total + rest
+    r = values[first : first + 8].copy()
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += values[first + i + j]
+        i += 8
+    rest = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        rest += values[first + i]
+        i += 1
+    return total + rest
+
+
+@njit(cache=True)
+def reader_dwells(
+    t_ns: np.ndarray, port: np.ndarray, freq: np.ndarray, phase: np.ndarray, alpha: np.ndarray, kappa: np.ndarray,
+    wrap: float, gap_ns: float, min_reads: int, min_s: float, sigma_scale: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The radial velocity of every reader dwell of an interval's reads (in time order): the
+    loop of ``fg_rfid.fixed.factor_graph.FactorGraphTracker._measure_bursts`` (documented
+    there).
+
+    Returns:
+        For each dwell of at least ``min_reads`` reads over ``min_s``: the index of its first
+        read, its mean ``alpha``, its phase slope over ``kappa`` (m/s) and that slope's standard
+        deviation for a phase noise of ``sigma_scale``, ``sigma_scale / (kappa sqrt(sum (t -
+        t_mean)^2))``.
+    """
+    n = t_ns.size
+    # the reads by antenna, in time order within each: a stable insertion sort (an interval has a
+    # few dozen reads; np.argsort's stable sort costs numba seconds of compilation)
+    order = np.arange(n)
+    for i in range(1, n):
+        j, this = i, order[i]
+        while j > 0 and port[order[j - 1]] > port[this]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = this
+    half = 0.5 * wrap
+    t = np.empty(n)
+    unwrapped = np.empty(n)
+    a = np.empty(n)
+    deviation = np.empty(n)
+    first = np.empty(n, dtype=np.int64)
+    alpha_mean = np.empty(n)
+    rate = np.empty(n)
+    sigma = np.empty(n)
+    found = 0
+    total = 0.0  # the unwrapping's running correction, over all reads as np.cumsum has it
+    start = 0
+    total_start = 0.0
+    for i in range(n + 1):
+        if i > 0 and i < n:
+            prev, this = order[i - 1], order[i]
+            new = port[this] != port[prev] or t_ns[this] - t_ns[prev] > gap_ns or freq[this] != freq[prev]
+            if not new:
+                step = phase[this] - phase[prev]
+                if abs(step) >= half:
+                    wrapped = (step + half) % wrap - half
+                    if wrapped == -half and step > 0:
+                        wrapped = half
+                    total += wrapped - step
+        else:
+            new = True
+        if i > 0 and new:
+            # the dwell order[start:i]
+            size = i - start
+            head = order[start]
+            if size >= min_reads and (t_ns[order[i - 1]] - t_ns[head]) * 1e-9 >= min_s:
+                for j in range(start, i):
+                    t[j] = (t_ns[order[j]] - t_ns[head]) * 1e-9
+                    a[j] = alpha[order[j]]
+                t_mean = _numpy_sum(t, start, i) / size
+                phase_mean = _numpy_sum(unwrapped, start, i) / size
+                for j in range(start, i):
+                    deviation[j] = t[j] - t_mean
+                    t[j] = deviation[j] ** 2
+                    unwrapped[j] = deviation[j] * (unwrapped[j] - phase_mean)
+                first[found] = head
+                alpha_mean[found] = _numpy_sum(a, start, i) / size
+                spread = _numpy_sum(t, start, i)
+                rate[found] = (_numpy_sum(unwrapped, start, i) / spread) / kappa[head]
+                sigma[found] = sigma_scale / (kappa[head] * math.sqrt(spread))
+                found += 1
+            start = i
+            total_start = total
+        if i < n:
+            unwrapped[i] = (phase[order[i]] + total) - total_start
+    return first[:found], alpha_mean[:found], rate[:found], sigma[:found]
+
+
+@njit(cache=True)
+def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``matrix^-1 rhs`` for a small symmetric positive definite ``matrix``, by Cholesky (a few
+    loops: LAPACK's wrappers cost numba seconds of compilation for a 10 x 10 system)."""
+    n = rhs.size
+    lower = np.zeros((n, n))
+    for j in range(n):
+        d = matrix[j, j]
+        for k in range(j):
+            d -= lower[j, k] * lower[j, k]
+        lower[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            s = matrix[i, j]
+            for k in range(j):
+                s -= lower[i, k] * lower[j, k]
+            lower[i, j] = s / lower[j, j]
+    out = np.empty(n)
+    for i in range(n):
+        s = rhs[i]
+        for k in range(i):
+            s -= lower[i, k] * out[k]
+        out[i] = s / lower[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= lower[k, i] * out[k]
+        out[i] = s / lower[i, i]
+    return out
+
+
+@njit(cache=True)
+def turned_velocity(
+    p: np.ndarray, plane_z: float, v: np.ndarray, t_state: float, dt_ns: float,
+    xyz_a: np.ndarray, rate_a: np.ndarray, sigma_a: np.ndarray, alpha_a: np.ndarray, t_a: float,
+    xyz_b: np.ndarray, rate_b: np.ndarray, sigma_b: np.ndarray, alpha_b: np.ndarray, t_b: float,
+    prior_sigma: float, relevance_rate: float, max_speed: float,
+) -> np.ndarray:
+    """The Kalman update of ``fg_rfid.fixed.factor_graph.FactorGraphTracker._turned_velocity``
+    (documented there) for a tag at ``p`` (in the plane ``plane_z`` when 2-D), from the dwells
+    of two intervals starting at ``t_a``, ``t_b`` (ns; a dwell at ``alpha`` is at ``t + alpha
+    dt_ns``): ``v + P U' (U P U' + R)^-1 (rate - U v)``, ``P = prior_sigma^2 I``, ``R`` the
+    dwells' variances grown by ``relevance_rate`` times their distance in time from the state
+    at ``t_state``; ``v`` itself if the update is faster than ``max_speed``."""
+    m_a = rate_a.size
+    m, dim = m_a + rate_b.size, v.size
+    tag = np.empty(3)
+    tag[0], tag[1] = p[0], p[1]
+    tag[2] = p[2] if p.size == 3 else plane_z
+    u = np.empty((m, dim))
+    innovation = np.empty((m, m))
+    residual = np.empty(m)
+    variance = np.empty(m)
+    for i in range(m):
+        first = i < m_a
+        j = i if first else i - m_a
+        xyz = xyz_a[j] if first else xyz_b[j]
+        away_s = (((t_a + alpha_a[j] * dt_ns) if first else (t_b + alpha_b[j] * dt_ns)) - t_state) * 1e-9
+        variance[i] = (sigma_a[j] if first else sigma_b[j]) ** 2 + (relevance_rate * away_s) ** 2
+        sq = 0.0
+        for c in range(3):
+            sq += (tag[c] - xyz[c]) ** 2
+        norm = math.sqrt(sq)
+        radial = 0.0
+        for c in range(dim):
+            u[i, c] = (tag[c] - xyz[c]) / norm
+            radial += u[i, c] * v[c]
+        residual[i] = (rate_a[j] if first else rate_b[j]) - radial
+    p_var = prior_sigma**2
+    for i in range(m):
+        for k in range(m):
+            dot = 0.0
+            for c in range(dim):
+                dot += p_var * u[i, c] * u[k, c]
+            innovation[i, k] = dot
+        innovation[i, i] += variance[i]
+    gain = _spd_solve(innovation, residual)
+    turned = np.empty(dim)
+    speed = 0.0
+    for c in range(dim):
+        change = 0.0
+        for i in range(m):
+            change += p_var * u[i, c] * gain[i]
+        turned[c] = v[c] + change
+        speed += turned[c] * turned[c]
+    return turned if speed <= max_speed**2 else v.copy()
+
+
+@njit(cache=True)
+def _window_error(x: np.ndarray, a: np.ndarray, c: np.ndarray, h_linear: np.ndarray, kind: np.ndarray,
+                  alpha: np.ndarray, antenna: np.ndarray, plane_sq: np.ndarray, kappa: np.ndarray,
+                  measured: np.ndarray, sigma: np.ndarray, states: np.ndarray, offsets: np.ndarray, wrap: float,
+                  min_range: float, loss: int, width: float, hessian: np.ndarray, gradient: np.ndarray) -> float:
+    """Half the squared whitened residuals of a window at ``x`` (see ``window_lm``); with
+    ``hessian`` and ``gradient`` of the right sizes, its ``J'J`` and ``-J'r`` written into them
+    (``h_linear = A'A``)."""
+    linear = a @ x - c
+    total = linear @ linear
+    if hessian.shape[0] == x.size:
+        hessian[:] = h_linear
+        gradient[:] = -(a.T @ linear)
+    r = interval_rows(x, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states, offsets, wrap, min_range,
+                      loss, width, np.zeros((0, 0)), hessian, gradient)
+    return 0.5 * (total + r @ r)
+
+
+@njit(cache=True)
+def window_lm(
+    x0: np.ndarray, a: np.ndarray, c: np.ndarray, kind: np.ndarray, alpha: np.ndarray, antenna: np.ndarray,
+    plane_sq: np.ndarray, kappa: np.ndarray, measured: np.ndarray, sigma: np.ndarray, states: np.ndarray,
+    offsets: np.ndarray, wrap: float, min_range: float, loss: int, width: float, max_iterations: int,
+    relative_tol: float, absolute_tol: float, lambda_initial: float, lambda_factor: float, lambda_max: float,
+    min_fidelity: float,
+) -> tuple[np.ndarray, float]:
+    """The Levenberg-Marquardt loop of ``fg_rfid.fixed.factor_graph._optimize`` (GTSAM's, step
+    for step; documented there) on a window's linear rows ``A x - c`` and interval rows
+    (``interval_rows``): the solution and its error."""
+    n = x0.size
+    eps = np.finfo(np.float64).eps
+    none2, none1 = np.zeros((0, 0)), np.zeros(0)
+    hessian = np.empty((n, n))
+    gradient = np.empty(n)
+    x = x0.copy()
+    h_linear = a.T @ a
+    error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states, offsets, wrap,
+                          min_range, loss, width, none2, none1)
+    lam = lambda_initial
+    done = 0
+    while error > 0.0:
+        before = error
+        linear_error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states,
+                                     offsets, wrap, min_range, loss, width, hessian, gradient)
+        while True:
+            success = stop = False
+            trial, trial_error = x, error
+            damped = hessian.copy()
+            for i in range(n):
+                damped[i, i] += lam
+            solved = True
+            try:
+                lower = np.linalg.cholesky(damped)
+            except Exception:  # not positive definite: GTSAM's indeterminate system
+                solved = False
+            if solved:
+                # (H + lambda I) step = g by the two triangular solves
+                step = np.empty(n)
+                for i in range(n):
+                    s = gradient[i]
+                    for j in range(i):
+                        s -= lower[i, j] * step[j]
+                    step[i] = s / lower[i, i]
+                for i in range(n - 1, -1, -1):
+                    s = step[i]
+                    for j in range(i + 1, n):
+                        s -= lower[j, i] * step[j]
+                    step[i] = s / lower[i, i]
+                # the decrease of the linearised cost (GTSAM's GaussianFactorGraph::deltaError)
+                linear_change = gradient @ step - 0.5 * (step @ (hessian @ step))
+                if linear_change >= 0.0:
+                    trial = x + step
+                    trial_error = _window_error(trial, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma,
+                                                states, offsets, wrap, min_range, loss, width, none2, none1)
+                    change = error - trial_error
+                    if linear_change > eps * linear_error:
+                        success = change / linear_change > min_fidelity
+                    stop = abs(change) < relative_tol * error
+            if success:
+                x, error, done = trial, trial_error, done + 1
+                lam /= lambda_factor
+                break
+            if stop:
+                break
+            lam *= lambda_factor
+            if lam >= lambda_max:
+                break
+        # GTSAM's checkConvergence
+        decrease = before - error
+        if (done >= max_iterations or error <= 0.0 or decrease <= relative_tol * before or decrease <= absolute_tol
+                or not np.isfinite(before)):
+            break
+    return x, error

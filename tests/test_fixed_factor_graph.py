@@ -1,5 +1,7 @@
 """The fixed-antenna factor-graph tracker on short simulated recordings."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -233,3 +235,84 @@ def test_bad_options_are_estimation_errors(straight):
         track_factor_graph(path, model=ExactHyperbolaSolver(sim.truth.geometry), state_dim=4)
     with pytest.raises(EstimationError, match="speed"):
         next(track_live(path, model=ExactHyperbolaSolver(sim.truth.geometry), realtime=True, speed=0.0))
+
+
+def _window_problem(state_dim, seed=3, **sim_options):
+    """A tracker's batch problem over 1.2 s of simulated reads, seeded off the truth."""
+    sim = simulate_fixed("straight", seed, duration_s=4.0, **sim_options)
+    reads = TagReads.from_messages(sim.messages[READS])
+    reads = reads.select(reads.epc == sim.truth.target_epc)
+    tracker = FactorGraphTracker(sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry),
+                                 state_dim=state_dim)
+    tracker.calibration.add(TagReads.from_messages(sim.messages[READS]))
+    tracker._origin_ns = int(reads.t_ns[0])
+    step = (reads.t_ns - reads.t_ns[0]) // tracker._dt_ns
+    intervals = []
+    for k in range(5, 17):
+        interval = tracker._interval(k, reads.select(step == k))
+        tracker._segmenter.assign(interval)
+        intervals.append(interval)
+    window = tracker._window(1, intervals)
+    rng = np.random.default_rng(seed)
+    times = np.array([tracker._t(k) for k in range(5, 18)])
+    positions = sim.truth.position_at(times)[:, :state_dim] + rng.normal(0.0, 0.01, (times.size, state_dim))
+    velocities = np.full((times.size, state_dim), 0.3) * (np.arange(state_dim) < 2)
+    return tracker, window, tracker._window_graph(window, positions, velocities)
+
+
+@pytest.mark.parametrize("state_dim", [2, 3])
+@pytest.mark.parametrize("iterations", [0, 5])
+@pytest.mark.parametrize("sim_options", [{}, {"scatterers": 3, "random_offsets": True, "reference_tags": 1}])
+def test_window_solution_is_gtsam_levenberg_marquardt(state_dim, iterations, sim_options):
+    """The dense window solver takes GTSAM's Levenberg-Marquardt steps: the same solution and
+    cost, to rounding, as GTSAM's optimizer on the same factors (with their Python callbacks)."""
+    from fg_rfid.fixed import factor_graph as fg
+
+    import gtsam
+
+    _, window, batch = _window_problem(state_dim, **sim_options)
+    assert any(iv.links for iv in window.intervals) or sim_options
+    x, cost = fg._optimize(batch, iterations)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(iterations or fg._WINDOW_ITERATIONS)
+    params.setRelativeErrorTol(fg._WINDOW_RELATIVE_TOL)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(batch.factor_graph(), window.values(batch.x0), params)
+    result = optimizer.optimize()
+    expected = np.concatenate([
+        np.atleast_1d(result.atDouble(key) if chr(gtsam.Symbol(key).chr()) == "c" else result.atVector(key))
+        for key in window.keys
+    ])
+    assert cost == pytest.approx(optimizer.error(), rel=1e-9)
+    assert np.allclose(x, expected, atol=1e-8)
+    assert not np.allclose(x, batch.x0, atol=1e-6)
+
+
+def test_turned_velocity_is_the_kalman_update():
+    """The compiled update of a state's initial velocity against its numpy form, with the dwells
+    of one interval or two, and the speed limit."""
+    sim = simulate_fixed("straight", 2, duration_s=3.0)
+    reads = TagReads.from_messages(sim.messages[READS])
+    reads = reads.select(reads.epc == sim.truth.target_epc)
+    tracker = FactorGraphTracker(sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry))
+    tracker._origin_ns = int(reads.t_ns[0])
+    step = (reads.t_ns - reads.t_ns[0]) // tracker._dt_ns
+    intervals = [tracker._interval(k, reads.select(step == k)) for k in range(int(step[-1]))]
+    a, b = next((a, b) for a, b in zip(intervals, intervals[1:]) if a.burst_alpha.size > 1 and b.burst_alpha.size)
+    p, v = np.array([1.0, 2.0]), np.array([0.3, -0.2])
+
+    def reference(intervals):
+        t_state = tracker._t(intervals[0].k + 1)
+        los = np.append(p, tracker._plane_z) - np.concatenate([iv.burst_xyz for iv in intervals])
+        u = los[:, :2] / np.linalg.norm(los, axis=1)[:, None]
+        away = np.concatenate([(tracker._t(iv.k) + iv.burst_alpha * tracker._dt_ns - t_state) * 1e-9
+                               for iv in intervals])
+        var = np.concatenate([iv.burst_sigma for iv in intervals]) ** 2 + (5.0 * away) ** 2
+        rate = np.concatenate([iv.burst_rate for iv in intervals])
+        pu = 1.0 * u
+        turned = v + pu.T @ np.linalg.solve(pu @ u.T + np.diag(var), rate - u @ v)
+        return turned if turned @ turned <= 4.0 else v
+
+    for intervals in ([a], [a, b]):
+        assert np.allclose(tracker._turned_velocity(intervals, p, v), reference(intervals), rtol=1e-12, atol=1e-14)
+    fast = replace(a, burst_rate=a.burst_rate + 50.0)
+    assert np.array_equal(tracker._turned_velocity([fast], p, v), v)

@@ -43,8 +43,9 @@ Pair links (``fg_rfid.factors.pair_link_residual``)
     and carrier, as they arrive), else zero (calibrated).
 
 All residuals of one interval (its reads, dwells and the links its new segments bring) form
-one vector-valued ``gtsam.CustomFactor`` (``fg_rfid.factors.interval_rows_residual`` on the
-interval's ``IntervalRows``, prepared once): one Python call per interval and linearisation.
+one vector-valued factor (``fg_rfid.factors.IntervalFactor`` on the interval's ``IntervalRows``,
+prepared once; a ``gtsam.CustomFactor`` for iSAM2): one Python call per interval and
+linearisation.
 
 The wrapped phase gives the likelihood a basin of about a quarter wavelength (of range, for
 each antenna) around the truth, and local minima beyond; the rest of the tracker is about
@@ -76,24 +77,29 @@ Lost tracks
     re-acquire. So does ``track_gap_s`` without reads.
 
 Speed: ``comparisons/fixed_fg.py`` measures it. On its 10-minute human path (6000 states, 2-core
-Xeon) the offline run takes about 15 s, 40 times faster than real time: 5-6 s in the fixed-lag
-iSAM2 updates (0.8 ms of GTSAM's own work per state: every update re-eliminates most of the
-window, as the oldest state is marginalised, and about one in twenty relinearises all of it),
-3-4 s in the turn checks' window solutions (about 100 checks, each 4 coarse and 1-5 fine
-Levenberg-Marquardt solutions of 1.2 s of reads), 1.5 s in marginal covariances and estimate
-back-substitution, the rest in Python bookkeeping. A factor's Python callback costs about 50 us
-per linearisation (25 us for its error alone); a factor linearised again at the point it was
+Xeon shared with other work) the offline run takes about 8.5 s, 70 times faster than real time:
+3.5-4 s of GTSAM's own work in the fixed-lag iSAM2 updates (0.6 ms per state: every update
+re-eliminates the whole window, as the oldest state is marginalised, and about one in fifteen
+relinearises most of it), 0.6 s in the interval factors' Python callbacks (25 000
+linearisations of 15-25 us, 10 us of them GTSAM's own), 1.4 s in marginal covariances and
+estimate back-substitution, 0.4 s in the turn checks (about 100, each 4 coarse and 1-5 fine
+window solutions of 1.2 s of reads, 0.2 ms each), the rest, about 2 s, in Python bookkeeping.
+The per-read work is compiled (``fg_rfid._kernels``: the interval rows with their Jacobian, the
+dwell velocities, the initial velocities, the windows' Levenberg-Marquardt), the reads' rows of
+an interval are made once for all its factors, a factor linearised again at the point it was
 last evaluated at (iSAM2's batch steps relinearise every factor, most of them where they were)
 answers from memory, and turn-model seeds that reach the same coarse solution share one fine
-solution.
+solution. The kernels compile once (about 10 s, then cached in ``__pycache__``); loading them
+costs about 0.2 s per process.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -102,9 +108,12 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from fg_rfid import _kernels
+from fg_rfid._kernels import READ
+from fg_rfid.dense_lm import single_threaded_blas
 from fg_rfid.errors import EstimationError, RecordingError
 from fg_rfid.estimate import TrackPoint, TrackResult
-from fg_rfid.factors import IntervalRows, interval_phase_residual, interval_rows_residual
+from fg_rfid.factors import MIN_RANGE_M, IntervalFactor, IntervalRows, StackedIntervals
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m
@@ -340,6 +349,9 @@ class _Segment:
     last_ns: int
 
 
+_NONE, _NO_XYZ, _NO_SEGMENTS = np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+
+
 @dataclass
 class _Interval:
     """One interval ``[t_k, t_k+1)``: its reads, their segments and the pair links it brings."""
@@ -352,13 +364,18 @@ class _Interval:
     antenna_xyz: NDArray[np.float64]
     kappa: NDArray[np.float64]
     phase_rad: NDArray[np.float64]
-    burst_alpha: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    burst_xyz: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    burst_rate: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    burst_sigma: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    segment: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # (the empty defaults are shared: these arrays are replaced, never changed in place)
+    burst_alpha: NDArray[np.float64] = field(default_factory=lambda: _NONE)
+    burst_xyz: NDArray[np.float64] = field(default_factory=lambda: _NO_XYZ)
+    burst_rate: NDArray[np.float64] = field(default_factory=lambda: _NONE)
+    burst_sigma: NDArray[np.float64] = field(default_factory=lambda: _NONE)
+    segment: NDArray[np.int64] = field(default_factory=lambda: _NO_SEGMENTS)
     new_segments: list[int] = field(default_factory=list)
     links: list[tuple[int, int, float]] = field(default_factory=list)  # (sid_a, sid_b, o_a - o_b)
+    #: The factor rows of the reads and dwells, and their standard deviations, made once
+    #: (``FactorGraphTracker._interval_factor``): the same for every segmentation.
+    rows: IntervalRows | None = None
+    rows_sigma: NDArray[np.float64] | None = None
 
     @property
     def n_reads(self) -> int:
@@ -367,6 +384,19 @@ class _Interval:
     @property
     def last_read_ns(self) -> int | None:
         return int(self.t_ns[-1]) if self.t_ns.size else None
+
+    def part(self, k: int, lo: int, hi: int) -> _Interval:
+        """The reads ``lo:hi`` as (part of) interval ``k``."""
+        return _Interval(k, self.t_ns[lo:hi], self.port[lo:hi], self.freq_key[lo:hi], self.alpha[lo:hi],
+                         self.antenna_xyz[lo:hi], self.kappa[lo:hi], self.phase_rad[lo:hi])
+
+    @staticmethod
+    def join(k: int, parts: Sequence[_Interval]) -> _Interval:
+        """Parts of interval ``k`` (pushed in separate chunks) as one."""
+        if len(parts) == 1:
+            return parts[0]
+        columns = ("t_ns", "port", "freq_key", "alpha", "antenna_xyz", "kappa", "phase_rad")
+        return _Interval(k, *(np.concatenate([getattr(p, c) for p in parts]) for c in columns))
 
 
 class _Segmenter:
@@ -436,15 +466,95 @@ class _Segmenter:
         self._waiting = still
 
 
+#: An interval without reads (the missing following one in ``_turned_velocity``).
+_NO_INTERVAL = _Interval(-1, _NO_SEGMENTS, _NO_SEGMENTS, _NO_SEGMENTS, _NONE, _NO_XYZ, _NONE, _NONE)
+
+#: A factor of a window: GTSAM's (motion, priors) or an interval's.
+_WindowFactor = gtsam.NonlinearFactor | IntervalFactor
+
+
 @dataclass
 class _Window:
     """The factors of a window of consecutive intervals, without the prior on its first state,
-    and, per interval, the segments whose initial offsets it gives (their first reads)."""
+    over one vector of its variables: the states ``p_k, v_k`` in time order, then the offsets
+    of the segments in the order the window first reads them.
+
+    Attributes:
+        factors: GTSAM's (motion, height) and the intervals', in graph order.
+        keys, column: the variables in the vector's order, and each one's first column.
+        intervals_stacked: the interval factors for a dense solver.
+        first_reads: the stacked rows that give the segments their initial offsets: the reads
+            of each segment in the interval that first reads it.
+    """
 
     track: int
     intervals: list[_Interval]
-    factors: gtsam.NonlinearFactorGraph
-    first_seen: list[list[int]]
+    factors: list[_WindowFactor]
+    keys: list[int]
+    column: dict[int, int]
+    size: int
+    dim: int
+    wrap_rad: float
+    intervals_stacked: StackedIntervals
+    first_reads: NDArray[np.bool_]
+    #: GTSAM's factors of the window as whitened rows ``(A, c)`` (``_linear_rows``), made once.
+    linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    @property
+    def n_states(self) -> int:
+        return len(self.intervals) + 1
+
+    def initial(self, positions: NDArray, velocities: NDArray) -> NDArray[np.float64]:
+        """The vector of a seed trajectory (one row per state), with the initial offsets: the
+        circular mean of what each segment's first reads leave after the distance along the
+        seed."""
+        d, n = self.dim, self.n_states
+        x = np.zeros(self.size)
+        states = x[: 2 * d * n].reshape(n, 2, d)
+        states[:, 0], states[:, 1] = positions, velocities
+        if self.first_reads.any():
+            r = self.intervals_stacked.residual(x, raw=True)[self.first_reads]
+            cols = self.intervals_stacked.offsets[self.first_reads, 0]
+            angle = TWO_PI / self.wrap_rad * r
+            y = np.bincount(cols, np.sin(angle), minlength=x.size)
+            z = np.bincount(cols, np.cos(angle), minlength=x.size)
+            offsets = slice(2 * d * n, x.size)
+            x[offsets] = np.arctan2(y[offsets], z[offsets]) * self.wrap_rad / TWO_PI
+        return x
+
+    def states(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(positions, velocities)`` of a vector, one row per state."""
+        states = x[: 2 * self.dim * self.n_states].reshape(self.n_states, 2, self.dim)
+        return states[:, 0].copy(), states[:, 1].copy()
+
+    def values(self, x: NDArray[np.float64]) -> gtsam.Values:
+        """A vector as GTSAM values (for the incremental solver)."""
+        out = gtsam.Values()
+        d, n = self.dim, self.n_states
+        for i, key in enumerate(self.keys):
+            c = self.column[key]
+            if i < 2 * n:
+                out.insert(key, x[c : c + d])
+            else:
+                out.insert(key, float(x[c]))
+        return out
+
+
+@dataclass
+class _Batch:
+    """A window's batch problem from one seed: the window, the prior on its first state and the
+    initial vector."""
+
+    window: _Window
+    priors: list[gtsam.NonlinearFactor]
+    x0: NDArray[np.float64]
+
+    def factor_graph(self) -> gtsam.NonlinearFactorGraph:
+        """All the factors as one GTSAM graph, in their order (for the incremental solver)."""
+        graph = gtsam.NonlinearFactorGraph()
+        for factor in [*self.priors, *self.window.factors]:
+            graph.add(factor.custom_factor() if isinstance(factor, IntervalFactor) else factor)
+        return graph
 
 
 def _key(kind: str, track: int, k: int) -> int:
@@ -522,7 +632,7 @@ class FactorGraphTracker:
 
         self._origin_ns: int | None = None
         self._pending_k = 0
-        self._pending: list[TagReads] = []
+        self._pending: list[_Interval] = []  # parts of the open interval
         self._last_read_ns: int | None = None
         self._buffer: list[_Interval] = []  # intervals of a pending acquisition
         self._last_attempt_ns: int | None = None
@@ -582,11 +692,13 @@ class FactorGraphTracker:
                 f"reads pushed out of time order: t_ns={int(target.t_ns[0])} is older than reads already processed"
             )
         out: list[TrackPoint] = []
+        columns = self._read_columns(target, step)
         bounds = np.flatnonzero(np.diff(step)) + 1
-        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, step.size]):
-            while self._pending_k < int(step[lo]):
+        for lo, hi in zip(np.r_[0, bounds].tolist(), np.r_[bounds, step.size].tolist()):
+            k = int(step[lo])
+            while self._pending_k < k:
                 out.extend(self._close_interval())
-            self._pending.append(target.select(slice(int(lo), int(hi))))
+            self._pending.append(columns.part(k, lo, hi))
         return out
 
     def advance(self, t_ns: int) -> list[TrackPoint]:
@@ -652,21 +764,28 @@ class FactorGraphTracker:
         return (t_ns - self._origin_ns) * 1e-9
 
     def _interval(self, k: int, reads: TagReads | None) -> _Interval:
+        """Interval ``k`` of reads that all fall in it (``None``: no reads), its dwells measured."""
         if reads is None:
-            none = np.zeros(0, np.int64)
-            return _Interval(k, none, none, none, np.zeros(0), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-        interval = _Interval(
-            k=k,
+            interval = _Interval(k, _NO_SEGMENTS, _NO_SEGMENTS, _NO_SEGMENTS, _NONE, _NO_XYZ, _NONE, _NONE)
+        else:
+            interval = self._read_columns(reads, np.full(len(reads), k))
+        self._measure_bursts(interval)
+        return interval
+
+    def _read_columns(self, reads: TagReads, step: NDArray[np.int64]) -> _Interval:
+        """What the factors need of each read, for reads in the intervals ``step`` (each read's
+        ``alpha`` in its own): computed once per pushed chunk, then cut into intervals
+        (:meth:`_Interval.part`)."""
+        return _Interval(
+            k=int(step[0]),
             t_ns=reads.t_ns,
             port=reads.antenna,
             freq_key=np.round(reads.frequency_hz).astype(np.int64),
-            alpha=(reads.t_ns - self._t(k)) / self._dt_ns,
+            alpha=(reads.t_ns - (self._origin_ns + step * self._dt_ns)) / self._dt_ns,
             antenna_xyz=self._antenna_table[reads.antenna],
             kappa=4.0 * np.pi / wavelength_m(reads.frequency_hz),
             phase_rad=reads.phase_rad.astype(float),
         )
-        self._measure_bursts(interval)
-        return interval
 
     def _measure_bursts(self, interval: _Interval) -> None:
         """Radial velocity of every reader dwell of the interval.
@@ -679,55 +798,35 @@ class FactorGraphTracker:
         if interval.n_reads < _MIN_BURST_READS:
             return
         # the dwells: runs of reads of one antenna on one carrier without a long gap (the reads
-        # are in time order; a stable sort by antenna keeps them so)
-        order = np.argsort(interval.port, kind="stable")
-        t_ns, port, freq = interval.t_ns[order], interval.port[order], interval.freq_key[order]
-        new = np.empty(order.size, dtype=bool)
-        new[0] = True
-        new[1:] = (np.diff(port) != 0) | (np.diff(t_ns) > _BURST_GAP_S * 1e9) | (np.diff(freq) != 0)
-        starts = np.flatnonzero(new)
-        size = np.diff(starts, append=order.size)
-        dwell = np.cumsum(new) - 1
-        t = (t_ns - t_ns[starts][dwell]) * 1e-9
-        keep = (size >= _MIN_BURST_READS) & (t[starts + size - 1] >= _MIN_BURST_S)
-        if not np.any(keep):
-            return
-        # unwrapped within each dwell (np.unwrap's rule, restarted at every dwell)
-        phase = interval.phase_rad[order]
-        step = np.diff(phase)
-        half = 0.5 * self.wrap_rad
-        wrapped = np.mod(step + half, self.wrap_rad) - half
-        wrapped[(wrapped == -half) & (step > 0)] = half
-        total = np.zeros(order.size)
-        np.cumsum(np.where((np.abs(step) < half) | new[1:], 0.0, wrapped - step), out=total[1:])
-        phase = phase + total - total[starts][dwell]
-        t_mean = np.add.reduceat(t, starts) / size
-        phase_mean = np.add.reduceat(phase, starts) / size
-        dt = t - t_mean[dwell]
-        spread = np.add.reduceat(dt**2, starts)[keep]
-        slope = np.add.reduceat(dt * (phase - phase_mean[dwell]), starts)[keep] / spread
-        first = order[starts[keep]]
-        kappa = interval.kappa[first]
-        interval.burst_alpha = (np.add.reduceat(interval.alpha[order], starts) / size)[keep]
-        interval.burst_xyz = interval.antenna_xyz[first]
-        interval.burst_rate = slope / kappa
-        # the same reads are phase residuals too: inflated so as not to count them twice
-        interval.burst_sigma = _BURST_INFLATION * self.options.phase_sigma_rad / (kappa * np.sqrt(spread))
+        # are in time order; a stable sort by antenna keeps them so), each unwrapped on its own
+        # (np.unwrap's rule); the least-squares slope of phase over time over kappa, and its
+        # standard deviation, inflated: the same reads are phase residuals too, and are not to
+        # be counted twice
+        first, alpha, rate, sigma = _kernels.reader_dwells(
+            interval.t_ns, interval.port, interval.freq_key, interval.phase_rad, interval.alpha, interval.kappa,
+            self.wrap_rad, _BURST_GAP_S * 1e9, _MIN_BURST_READS, _MIN_BURST_S,
+            _BURST_INFLATION * self.options.phase_sigma_rad,
+        )
+        if first.size:
+            interval.burst_alpha, interval.burst_xyz = alpha, interval.antenna_xyz[first]
+            interval.burst_rate, interval.burst_sigma = rate, sigma
 
     def _close_interval(self) -> list[TrackPoint]:
         k = self._pending_k
-        reads = TagReads.concatenate(self._pending) if self._pending else None
-        self._pending = []
+        parts, self._pending = self._pending, []
         self._pending_k = k + 1
-        if reads is None and (
+        if not parts and (
             self._last_read_ns is None or self._t(k + 1) - self._last_read_ns > self.options.track_gap_s * 1e9
         ):
             out = self._settle_ahead(None)
             self._end_track()
             return out
-        interval = self._interval(k, reads)
-        if reads is not None:
+        if parts:
+            interval = _Interval.join(k, parts)
+            self._measure_bursts(interval)
             self._last_read_ns = interval.last_read_ns
+        else:
+            interval = self._interval(k, None)
         out: list[TrackPoint] = []
         if self._tracking:
             # the interval before enters the graph now, its new state's velocity seeded by
@@ -752,7 +851,7 @@ class FactorGraphTracker:
 
     def _inside(self, k: int) -> bool:
         p = self._position(_p(self._track, k))
-        return bool(self.geometry.area.contains(p[:1], p[1:2], margin_m=_LOST_MARGIN_M)[0])
+        return bool(self.geometry.area.contains(float(p[0]), float(p[1]), margin_m=_LOST_MARGIN_M))
 
     def _lose_track(self) -> None:
         """Ends a track whose reads stopped fitting it, or that left the area; the states since
@@ -781,105 +880,62 @@ class FactorGraphTracker:
             self._segmenter.reset()
             self._last_attempt_ns = None
 
-    def _misfit(self, interval: _Interval) -> bool:
+    def _misfit(self, interval: _Interval, factor: IntervalFactor) -> bool:
         """Whether the interval's reads misfit the updated track: more than half of its phase
         residuals beyond ``_MISFIT_SIGMAS``. A track whose intervals keep misfitting has lost
         the tag (a wrong basin of the wrapped phase) and is re-acquired."""
         if interval.n_reads < _MISFIT_MIN_READS:
             return False
         track, k = self._track, interval.k
-        ids = list(dict.fromkeys(interval.segment.tolist()))
-        column = {sid: i for i, sid in enumerate(ids)}
-        r, _ = interval_phase_residual(
-            self._position(_p(track, k)),
-            self._position(_p(track, k + 1)),
-            np.array([self._smoother.calculateEstimateDouble(_c(sid)) for sid in ids]),
-            interval.alpha, interval.antenna_xyz, self.geometry.tag_height_m, interval.kappa, interval.phase_rad,
-            np.array([column[sid] for sid in interval.segment.tolist()]), self.wrap_rad,
-        )
+        estimate = self._smoother.calculateEstimateDouble
+        offsets = np.array([estimate(key) for key in factor.keys[-factor.rows.n_offsets :]])
+        r = factor.read_residuals(self._position(_p(track, k)), self._position(_p(track, k + 1)), offsets)
         return np.count_nonzero(np.abs(r) > _MISFIT_SIGMAS * self.options.phase_sigma_rad) > 0.5 * r.size
 
     # -- factors -----------------------------------------------------------------------
 
-    def _interval_factor(self, track: int, interval: _Interval) -> tuple[gtsam.CustomFactor | None, list[int]]:
-        """One factor holding every phase residual, radial velocity and pair link of an
-        interval (rows in that order); and the segments it involves."""
-        n, n_bursts, n_links = interval.n_reads, interval.burst_alpha.size, len(interval.links)
+    def _interval_factor(
+        self, track: int, interval: _Interval, links: list[tuple[int, int, float]] | None = None
+    ) -> tuple[IntervalFactor | None, list[int]]:
+        """One factor holding every phase residual, radial velocity and pair link (default: the
+        interval's) of an interval (rows in that order); and the segments it involves."""
+        links = interval.links if links is None else links
+        n, n_bursts, n_links = interval.n_reads, interval.burst_alpha.size, len(links)
         if n + n_links == 0:
             return None, []
-        link_ids = [sid for a, b, _ in interval.links for sid in (a, b)]
+        link_ids = [sid for a, b, _ in links for sid in (a, b)]
         seg_ids = list(dict.fromkeys([*interval.segment.tolist(), *link_ids]))
         column = {sid: i for i, sid in enumerate(seg_ids)}
         o = self.options
-        rows = IntervalRows.build(
-            self._dim, interval.alpha, interval.antenna_xyz, self._plane_z, interval.kappa, interval.phase_rad,
+        if interval.rows is None:
+            interval.rows = IntervalRows.of_reads(
+                self._dim, interval.alpha, interval.antenna_xyz, self._plane_z, interval.kappa, interval.phase_rad,
+                interval.burst_alpha, interval.burst_xyz, interval.burst_rate, self.wrap_rad,
+            )
+            interval.rows_sigma = np.concatenate([np.full(n, o.phase_sigma_rad), interval.burst_sigma])
+        rows = interval.rows.with_segments(
             np.array([column[sid] for sid in interval.segment.tolist()], dtype=np.int64), len(seg_ids),
-            interval.burst_alpha, interval.burst_xyz, interval.burst_rate,
-            np.array([column[a] for a, _, _ in interval.links], dtype=np.int64),
-            np.array([column[b] for _, b, _ in interval.links], dtype=np.int64),
-            np.array([t for _, _, t in interval.links], dtype=float), self.wrap_rad,
+            np.array([column[a] for a, _, _ in links], dtype=np.int64),
+            np.array([column[b] for _, b, _ in links], dtype=np.int64),
+            np.array([t for _, _, t in links], dtype=float),
         )
-        sigma = np.concatenate([np.full(n, o.phase_sigma_rad), interval.burst_sigma, np.full(n_links, o.link_sigma_rad)])
-        # every read (and link) weighed on its own against multipath (noiseModel.Robust on the
-        # factor would weigh the interval as a whole); the radial velocities Gaussian: they are
-        # what recovers a sharp turn
-        bursts = slice(n, n + n_bursts)
-        loss, width = o.robust, o.robust_width
+        sigma = interval.rows_sigma
+        if n_links:
+            sigma = np.concatenate([sigma, np.full(n_links, o.link_sigma_rad)])
         k = interval.k
         velocity_keys = [_v(track, k), _v(track, k + 1)] if n_bursts else []
-        seg_keys = [_c(sid) for sid in seg_ids]
-        keys = [_p(track, k), _p(track, k + 1), *velocity_keys, *seg_keys]
-        at_position = _AT_POSITION[self._dim]
-        at_double, at_vector = gtsam.Values.atDouble, gtsam.Values.atVector
-        n_offsets = len(seg_keys)
-        # the last evaluation: iSAM2 relinearises every factor at once now and then (its batch
-        # step), most at the point they were last linearised at, and Levenberg-Marquardt
-        # evaluates the error where it then linearises
-        last: list[Any] = [b"", None, None]  # (inputs, whitened, Jacobian blocks)
-
-        def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> NDArray[np.float64]:
-            p_a, p_b = at_position(values, keys[0]), at_position(values, keys[1])
-            offsets = np.array([at_double(values, key) for key in seg_keys])
-            v_a = v_b = None
-            if n_bursts:
-                v_a, v_b = at_vector(values, keys[2]), at_vector(values, keys[3])
-                inputs = b"".join((p_a.tobytes(), p_b.tobytes(), v_a.tobytes(), v_b.tobytes(), offsets.tobytes()))
-            else:
-                inputs = b"".join((p_a.tobytes(), p_b.tobytes(), offsets.tobytes()))
-            if inputs == last[0] and (jacobians is None or last[2] is not None):
-                whitened, blocks = last[1], last[2]
-            else:
-                r, jac = interval_rows_residual(rows, p_a, p_b, offsets, v_a, v_b, jacobians=jacobians is not None)
-                whitened, scale = _robust_rows(r, sigma, loss, width, gaussian=bursts)
-                blocks = None
-                if jac is not None:
-                    scale = scale[:, None]
-                    j_pa, j_pb, j_va, j_vb, j_off = jac
-                    blocks = [j_pa * scale, j_pb * scale] + ([j_va * scale, j_vb * scale] if n_bursts else [])
-                    weighted = j_off * scale
-                    blocks += [weighted[:, i : i + 1] for i in range(n_offsets)]
-                last[:] = inputs, whitened, blocks
-            if jacobians is not None:
-                for i, block in enumerate(blocks):
-                    jacobians[i] = block
-            return whitened
-
-        return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows.size), keys, error), seg_ids
+        keys = [_p(track, k), _p(track, k + 1), *velocity_keys, *[_c(sid) for sid in seg_ids]]
+        return IntervalFactor(rows, keys, sigma, o.robust, o.robust_width), seg_ids
 
     def _initial_offsets(
-        self, interval: _Interval, p_a: NDArray, p_b: NDArray, values: gtsam.Values, segments: Iterable[int] | None = None
+        self, interval: _Interval, factor: IntervalFactor, p_a: NDArray, p_b: NDArray, values: gtsam.Values
     ) -> None:
-        """Initial offsets of segments (default: the interval's new ones): the circular mean of
-        what their reads in the interval leave after the distance along the seeded or
-        predicted track."""
-        segments = interval.new_segments if segments is None else segments
-        if not segments:
+        """Initial offsets of the interval's new segments: the circular mean of what their reads
+        leave after the distance along the predicted track."""
+        if not interval.new_segments:
             return
-        r, _ = interval_phase_residual(
-            p_a, p_b, np.zeros(1), interval.alpha, interval.antenna_xyz, self._plane_z, interval.kappa,
-            interval.phase_rad, np.zeros(interval.n_reads, dtype=np.int64), self.wrap_rad,
-        )
-        for sid in segments:
+        r = factor.read_residuals(p_a, p_b, np.zeros(factor.rows.n_offsets))
+        for sid in interval.new_segments:
             values.insert(_c(sid), _circular_mean(r[interval.segment == sid], self.wrap_rad))
 
     def _motion_factor(self, track: int, k: int) -> gtsam.NonlinearFactor:
@@ -916,22 +972,43 @@ class FactorGraphTracker:
         """The factors of a batch graph of consecutive intervals (with their segments and links),
         to be solved from one seed or several. Links to segments that have no read in the window
         are left out."""
-        factors = gtsam.NonlinearFactorGraph()
+        d = self._dim
+        ks = [iv.k for iv in intervals] + [intervals[-1].k + 1]
+        keys = [key for k in ks for key in (_p(track, k), _v(track, k))]
+        factors: list[_WindowFactor] = []
+        natives: list[IntervalFactor] = []
+        native_interval: list[int] = []  # the interval of each
+        first_interval: dict[int, int] = {}  # segment -> the interval that first reads it
         seen: set[int] = set()
-        first_seen = []
-        for interval in intervals:
+        for i, interval in enumerate(intervals):
             k = interval.k
-            factors.add(self._motion_factor(track, k))
-            if self._dim == 3:
-                factors.add(self._height_prior(_p(track, k + 1)))
-            first = [sid for sid in dict.fromkeys(interval.segment.tolist()) if sid not in seen]
-            first_seen.append(first)
-            seen.update(first)
+            factors.append(self._motion_factor(track, k))
+            if d == 3:
+                factors.append(self._height_prior(_p(track, k + 1)))
+            for sid in dict.fromkeys(interval.segment.tolist()):
+                if sid not in seen:
+                    seen.add(sid)
+                    first_interval[sid] = i
+                    keys.append(_c(sid))
             links = [link for link in interval.links if link[0] in seen and link[1] in seen]
-            factor, _ = self._interval_factor(track, replace(interval, links=links))
+            factor, _ = self._interval_factor(track, interval, links)
             if factor is not None:
-                factors.add(factor)
-        return _Window(track, list(intervals), factors, first_seen)
+                factors.append(factor)
+                natives.append(factor)
+                native_interval.append(i)
+        column, at = {}, 0
+        for j, key in enumerate(keys):
+            column[key] = at
+            at += d if j < 2 * len(ks) else 1
+        stacked = StackedIntervals(natives, column, d)
+        # a read gives its segment's initial offset in the interval that first reads it
+        first_of_column = np.full(at, -1)
+        for sid, i in first_interval.items():
+            first_of_column[column[_c(sid)]] = i
+        row_interval = np.repeat(np.array(native_interval, dtype=np.int64), [f.rows.size for f in natives])
+        reads = stacked.kind == READ
+        first_reads = reads & (first_of_column[np.where(reads, stacked.offsets[:, 0], 0)] == row_interval)
+        return _Window(track, list(intervals), factors, keys, column, at, d, self.wrap_rad, stacked, first_reads)
 
     def _window_graph(
         self,
@@ -939,8 +1016,8 @@ class FactorGraphTracker:
         positions: NDArray,
         velocities: NDArray,
         start: tuple[NDArray, NDArray, NDArray, NDArray] | None = None,
-    ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """A window's batch graph and initial values from a seed trajectory.
+    ) -> _Batch:
+        """A window's batch problem from a seed trajectory.
 
         Args:
             window: the intervals and their factors.
@@ -948,26 +1025,17 @@ class FactorGraphTracker:
             start: prior ``(p, P, v, V)`` (means and covariances) on the first state; ``None``
                 for a weak one.
         """
-        track, intervals = window.track, window.intervals
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        k0, dim = intervals[0].k, self._dim
+        track, k0, dim = window.track, window.intervals[0].k, self._dim
         if start is None:
             p_sigma = np.r_[np.full(2, _START_SIGMA_M), np.full(dim - 2, self.options.height_sigma_m)]
             start = (positions[0], np.diag(p_sigma**2), np.zeros(dim), np.eye(dim) * _START_SIGMA_M_S**2)
         p0, p_cov, v0, v_cov = start
         prior = gtsam.PriorFactorPoint2 if dim == 2 else gtsam.PriorFactorPoint3
-        graph.add(prior(_p(track, k0), p0, gtsam.noiseModel.Gaussian.Covariance(p_cov)))
-        graph.add(gtsam.PriorFactorVector(_v(track, k0), v0, gtsam.noiseModel.Gaussian.Covariance(v_cov)))
-        graph.push_back(window.factors)
-        values.insert(_p(track, k0), positions[0])
-        values.insert(_v(track, k0), velocities[0])
-        for i, (interval, first) in enumerate(zip(intervals, window.first_seen)):
-            k = interval.k
-            values.insert(_p(track, k + 1), positions[i + 1])
-            values.insert(_v(track, k + 1), velocities[i + 1])
-            self._initial_offsets(interval, positions[i], positions[i + 1], values, first)
-        return graph, values
+        priors = [
+            prior(_p(track, k0), p0, gtsam.noiseModel.Gaussian.Covariance(p_cov)),
+            gtsam.PriorFactorVector(_v(track, k0), v0, gtsam.noiseModel.Gaussian.Covariance(v_cov)),
+        ]
+        return _Batch(window, priors, window.initial(positions, velocities))
 
     def _state_times_s(self, intervals: Sequence[_Interval]) -> NDArray[np.float64]:
         return np.array([self._stamp(self._t(iv.k)) for iv in intervals] + [self._stamp(self._t(intervals[-1].k + 1))])
@@ -1004,8 +1072,9 @@ class FactorGraphTracker:
             if coarse is None:
                 coarse, fine = self._window(track, self._coarse(self._buffer)), self._window(track, self._buffer)
             positions = centre[None, :] + (state_t - t_mid)[:, None] * velocity[None, :]
-            graph, values = self._window_graph(coarse, positions, np.broadcast_to(velocity, positions.shape))
-            solutions.append(self._solve_window(fine, _optimize(graph, values, _COARSE_ITERATIONS)[0], solved=solved))
+            rough, _ = _optimize(self._window_graph(coarse, positions, np.broadcast_to(velocity, positions.shape)),
+                                 _COARSE_ITERATIONS)
+            solutions.append(self._solve_window(fine, *coarse.states(rough), solved=solved))
         if not solutions:
             if decide:
                 self._end_track()
@@ -1014,9 +1083,9 @@ class FactorGraphTracker:
         clear = len(solutions) == 1 or solutions[1][0] - solutions[0][0] >= o.decision_margin
         if not (clear or decide):
             return []
-        _, graph, result = solutions[0]
+        _, batch, solution = solutions[0]
         buffer, self._buffer = self._buffer, []
-        return self._start_track(track, buffer, graph, result)
+        return self._start_track(track, buffer, batch, solution)
 
     def _coarse(self, intervals: Sequence[_Interval]) -> list[_Interval]:
         """Copies of consecutive intervals cut into segments of about one reader dwell: the
@@ -1031,26 +1100,23 @@ class FactorGraphTracker:
         return coarse
 
     def _solve_window(
-        self, window: _Window, rough: gtsam.Values, start=None, solved: list | None = None
-    ) -> tuple[float, gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """The window's batch solution (with its real segments) from a rough solution; its cost.
+        self, window: _Window, positions: NDArray, velocities: NDArray, start=None, solved: list | None = None
+    ) -> tuple[float, _Batch, NDArray[np.float64]]:
+        """The window's batch solution (with its real segments) from a rough solution of its
+        states; its cost.
 
         ``solved`` keeps the solutions of one window: a rough solution that coincides with an
         earlier one (several seeds often reach the same coarse optimum) takes its solution.
         """
-        track, intervals = window.track, window.intervals
-        ks = [iv.k for iv in intervals] + [intervals[-1].k + 1]
-        positions = np.array([_AT_POSITION[self._dim](rough, _p(track, k)) for k in ks])
-        velocities = np.array([rough.atVector(_v(track, k)) for k in ks])
         state = np.concatenate([positions.ravel(), velocities.ravel()])
         for earlier, solution in solved or []:
             if np.abs(earlier - state).max() < _SAME_START:
                 return solution
-        graph, values = self._window_graph(window, positions, velocities, start)
-        result, cost = _optimize(graph, values)
+        batch = self._window_graph(window, positions, velocities, start)
+        x, cost = _optimize(batch)
         if solved is not None:
-            solved.append((state, (cost, graph, result)))
-        return cost, graph, result
+            solved.append((state, (cost, batch, x)))
+        return cost, batch, x
 
     def _hypothesis_centres(self) -> list[NDArray[np.float64]]:
         """One position per plausible whole-wrap reading of the pairs' phase differences over the
@@ -1117,7 +1183,8 @@ class FactorGraphTracker:
                 return []
             before = self._smoother.calculateEstimateVector(_v(track, k - _TURN_LAG_STATES))
             after = self._smoother.calculateEstimateVector(_v(track, k))
-            if np.linalg.norm(after - before) > _TURN_DETECT_M_S:
+            change = after - before
+            if math.sqrt(change @ change) > _TURN_DETECT_M_S:
                 self._turn_ns = self._t(k - _TURN_LAG_STATES // 2)
                 # the states before the turn as they are now, before the reads after the turn
                 # pull on them
@@ -1174,21 +1241,18 @@ class FactorGraphTracker:
             seeds.append((p_seed, v_seed))
         # the current solution, in its own basin: the real segments only
         fine = self._window(track, window)
-        graph, values = self._window_graph(fine, positions, velocities, start)
-        result, cost = _optimize(graph, values)
-        solutions = [(cost, result)]
+        x, cost = _optimize(self._window_graph(fine, positions, velocities, start))
+        solutions = [(cost, x)]
         coarse = self._window(track, self._coarse(window))
         solved: list = []
         for p_seed, v_seed in seeds[1:]:
-            graph, values = self._window_graph(coarse, p_seed, v_seed, start)
-            cost, _, result = self._solve_window(fine, _optimize(graph, values, _COARSE_ITERATIONS)[0], start, solved)
-            solutions.append((cost, result))
+            rough, _ = _optimize(self._window_graph(coarse, p_seed, v_seed, start), _COARSE_ITERATIONS)
+            cost, _, x = self._solve_window(fine, *coarse.states(rough), start, solved)
+            solutions.append((cost, x))
         best = int(np.argmin([c for c, _ in solutions]))
         if best == 0 or solutions[0][0] - solutions[best][0] < _TURN_MARGIN:
             return []
-        result = solutions[best][1]
-        p_best = np.array([_AT_POSITION[self._dim](result, _p(track, k)) for k in ks])
-        v_best = np.array([result.atVector(_v(track, k)) for k in ks])
+        p_best, v_best = fine.states(solutions[best][1])
         return self._reseed(window, p_best, v_best, start)
 
     def _reseed(self, window: Sequence[_Interval], positions: NDArray, velocities: NDArray, start) -> list[TrackPoint]:
@@ -1201,10 +1265,10 @@ class FactorGraphTracker:
             self._segmenter.assign(copy)
             intervals.append(copy)
         track = self._track + 1
-        graph, values = self._window_graph(self._window(track, intervals), positions, velocities, start)
-        result, _ = _optimize(graph, values)
+        batch = self._window_graph(self._window(track, intervals), positions, velocities, start)
+        x, _ = _optimize(batch)
         self.reseeds += 1
-        return self._start_track(track, intervals, graph, result)
+        return self._start_track(track, intervals, batch, x)
 
     # -- incremental updates -----------------------------------------------------------
 
@@ -1226,7 +1290,7 @@ class FactorGraphTracker:
         return self._smoother
 
     def _start_track(
-        self, track: int, intervals: Sequence[_Interval], graph: gtsam.NonlinearFactorGraph, result: gtsam.Values
+        self, track: int, intervals: Sequence[_Interval], batch: _Batch, solution: NDArray[np.float64]
     ) -> list[TrackPoint]:
         """Puts a solved window into the solver as a new track."""
         self._solver()
@@ -1242,7 +1306,7 @@ class FactorGraphTracker:
             stamps[_c(sid)] = self._stamp(t)
         tic = time.perf_counter()
         self._retire(self._t(ks[-1]))
-        self._update(graph, result, stamps)
+        self._update(batch.factor_graph(), batch.window.values(solution), stamps)
         self.update_times_s.append(time.perf_counter() - tic)
         for k in ks:
             self._states.append((track, k))
@@ -1268,22 +1332,17 @@ class FactorGraphTracker:
         quarter wavelength, and after a sharp turn the constant-velocity prediction can lie
         outside it; the dwells' radial velocities are unambiguous and bring it back in.
         """
-        t_state = self._t(intervals[0].k + 1)
-        dwelt = [iv for iv in intervals if iv.burst_alpha.size]
-        if not dwelt:
+        a = intervals[0]
+        b = intervals[1] if len(intervals) > 1 else _NO_INTERVAL
+        if not (a.burst_alpha.size or b.burst_alpha.size):
             return v_k
-        xyz = dwelt[0].burst_xyz if len(dwelt) == 1 else np.concatenate([iv.burst_xyz for iv in dwelt])
-        los = self._xyz(p_k) - xyz
-        u = los[:, : self._dim] / np.sqrt(np.einsum("ij,ij->i", los, los))[:, None]
-        rate = np.concatenate([iv.burst_rate for iv in dwelt])
-        away = np.concatenate([(self._t(iv.k) + iv.burst_alpha * self._dt_ns - t_state) * 1e-9 for iv in dwelt])
-        var = np.concatenate([iv.burst_sigma for iv in dwelt]) ** 2 + (_TURN_RATE_M_S2 * away) ** 2
         # v = v_k + P U' (U P U' + R)^-1 (rate - U v_k), P = _TURN_SIGMA_M_S^2 I
-        pu = _TURN_SIGMA_M_S**2 * u
-        innovation = pu @ u.T
-        innovation[np.diag_indices_from(innovation)] += var
-        turned = v_k + pu.T @ np.linalg.solve(innovation, rate - u @ v_k)
-        return turned if turned @ turned <= _MAX_SPEED_M_S**2 else v_k
+        return _kernels.turned_velocity(
+            p_k, self._plane_z, v_k, float(self._t(a.k + 1)), float(self._dt_ns),
+            a.burst_xyz, a.burst_rate, a.burst_sigma, a.burst_alpha, float(self._t(a.k)),
+            b.burst_xyz, b.burst_rate, b.burst_sigma, b.burst_alpha, float(self._t(b.k)),
+            _TURN_SIGMA_M_S, _TURN_RATE_M_S2, _MAX_SPEED_M_S,
+        )
 
     def _extend(self, interval: _Interval, following: _Interval | None = None) -> list[TrackPoint]:
         """Adds the state at the interval's end and the interval's factor: one iSAM2 update."""
@@ -1293,22 +1352,22 @@ class FactorGraphTracker:
         v_k = self._smoother.calculateEstimateVector(_v(track, k))
         v_next = self._turned_velocity([interval] if following is None else [interval, following], p_k, v_k)
         p_next = p_k + 0.5 * (v_k + v_next) * self._dt_s
-        values = gtsam.Values()
-        values.insert(_p(track, k + 1), p_next)
-        values.insert(_v(track, k + 1), v_next)
-        self._initial_offsets(interval, p_k, p_next, values)
         # a link to a segment that already left the fixed-lag window cannot be added
         interval.links = [
             link for link in interval.links
             if all(sid in self._live_segments or sid in interval.new_segments for sid in link[:2])
         ]
+        factor, seg_ids = self._interval_factor(track, interval)
+        values = gtsam.Values()
+        values.insert(_p(track, k + 1), p_next)
+        values.insert(_v(track, k + 1), v_next)
         graph = gtsam.NonlinearFactorGraph()
         graph.add(self._motion_factor(track, k))
         if self._dim == 3:
             graph.add(self._height_prior(_p(track, k + 1)))
-        factor, seg_ids = self._interval_factor(track, interval)
         if factor is not None:
-            graph.add(factor)
+            self._initial_offsets(interval, factor, p_k, p_next, values)
+            graph.add(factor.custom_factor())
         t_new = self._t(k + 1)
         stamps = {_p(track, k + 1): self._stamp(t_new), _v(track, k + 1): self._stamp(t_new)}
 
@@ -1326,7 +1385,7 @@ class FactorGraphTracker:
         self._store_covariance(track, k + 1)
         point = self._point(track, k + 1)
         self.update_times_s.append(time.perf_counter() - tic)
-        self._streak = self._streak + 1 if self._misfit(interval) else 0
+        self._streak = self._streak + 1 if factor is not None and self._misfit(interval, factor) else 0
         self.misfits += self._streak > 0
         if self._streak >= self.options.lost_intervals or not self._inside(k + 1):
             self._lose_track()
@@ -1382,7 +1441,7 @@ class FactorGraphTracker:
             cov = self._covariances.get((track, k))
         else:
             cov = self._marginal(key) if covariance else None
-        sigma = [None] * self._dim if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0)).tolist()
+        sigma = [None] * self._dim if cov is None else [math.sqrt(max(cov[i, i], 0.0)) for i in range(self._dim)]
         point = TrackPoint(t_ns=int(self._t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sigma[0], sigma_y=sigma[1],
                            covariance=None if cov is None else cov[:2, :2])
         if self._dim == 3:
@@ -1400,45 +1459,73 @@ class FactorGraphTracker:
             self._last_covariance = (t, self._marginal(_p(track, k)))
         self._covariances[(track, k)] = self._last_covariance[1]
 
-def _robust_rows(
-    residual: NDArray[np.float64], sigma: NDArray[np.float64], kernel: str, width: float, gaussian: slice | None = None
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Row-by-row robust whitening with the IRLS weights of ``gtsam.noiseModel.Robust``:
-    ``(sqrt(w) r / sigma, sqrt(w) / sigma)``, the weight held constant in the Jacobian; the rows
-    ``gaussian`` keep ``w = 1``.
-
-    Not ``fg_rfid.factors.robust_whiten`` (the exact robust cost): with wrapped phase its
-    flatter curvature for large residuals makes Gauss-Newton step past the basin of a quarter
-    wavelength; measured on the simulated paths it loses the track several times as often.
-    """
-    e = residual / sigma
-    if kernel == "huber":
-        w = np.minimum(1.0, width / np.maximum(np.abs(e), 1e-300))
-    elif kernel == "cauchy":
-        w = 1.0 / (1.0 + (e / width) ** 2)
-    else:
-        return e, 1.0 / sigma
-    if gaussian is not None:
-        w[gaussian] = 1.0
-    root = np.sqrt(w)
-    return root * e, root / sigma
-
-
-#: A position variable of ``gtsam.Values`` by the states' dimension.
-_AT_POSITION = {2: gtsam.Values.atPoint2, 3: gtsam.Values.atPoint3}
-
-
 def _fields(options: FactorGraphOptions) -> dict[str, Any]:
     return {f.name: getattr(options, f.name) for f in fields(options)}
 
 
-def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int = 0) -> tuple[gtsam.Values, float]:
-    """Levenberg-Marquardt on a window: the solution and its cost."""
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(iterations or _WINDOW_ITERATIONS)
-    params.setRelativeErrorTol(_WINDOW_RELATIVE_TOL)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-    return optimizer.optimize(), optimizer.error()
+def _optimize(batch: _Batch, iterations: int = 0) -> tuple[NDArray[np.float64], float]:
+    """Levenberg-Marquardt on a window: the solution and its cost.
+
+    GTSAM's ``LevenbergMarquardtOptimizer`` step for step (its default parameters: damping
+    ``lambda I`` from ``1e-5``, ten times larger after a failed step and smaller after a
+    successful one, a step taken when its model fidelity exceeds ``1e-3``, stopped by its
+    convergence test with ``_WINDOW_RELATIVE_TOL``), on dense normal equations in one compiled
+    loop (``fg_rfid._kernels.window_lm``): a window has 50-80 scalar variables, where GTSAM's
+    sparse elimination and its Python callbacks cost ten times the arithmetic. The variables
+    are vector spaces (Point2/3, Vector, double: retracted by addition), GTSAM's factors of a
+    window (the motion factors and priors) are linear in them (:func:`_linear_rows`), the
+    interval factors are evaluated all at once (:class:`fg_rfid.factors.StackedIntervals`).
+    The decisions taken on the cost (the acquisition's hypothesis, a turn check's re-seed) are
+    then GTSAM's; ``fg_rfid.dense_lm.solve`` is Marquardt's variant (damping by the diagonal)
+    with another stopping rule, which reaches other points within the tolerance.
+    """
+    window = batch.window
+    if window.linear is None:
+        window.linear = _linear_rows([f for f in window.factors if not isinstance(f, IntervalFactor)], window,
+                                     batch.x0)
+    # the priors on the first state: whitened R (x - mean)
+    prior_a = np.zeros((sum(f.dim() for f in batch.priors), window.size))
+    prior_c = np.empty(prior_a.shape[0])
+    at = 0
+    for factor in batch.priors:
+        r_matrix = factor.noiseModel().R()
+        column = window.column[factor.keys()[0]]
+        prior_a[at : at + r_matrix.shape[0], column : column + r_matrix.shape[1]] = r_matrix
+        prior_c[at : at + r_matrix.shape[0]] = r_matrix @ factor.prior()
+        at += r_matrix.shape[0]
+    a, c = np.vstack([window.linear[0], prior_a]), np.concatenate([window.linear[1], prior_c])
+    rows = window.intervals_stacked
+    with single_threaded_blas():
+        return _kernels.window_lm(
+            batch.x0, a, c, rows.kind, rows.alpha, rows.antenna, rows.plane_sq, rows.kappa, rows.measured,
+            rows.sigma, rows.states, rows.offsets, rows.wrap_rad, MIN_RANGE_M, rows.loss, rows.width,
+            iterations or _WINDOW_ITERATIONS, _WINDOW_RELATIVE_TOL, _LM_ABSOLUTE_TOL, _LM_LAMBDA_INITIAL,
+            _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX, _LM_MIN_FIDELITY,
+        )
+
+
+def _linear_rows(factors: Sequence[gtsam.NonlinearFactor], window: _Window, x: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """GTSAM factors linear in a window's states (its motion factors and height priors) as
+    whitened rows ``(A, c)``, linearised by GTSAM at ``x``: their residual at any ``x'`` is
+    ``A x' - c``."""
+    graph = gtsam.NonlinearFactorGraph()
+    for factor in factors:
+        graph.add(factor)
+    values = gtsam.Values()
+    ordering = gtsam.Ordering()
+    columns = []
+    graph_keys = graph.keys()  # held: iterating the temporary KeySet crashes
+    for key in sorted(list(graph_keys)):
+        c = window.column[key]
+        values.insert(key, x[c : c + window.dim])
+        ordering.push_back(key)
+        columns.extend(range(c, c + window.dim))
+    a, b = graph.linearize(values).jacobian(ordering)
+    full = np.zeros((a.shape[0], window.size))
+    full[:, columns] = a
+    # a JacobianFactor (A, b) at x: the residual A (x' - x) - b
+    return full, full @ x + b
 
 
 # Constants of the method (not options: they follow from the reader and the physics).
@@ -1503,6 +1590,12 @@ _MAX_SPEED_M_S = 2.0
 #: Priors on a track's first state (weak: the reads decide).
 _START_SIGMA_M = 5.0
 _START_SIGMA_M_S = 2.0
+#: GTSAM's LevenbergMarquardtParams defaults (see ``_optimize``).
+_LM_LAMBDA_INITIAL = 1e-5
+_LM_LAMBDA_FACTOR = 10.0
+_LM_LAMBDA_MAX = 1e5
+_LM_MIN_FIDELITY = 1e-3
+_LM_ABSOLUTE_TOL = 1e-5
 #: Levenberg-Marquardt iterations of a window's batch solution.
 _WINDOW_ITERATIONS = 10
 #: ... and of the coarse pass before it, which only has to reach the fine pass's basin.
