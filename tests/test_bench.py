@@ -31,3 +31,20 @@ def test_quick_bench_writes_tables_json_and_plots(tmp_path):
     for method in bench.GUIDE_METHODS:
         png = f"guide_{bench.QUICK.guide_scenarios[0]}_seed{bench.QUICK.guide_seeds[0]}_{method}.png"
         assert png in written and f"]({png})" in readme
+
+
+_TIMING_KEYS = {"update_s", "wall_s", "runtime_s", "speed_factor"}
+
+
+def _without_timing(records):
+    return [{k: v for k, v in r.items() if k not in _TIMING_KEYS and k != "track"} for r in records]
+
+
+def test_bench_jobs_are_deterministic_for_their_seeds():
+    """The same job twice gives the same figures (only the timings may differ)."""
+    job = ("exp2c", 3, {"scatterers": 6, "channel_plan": "etsi"})
+    assert _without_timing(bench.handheld_job(job)) == _without_timing(bench.handheld_job(job))
+    walk = ("random", 2, "fg", {}, None)
+    assert _without_timing([bench.guide_job(walk)]) == _without_timing([bench.guide_job(walk)])
+    fixed = ("straight", 2, {})
+    assert _without_timing(bench.fixed_job(fixed)) == _without_timing(bench.fixed_job(fixed))
