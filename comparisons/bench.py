@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from comparisons import crb
+from comparisons.machine import cpu_name
 
 HANDHELD_METHODS = ("scan", "pf", "fg")
 FIXED_METHODS = ("nn-kf", "fg")
@@ -90,15 +91,7 @@ def machine_info() -> dict[str, Any]:
             versions[name] = version(name)
         except PackageNotFoundError:
             versions[name] = "not installed"
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(), "versions": versions}
+    return {"platform": platform.platform(), "cpu": cpu_name(), "cpu_count": os.cpu_count(), "versions": versions}
 
 
 # -- handheld ---------------------------------------------------------------------------

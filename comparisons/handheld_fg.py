@@ -149,13 +149,9 @@ def _per_iteration(runs: list[dict[str, Any]], name: str) -> dict[int, dict[str,
 def _machine() -> dict[str, Any]:
     import gtsam
 
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+    from comparisons.machine import cpu_name
+
+    return {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
             "numpy": np.__version__, "gtsam": getattr(gtsam, "__version__", "4.3")}
 
 

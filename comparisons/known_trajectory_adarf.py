@@ -35,6 +35,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from comparisons.machine import cpu_name
 from fg_rfid.handheld.known_trajectory import (
     KnownTrajectoryOptions,
     RobustKernel,
@@ -247,23 +248,13 @@ def markdown(
     lines += [
         "## Machine",
         "",
-        f"- processor: `{platform.processor() or platform.machine()}` ({_cpu_model()}), cpu_count: {os.cpu_count()}",
+        f"- processor: `{platform.processor() or platform.machine()}` ({cpu_name()}), cpu_count: {os.cpu_count()}",
         f"- {platform.platform()}, Python {platform.python_version()}, numpy {np.__version__}, "
         f"gtsam {metadata.version('gtsam')}",
         f"- runtime is the estimator's own time per tag (file reading excluded); whole run {wall_s:.0f} s",
         "",
     ]
     return "\n".join(lines)
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "model unknown"
 
 
 def _overall_row(name: str, s: dict[str, float]) -> str:
@@ -357,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "ablation": {name: statistics(results) for name, results in ablation.items()},
         "machine": {
             "processor": platform.processor(),
-            "cpu_model": _cpu_model(),
+            "cpu_model": cpu_name(),
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
         },

@@ -32,6 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from comparisons.machine import cpu_name  # noqa: E402
 from nn_init.geometry import Area, Geometry, arrangement  # noqa: E402
 from nn_init.model import HyperbolaModel, area_grid  # noqa: E402
 from nn_init.train import BATCH_SIZE, DEFAULT_GRID_STEP_M, fit  # noqa: E402
@@ -176,16 +177,6 @@ STATS_HEADER = ("| geometry | area with twins | epochs | training time (s) | mea
                 "max (cm) | mean < 2 cm |\n|---|---|---|---|---|---|---|---|---|")
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models: dict[str, HyperbolaModel],
                  fig7: dict[str, HyperbolaModel], total_s: float, load_before: tuple[float, float, float]) -> None:
     shipped = sorted(MODELS_DIR.glob("*.npz"))
@@ -202,7 +193,7 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         "## Machine",
         "",
         f"- platform: {platform.platform()}, Python {platform.python_version()}, torch {torch.__version__}",
-        f"- CPU: {_cpu_name()}, {os.cpu_count()} logical CPUs, training on 1 thread",
+        f"- CPU: {cpu_name()}, {os.cpu_count()} logical CPUs, training on 1 thread",
         f"- load average before the run: {load_before[0]:.1f} / {load_before[1]:.1f} / {load_before[2]:.1f} "
         "(the machine is shared by several jobs: the same training can take 3 times longer in one run",
         "than in another; the shipped model's time is from its own run)",

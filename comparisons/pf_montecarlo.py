@@ -177,13 +177,9 @@ def _plots(rows: list[dict]) -> None:
 
 
 def _machine() -> str:
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    return (f"{platform.system()} {platform.machine()}, {cpu or 'unknown CPU'}, {os.cpu_count()} cores; "
+    from comparisons.machine import cpu_name
+
+    return (f"{platform.system()} {platform.machine()}, {cpu_name()}, {os.cpu_count()} cores; "
             f"Python {platform.python_version()}, numpy {np.__version__}")
 
 

@@ -105,44 +105,44 @@ def _plots(doc: dict[str, Any], out: Path) -> list[str]:
     return written
 
 
-def _distance_vs_truth(records: list[dict[str, Any]], out: Path) -> str:
-    """Paper 1, Fig. 17: absolute distance error against the true distance."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+def _scatter_by_method(ax: Any, records: list[dict[str, Any]], x: Any, y: Any) -> None:
+    """One scatter per method of ``(x(r), y(r))`` over its records."""
     for method in COLOURS:
         rs = [r for r in records if r["method"] == method]
         if rs:
-            ax.scatter([r["true_distance_m"] for r in rs], [abs(r["distance_error_m"]) for r in rs], s=8, alpha=0.5,
-                       color=COLOURS[method], label=method)
-    ax.set_xlabel("true distance (m)")
-    ax.set_ylabel("|distance error| (m)")
-    ax.set_yscale("log")
+            ax.scatter([x(r) for r in rs], [y(r) for r in rs], s=8, alpha=0.5, color=COLOURS[method], label=method)
+
+
+def _finish(fig: Any, ax: Any, out: Path, name: str, xlabel: str, ylabel: str, title: str) -> str:
+    """Labels, legend and title; writes ``out / name`` and returns ``name``."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.legend()
-    ax.set_title("Distance error vs true distance (cf. paper 1, Fig. 17)")
+    ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(out / "handheld_distance_error.png", dpi=110)
+    fig.savefig(out / name, dpi=110)
     plt.close(fig)
-    return "handheld_distance_error.png"
+    return name
+
+
+def _distance_vs_truth(records: list[dict[str, Any]], out: Path) -> str:
+    """Paper 1, Fig. 17: absolute distance error against the true distance."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    _scatter_by_method(ax, records, lambda r: r["true_distance_m"], lambda r: abs(r["distance_error_m"]))
+    ax.set_yscale("log")
+    return _finish(fig, ax, out, "handheld_distance_error.png", "true distance (m)", "|distance error| (m)",
+                   "Distance error vs true distance (cf. paper 1, Fig. 17)")
 
 
 def _bearing_vs_angle(records: list[dict[str, Any]], out: Path) -> str:
     """Paper 1, Fig. 16: absolute bearing error against the true angle; the diagonal is where
     guidance stops converging (eq. 48)."""
     fig, ax = plt.subplots(figsize=(6, 4))
-    for method in COLOURS:
-        rs = [r for r in records if r["method"] == method]
-        if rs:
-            ax.scatter([abs(r["true_bearing_deg"]) for r in rs], [abs(r["bearing_error_deg"]) for r in rs], s=8,
-                       alpha=0.5, color=COLOURS[method], label=method)
+    _scatter_by_method(ax, records, lambda r: abs(r["true_bearing_deg"]), lambda r: abs(r["bearing_error_deg"]))
     lim = max(45.0, max(abs(r["true_bearing_deg"]) for r in records))
     ax.plot([0, lim], [0, lim], color="tab:green", lw=1, label="|error| = |angle|")
-    ax.set_xlabel("|true bearing| (deg)")
-    ax.set_ylabel("|bearing error| (deg)")
-    ax.legend()
-    ax.set_title("Bearing error vs true angle (cf. paper 1, Fig. 16)")
-    fig.tight_layout()
-    fig.savefig(out / "handheld_bearing_error.png", dpi=110)
-    plt.close(fig)
-    return "handheld_bearing_error.png"
+    return _finish(fig, ax, out, "handheld_bearing_error.png", "|true bearing| (deg)", "|bearing error| (deg)",
+                   "Bearing error vs true angle (cf. paper 1, Fig. 16)")
 
 
 def _per_iteration(records: list[dict[str, Any]], out: Path) -> str:
@@ -161,39 +161,24 @@ def _per_iteration(records: list[dict[str, Any]], out: Path) -> str:
             hi.append(np.percentile(v, 75))
         ax.plot(scans, med, "o-", color=COLOURS[method], label=method)
         ax.fill_between(scans, lo, hi, color=COLOURS[method], alpha=0.15)
-    ax.set_xlabel("iteration (SCAN)")
-    ax.set_ylabel("|distance error| / true distance")
     ax.set_yscale("log")
-    ax.legend()
-    ax.set_title("Normalised distance error per iteration (cf. paper 1, Fig. 18)")
-    fig.tight_layout()
-    fig.savefig(out / "handheld_per_iteration.png", dpi=110)
-    plt.close(fig)
-    return "handheld_per_iteration.png"
+    return _finish(fig, ax, out, "handheld_per_iteration.png", "iteration (SCAN)", "|distance error| / true distance",
+                   "Normalised distance error per iteration (cf. paper 1, Fig. 18)")
 
 
 def _error_vs_bound(records: list[dict[str, Any]], out: Path) -> str:
     """Each SCAN's distance error against the Cramer-Rao bound at that SCAN."""
     fig, ax = plt.subplots(figsize=(6, 4))
-    for method in COLOURS:
-        rs = [r for r in records if r["method"] == method and np.isfinite(r["bound_distance_m"])]
-        if rs:
-            ax.scatter([r["bound_distance_m"] for r in rs], [abs(r["distance_error_m"]) for r in rs], s=8, alpha=0.5,
-                       color=COLOURS[method], label=method)
-    finite = [r["bound_distance_m"] for r in records if np.isfinite(r["bound_distance_m"])]
+    bounded = [r for r in records if np.isfinite(r["bound_distance_m"])]
+    _scatter_by_method(ax, bounded, lambda r: r["bound_distance_m"], lambda r: abs(r["distance_error_m"]))
+    finite = [r["bound_distance_m"] for r in bounded]
     if finite:
         lo, hi = min(finite), max(finite)
         ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="error = bound")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("Cramer-Rao bound of distance (m)")
-    ax.set_ylabel("|distance error| (m)")
-    ax.legend()
-    ax.set_title("Handheld distance error vs the physical floor")
-    fig.tight_layout()
-    fig.savefig(out / "handheld_error_vs_bound.png", dpi=110)
-    plt.close(fig)
-    return "handheld_error_vs_bound.png"
+    return _finish(fig, ax, out, "handheld_error_vs_bound.png", "Cramer-Rao bound of distance (m)",
+                   "|distance error| (m)", "Handheld distance error vs the physical floor")
 
 
 def _tracks(records: list[dict[str, Any]], out: Path) -> str:

@@ -437,6 +437,13 @@ def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
             for k in range(j):
                 s -= lower[i, k] * lower[j, k]
             lower[i, j] = s / lower[j, j]
+    return _cholesky_solve(lower, rhs)
+
+
+@njit(cache=True)
+def _cholesky_solve(lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``(L L')^-1 rhs`` for a lower Cholesky factor ``L``: the two triangular solves."""
+    n = rhs.size
     out = np.empty(n)
     for i in range(n):
         s = rhs[i]
@@ -565,17 +572,7 @@ def window_lm(
                 solved = False
             if solved:
                 # (H + lambda I) step = g by the two triangular solves
-                step = np.empty(n)
-                for i in range(n):
-                    s = gradient[i]
-                    for j in range(i):
-                        s -= lower[i, j] * step[j]
-                    step[i] = s / lower[i, i]
-                for i in range(n - 1, -1, -1):
-                    s = step[i]
-                    for j in range(i + 1, n):
-                        s -= lower[j, i] * step[j]
-                    step[i] = s / lower[i, i]
+                step = _cholesky_solve(lower, gradient)
                 # the decrease of the linearised cost (GTSAM's GaussianFactorGraph::deltaError)
                 linear_change = gradient @ step - 0.5 * (step @ (hessian @ step))
                 if linear_change >= 0.0:

@@ -526,10 +526,6 @@ def robust_whiten(residual: np.ndarray, sigma: np.ndarray, loss: str = "huber",
     raise ValueError(f"unknown robust loss {loss!r}: use huber, cauchy or gaussian")
 
 
-def _pose2_vector(pose: gtsam.Pose2) -> np.ndarray:
-    return np.array([pose.x(), pose.y(), pose.theta()])
-
-
 class ArcPhase:
     """All the reads of a SCAN, TURN or MOVE as one factor (a vector residual): a
     :class:`fg_rfid.dense_lm.NativeFactor`, which :func:`arc_phase_factor` wraps for GTSAM.
@@ -621,12 +617,6 @@ class LogRangePrior:
         return r, jac if jacobian else None
 
 
-def log_range_prior_factor(target_key: int, centre: np.ndarray, distance_m: float, sigma_log: float,
-                           target_dim: int = 2) -> gtsam.CustomFactor:
-    """:class:`LogRangePrior` as a GTSAM factor."""
-    return custom_factor(LogRangePrior(target_key, centre, distance_m, sigma_log, target_dim))
-
-
 def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """One-sided soft bounds: 0 inside ``[lower, upper]``, ``distance outside / sigma`` beyond."""
     if value < lower:
@@ -649,11 +639,6 @@ class Bounds:
     def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
         return r, jac if jacobian else None
-
-
-def bounds_factor(key: int, lower: float, upper: float, sigma: float) -> gtsam.CustomFactor:
-    """:class:`Bounds` as a GTSAM factor."""
-    return custom_factor(Bounds(key, lower, upper, sigma))
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
@@ -709,12 +694,6 @@ class RssiRange:
                                      values.point(target_key, self.target_dim), float(values.vector(reference_key)[0]),
                                      self.rssi_dbm, self.sigma_db)
         return r, np.hstack(jac) if jacobian else None
-
-
-def rssi_range_factor(pose_key: int, radius_key: int, target_key: int, reference_key: int, rssi_dbm: float,
-                      sigma_db: float, target_dim: int = 2) -> gtsam.CustomFactor:
-    """:class:`RssiRange` as a GTSAM factor."""
-    return custom_factor(RssiRange(pose_key, radius_key, target_key, reference_key, rssi_dbm, sigma_db, target_dim))
 
 
 # -- Fixed antennas: a moving tag's reads between two states -----------------------------------

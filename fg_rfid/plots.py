@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -76,6 +76,29 @@ def plot_guide(result: GuideResult, path: str | Path) -> None:
     plt.close(fig)
 
 
+def _area_box(ax: Any, area: dict[str, float] | None) -> None:
+    """The setup's area as a dashed rectangle."""
+    if area is None:
+        return
+    from matplotlib.patches import Rectangle
+
+    ax.add_patch(Rectangle((area["x_min"], area["y_min"]), area["x_max"] - area["x_min"], area["y_max"] - area["y_min"],
+                           fill=False, color="0.6", lw=1, ls="--"))
+
+
+def _track_ellipses(ax: Any, result: TrackResult, every_s: float, colour: str, alpha: float) -> None:
+    """1-sigma ellipses of the track's positions, one every ``every_s`` seconds."""
+    last = None
+    for p in result.positions:
+        if p.covariance is None and p.sigma_x is None:
+            continue
+        if last is not None and (p.t_ns - last) * 1e-9 < every_s:
+            continue
+        last = p.t_ns
+        cov = p.covariance if p.covariance is not None else np.diag([p.sigma_x**2, p.sigma_y**2])
+        _ellipse(ax, np.array([p.x, p.y]), np.asarray(cov), color=colour, lw=0.8, alpha=alpha)
+
+
 def plot_track(
     result: TrackResult,
     path: str | Path,
@@ -90,9 +113,7 @@ def plot_track(
     plt = _pyplot()
     t, xy = result.as_arrays()
     fig, ax = plt.subplots(figsize=(5, 8))
-    if area is not None:
-        ax.add_patch(plt.Rectangle((area["x_min"], area["y_min"]), area["x_max"] - area["x_min"],
-                                   area["y_max"] - area["y_min"], fill=False, color="0.6", lw=1, ls="--"))
+    _area_box(ax, area)
     if truth_xy is not None and len(truth_xy):
         ax.plot(truth_xy[:, 0], truth_xy[:, 1], "k-", lw=2, label="truth")
     label = f"{result.method}"
@@ -100,15 +121,7 @@ def plot_track(
         true_at = np.stack([np.interp(t, truth_t_ns, truth_xy[:, k]) for k in (0, 1)], axis=1)
         label += f" (mean error {np.mean(np.linalg.norm(xy - true_at, axis=1)):.3f} m)"
     ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:blue", lw=1, label=label)
-    last = None
-    for p in result.positions:
-        if p.covariance is None and p.sigma_x is None:
-            continue
-        if last is not None and (p.t_ns - last) * 1e-9 < ellipse_every_s:
-            continue
-        last = p.t_ns
-        cov = p.covariance if p.covariance is not None else np.diag([p.sigma_x**2, p.sigma_y**2])
-        _ellipse(ax, np.array([p.x, p.y]), np.asarray(cov), color="tab:blue", lw=0.8, alpha=0.7)
+    _track_ellipses(ax, result, ellipse_every_s, "tab:blue", 0.7)
     if antennas_xy is not None:
         ax.plot(antennas_xy[:, 0], antennas_xy[:, 1], "r*", ms=10, label="antennas")
     ax.set_aspect("equal")
@@ -144,22 +157,12 @@ def plot_track_comparison(
         result = results[method]
         ax, err_ax = axes[0, col], axes[1, col]
         t, xy = result.as_arrays()
-        if area is not None:
-            ax.add_patch(plt.Rectangle((area["x_min"], area["y_min"]), area["x_max"] - area["x_min"],
-                                       area["y_max"] - area["y_min"], fill=False, color="0.6", lw=1, ls="--"))
+        _area_box(ax, area)
         ax.plot(truth_xy[:, 0], truth_xy[:, 1], "k-", lw=2, label="truth")
         true_at = np.stack([np.interp(t, truth_t_ns, truth_xy[:, k]) for k in (0, 1)], axis=1)
         err = np.linalg.norm(xy - true_at, axis=1)
         ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1, label=f"{method}: mean error {err.mean():.3f} m")
-        last = None
-        for p in result.positions:
-            if p.covariance is None and p.sigma_x is None:
-                continue
-            if last is not None and (p.t_ns - last) * 1e-9 < ellipse_every_s:
-                continue
-            last = p.t_ns
-            cov = p.covariance if p.covariance is not None else np.diag([p.sigma_x**2, p.sigma_y**2])
-            _ellipse(ax, np.array([p.x, p.y]), np.asarray(cov), color=colour, lw=0.8, alpha=0.8)
+        _track_ellipses(ax, result, ellipse_every_s, colour, 0.8)
         if antennas_xy is not None:
             ax.plot(antennas_xy[:, 0], antennas_xy[:, 1], "r*", ms=10, label="antennas")
         ax.set_aspect("equal")

@@ -15,7 +15,7 @@ Variables (keys)
     at 1 m.
 
 Factors
-    - Reads of a SCAN, TURN or MOVE: ``fg_rfid.factors.arc_phase_factor``, one vector factor
+    - Reads of a SCAN, TURN or MOVE: ``fg_rfid.factors.ArcPhase``, one vector factor
       per segment; the device at ``c + a [cos psi, sin psi]``, ``psi = theta + rot_i`` + heading
       error, ``rot_i`` from the smoothed IMU yaw (paper eq. 19), the centre walking from pose to
       pose during a MOVE (eq. 30 generalised to every read, on a smooth start-stop profile).
@@ -427,10 +427,9 @@ class _Hypothesis:
     target and the latest SCAN's pose."""
 
     values: gtsam.Values
-    anchor: gtsam.CustomFactor
+    anchor: LogRangePrior
     range_m: float
     prior_cost: float = 0.0
-    anchor_native: Any = None
     graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
     #: For every factor of ``graph``, its native factor or None (see ``HandheldGraph.natives``).
     natives: list[Any] = field(default_factory=list)
@@ -852,9 +851,8 @@ class HandheldGraph:
             # at d exp(-2 s^2), plus a constant that enters the hypothesis's weight.
             centre = d * math.exp(-2.0 * p.range_sigma_log**2)
             anchor = LogRangePrior(T(0), np.zeros(2), centre, p.range_sigma_log, self._target_dim)
-            hypothesis = _Hypothesis(values, dense_lm.custom_factor(anchor), d, prior_cost=2.0 * math.log(d),
-                                     anchor_native=anchor)
-            hypothesis.graph.add(hypothesis.anchor)
+            hypothesis = _Hypothesis(values, anchor, d, prior_cost=2.0 * math.log(d))
+            hypothesis.graph.add(dense_lm.custom_factor(anchor))
             hypothesis.natives.append(anchor)
             self.hypotheses.append(hypothesis)
 
@@ -1043,7 +1041,7 @@ class HandheldGraph:
         for i in range(h.window_start, boundary):
             old.add(self.graph.at(i))
         recent = gtsam.NonlinearFactorGraph()
-        recent.add(h.anchor)
+        recent.add(dense_lm.custom_factor(h.anchor))
         for i in range(boundary, self.graph.size()):
             recent.add(self.graph.at(i))
         recent_keys = set(_graph_keys(recent))
@@ -1065,7 +1063,7 @@ class HandheldGraph:
         h.graph = gtsam.NonlinearFactorGraph(recent)
         for factor in h.summary:
             h.graph.add(factor)
-        h.natives = [h.anchor_native] + self.natives[boundary:] + [None] * len(h.summary)
+        h.natives = [h.anchor] + self.natives[boundary:] + [None] * len(h.summary)
 
     def smooth(self) -> None:
         """Re-solves every hypothesis on the whole graph (every read of the session), from its
@@ -1074,10 +1072,10 @@ class HandheldGraph:
             return
         for h in self.hypotheses:
             full = gtsam.NonlinearFactorGraph(self.graph)
-            full.add(h.anchor)
+            full.add(dense_lm.custom_factor(h.anchor))
             h.values = gtsam.LevenbergMarquardtOptimizer(full, h.values, self._lm_params()).optimize()
             h.graph, h.summary, h.window_start, h.n_factors = full, [], 0, self.graph.size()
-            h.natives = self.natives + [h.anchor_native]
+            h.natives = self.natives + [h.anchor]
             h.summary_error = 0.0
         self._smoothed_at = self.graph.size()
 
