@@ -33,6 +33,7 @@ import numpy as np
 
 from comparisons import crb
 from comparisons.machine import cpu_name
+from fg_rfid.signal import wrap_deg
 
 HANDHELD_METHODS = ("scan", "pf", "fg")
 FIXED_METHODS = ("nn-kf", "fg")
@@ -97,13 +98,6 @@ def machine_info() -> dict[str, Any]:
 # -- handheld ---------------------------------------------------------------------------
 
 
-def _angle_deg(a: float) -> float:
-    """Wraps degrees into (-180, 180]."""
-    w = math.fmod(a + 180.0, 360.0)
-    w = w + 360.0 if w <= 0 else w
-    return w - 180.0
-
-
 def _handheld_bound(truth: Any, scan_index: int, sigma_phase_rad: float) -> dict[str, float]:
     """The bound at SCAN ``scan_index`` with the walk known: every target read up to the end of
     that SCAN, from its true device position, with one offset per (frequency, contiguous run);
@@ -159,7 +153,7 @@ def handheld_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
             truth = sim.truth.scans[est.scan]
             bound = bounds[est.scan]
             dist_err = est.distance_m - truth.distance_m
-            bear_err = _angle_deg(est.bearing_deg - truth.bearing_deg)
+            bear_err = float(wrap_deg(est.bearing_deg - truth.bearing_deg))
             covered = None
             if est.sigma_distance_m is not None and est.sigma_bearing_deg is not None:
                 covered = bool(abs(dist_err) <= est.sigma_distance_m and abs(bear_err) <= est.sigma_bearing_deg * 1.0)

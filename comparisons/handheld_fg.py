@@ -44,7 +44,7 @@ def run_one(task: tuple[str, int, str, int]) -> dict[str, Any]:
     from fg_rfid.errors import SessionError
     from fg_rfid.handheld.factor_graph import HandheldGraph
     from fg_rfid.handheld.particle_filter import run_particle_filter
-    from fg_rfid.handheld.scan_ls import wrap_deg
+    from fg_rfid.signal import wrap_deg
     from fg_rfid.handheld.session import build_session
     from fg_rfid.recording import COMMAND, READS, YAW
     from fg_rfid.recording.types import Commands, TagReads, YawSamples

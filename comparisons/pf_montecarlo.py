@@ -40,7 +40,7 @@ FACING_DEG = 15.0
 def run_one(task: tuple[str, int, str]) -> list[dict]:
     """Rows (one per SCAN) of one simulated session run through the PF."""
     from fg_rfid.handheld.particle_filter import PFParams, run_particle_filter
-    from fg_rfid.handheld.scan_ls import wrap_deg
+    from fg_rfid.signal import wrap_deg
     from fg_rfid.handheld.session import build_session
     from fg_rfid.recording import COMMAND, READS, YAW
     from fg_rfid.recording.types import Commands, TagReads, YawSamples

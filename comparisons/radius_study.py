@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fg_rfid.handheld.scan_ls import SEARCH_BOX, device_positions, fit_scan, wrap_deg
+from fg_rfid.handheld.scan_ls import SEARCH_BOX, device_positions, fit_scan
+from fg_rfid.signal import wrap_deg
 from fg_rfid.signal import wavelength_m
 
 OUT = Path(__file__).resolve().parent / "results" / "radius_study"

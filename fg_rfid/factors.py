@@ -46,7 +46,7 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fg_rfid.signal import wrap_to_pi
+from fg_rfid.signal import wrap_centred, wrap_to_pi
 
 FloatArray = NDArray[np.float64]
 
@@ -714,12 +714,6 @@ class RssiRange:
 #     dr/dc_s = -1.
 #
 # ``wrap`` is the reader's: 2 pi, or pi for pi-ambiguous readers.
-
-
-def wrap_centred(angle_rad: ArrayLike, wrap_rad: float = 2.0 * np.pi) -> FloatArray:
-    """An angle (a phase residual) wrapped into ``[-wrap/2, wrap/2)``; :func:`wrap_to_pi` for
-    any reader's wrap."""
-    return np.mod(np.asarray(angle_rad, dtype=float) + 0.5 * wrap_rad, wrap_rad) - 0.5 * wrap_rad
 
 
 def _interpolated_range(p_a: FloatArray, p_b: FloatArray, alpha: FloatArray, antenna_xyz: FloatArray,

@@ -39,9 +39,37 @@ def wrap_phase(phase_rad: ArrayLike, wrap_rad: float = TWO_PI) -> NDArray[np.flo
     return np.where(wrapped >= wrap_rad, 0.0, wrapped)
 
 
+def wrap_centred(angle_rad: ArrayLike, wrap_rad: float = TWO_PI) -> NDArray[np.float64]:
+    """Wraps an angle or a phase residual into ``[-wrap/2, wrap/2)``; ``wrap_rad`` is the
+    reader's wrap (2 pi, or pi for pi-ambiguous readers)."""
+    return np.mod(np.asarray(angle_rad, dtype=float) + 0.5 * wrap_rad, wrap_rad) - 0.5 * wrap_rad
+
+
 def wrap_to_pi(angle_rad: ArrayLike) -> NDArray[np.float64]:
     """Wraps an angle (or a phase residual) into ``[-pi, pi)``."""
-    return np.mod(np.asarray(angle_rad, dtype=float) + np.pi, TWO_PI) - np.pi
+    return wrap_centred(angle_rad, TWO_PI)
+
+
+def wrap_deg(angle_deg: ArrayLike) -> NDArray[np.float64]:
+    """Wraps degrees into ``(-180, 180]``, the contract's bearing range."""
+    return 180.0 - np.mod(180.0 - np.asarray(angle_deg, dtype=float), 360.0)
+
+
+def circular_mean(angle_rad: ArrayLike, period_rad: float = TWO_PI, near: float | None = None) -> float:
+    """Mean of values known modulo ``period_rad``.
+
+    Args:
+        angle_rad: the values.
+        period_rad: their period (a reader's phase wrap, or 2 pi for headings).
+        near: shift the mean by whole periods to the one nearest this value (pass the plain
+            mean of unwrapped values to keep them unwrapped); ``None`` returns it in
+            ``(-period/2, period/2]``.
+    """
+    z = np.mean(np.exp(1j * (TWO_PI / period_rad) * np.asarray(angle_rad, dtype=float)))
+    circ = float(np.angle(z)) * period_rad / TWO_PI
+    if near is None:
+        return circ
+    return circ + period_rad * round((near - circ) / period_rad)
 
 
 def phase_model(

@@ -13,8 +13,8 @@ from fg_rfid.factors import (
     interval_rows_residual,
     pair_link_residual,
     radial_velocity_residual,
-    wrap_centred,
 )
+from fg_rfid.signal import wrap_centred
 
 TOL = 1e-6
 

@@ -14,8 +14,8 @@ from fg_rfid.handheld.scan_ls import (
     locate_scans,
     pairwise_cost,
     scan_cost,
-    wrap_deg,
 )
+from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import build_session
 from tests.test_session import EPC, LAM, synthetic_handheld
 

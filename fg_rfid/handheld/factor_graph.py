@@ -84,7 +84,8 @@ from fg_rfid.factors import (
     arc_phase_residual,
     rssi_range_residual,
 )
-from fg_rfid.handheld.scan_ls import fit_scan, wrap_deg
+from fg_rfid.handheld.scan_ls import fit_scan
+from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Move, Scan, Session, Turn, session_from_recording
 from fg_rfid.recording.types import YawSamples
 from fg_rfid.signal import SPEED_OF_LIGHT_M_S, TWO_PI, wrap_to_pi

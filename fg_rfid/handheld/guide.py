@@ -26,7 +26,7 @@ from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import ScanEstimate
 from fg_rfid.handheld.factor_graph import FGParams, HandheldGraph
 from fg_rfid.handheld.particle_filter import ParticleFilter, PFParams
-from fg_rfid.handheld.scan_ls import wrap_deg
+from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Session, build_session
 from fg_rfid.recording import COMMAND, READS, YAW
 from fg_rfid.recording.types import Commands, TagReads, YawSamples

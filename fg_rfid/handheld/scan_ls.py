@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.session import Scan, Session
+from fg_rfid.signal import wrap_deg
 
 #: Assumed radius of the SCAN arc. The paper's simulations use a true radius of 0.5 m, an
 #: adult's forearm plus the device; Section II-C shows the bearing does not depend on it.
@@ -56,11 +57,6 @@ class ScanFit:
     @property
     def target_xy(self) -> NDArray[np.float64]:
         return np.array([self.x_m, self.y_m])
-
-
-def wrap_deg(angle_deg: ArrayLike) -> NDArray[np.float64]:
-    """Wraps degrees into ``(-180, 180]``, the contract's bearing range."""
-    return 180.0 - np.mod(180.0 - np.asarray(angle_deg, dtype=float), 360.0)
 
 
 def device_positions(rot_rad: ArrayLike, radius_m: float) -> NDArray[np.float64]:
