@@ -28,3 +28,14 @@ class EstimationError(FgRfidError):
 
 class ImportFormatError(FgRfidError):
     """A reader, IMU or command log cannot be imported."""
+
+
+class ModelFileError(GeometryError):
+    """A hyperbola model file is missing, truncated, altered or not a hyperbola model.
+
+    A ``GeometryError``, so callers that catch a model that does not fit catch this too.
+    """
+
+
+class SimulationError(FgRfidError):
+    """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""

@@ -13,7 +13,8 @@ the initial guess of the factor graph, and the ``nn-kf`` method as its measureme
 
 from nn_init.cache import model_for
 from nn_init.geometry import Area, Geometry, arrangement, geometry_from_setup, load_geometry
-from nn_init.model import CandidatePositions, HyperbolaModel, ModelFileError, TrainingReport
+from fg_rfid.errors import ModelFileError
+from nn_init.model import CandidatePositions, HyperbolaModel, TrainingReport
 
 __all__ = [
     "Area",

@@ -37,20 +37,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fg_rfid.errors import GeometryError
+from fg_rfid.errors import GeometryError, ModelFileError
 from fg_rfid.signal import TWO_PI
 from nn_init.geometry import Area, Geometry
 
 #: Hidden layer widths of paper 2, Fig. 6.
 HIDDEN_LAYER_WIDTHS = (12, 24, 48, 64, 128, 256)
 MODEL_FORMAT = "fg_rfid.hyperbola_model/1"
-
-
-class ModelFileError(GeometryError):
-    """A model file is missing, truncated, altered or not a hyperbola model.
-
-    A ``GeometryError``, so callers that catch a model that does not fit catch this too.
-    """
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from fg_rfid.sim.handheld import (
     handheld_world,
     simulate_handheld,
 )
-from fg_rfid.sim.propagation import SimulationError
+from fg_rfid.errors import SimulationError
 
 __all__ = [
     "PATHS",

@@ -35,12 +35,12 @@ from numpy.typing import NDArray
 
 from fg_rfid.recording import READS, TRUTH_TAG_POSITION, RecordingWriter, Setup
 from fg_rfid.signal import TWO_PI, channel_plan
+from fg_rfid.errors import SimulationError
+from fg_rfid.options import with_overrides
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
     Scatterers,
-    SimulationError,
-    options_with_overrides,
     SmoothNoise,
     backscatter_phase,
     beam_gain,
@@ -142,7 +142,7 @@ class FixedOptions:
         Raises:
             SimulationError: an override names no option.
         """
-        return options_with_overrides(cls, options, overrides, "fixed")
+        return with_overrides(cls, options, overrides, "fixed", SimulationError)
 
 
 @dataclass

@@ -47,12 +47,12 @@ from numpy.typing import NDArray
 
 from fg_rfid.recording import COMMAND, READS, TRUTH_TAG_POSITION, TRUTH_USER_POSE, YAW, Setup, write_recording
 from fg_rfid.signal import TWO_PI, channel_plan, wrap_phase, wrap_to_pi
+from fg_rfid.errors import SimulationError
+from fg_rfid.options import with_overrides
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
     Scatterers,
-    SimulationError,
-    options_with_overrides,
     SmoothNoise,
     backscatter_phase,
     beam_gain,
@@ -167,7 +167,7 @@ class HandheldOptions:
         Raises:
             SimulationError: an override names no option.
         """
-        return options_with_overrides(cls, options, overrides, "handheld")
+        return with_overrides(cls, options, overrides, "handheld", SimulationError)
 
 
 @dataclass(frozen=True)

@@ -14,13 +14,11 @@ and frequency, which is what multipath does to real phase measurements.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fg_rfid.errors import FgRfidError
 from fg_rfid.signal import ChannelPlan, wavelength_m, wrap_phase
 
 #: Free-space reference for the RSSI model: received power at 1 m on boresight, in dBm.
@@ -154,24 +152,6 @@ def poisson_read_times(rng: np.random.Generator, t0_s: float, t1_s: float, rate_
 #: Epoch-like start of the simulated clocks, in ns (November 2023); each recording adds a
 #: seed-dependent offset of up to a day.
 CLOCK_START_NS = 1_700_000_000_000_000_000
-
-
-class SimulationError(FgRfidError):
-    """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""
-
-
-def options_with_overrides(cls: type, options: Any, overrides: dict[str, Any], what: str) -> Any:
-    """``options`` (or ``cls()``'s defaults) with the named dataclass fields replaced.
-
-    Raises:
-        SimulationError: an override names no field of ``cls``.
-    """
-    base = options if options is not None else cls()
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(overrides) - names)
-    if unknown:
-        raise SimulationError(f"unknown {what} option(s) {', '.join(unknown)}; options are {', '.join(sorted(names))}")
-    return replace(base, **overrides)
 
 
 def seeded_rng(seed: int, *names: str) -> np.random.SeedSequence:
