@@ -138,7 +138,7 @@ def handheld_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
         phase_wrap_rad=sim.setup.phase_wrap_rad,
         epc=sim.truth.target_epc,
     )
-    sigma_phase = float(options.get("phase_noise_rad", 0.1))
+    sigma_phase = float(options.get("phase_sigma_rad", 0.1))
     bounds = [_handheld_bound(sim.truth, k, sigma_phase) for k in range(len(sim.truth.scans))]
     records = []
     for method in HANDHELD_METHODS:
@@ -266,7 +266,7 @@ def _fixed_bound(sim: Any, options: dict[str, Any]) -> float:
     per_antenna = mask.sum() / duration / ants.shape[0]
     track = truth.tracks[truth.target_epc]
     pick = np.linspace(0, track["t_ns"].size - 1, 50).astype(int)
-    sigma = float(options.get("phase_noise_rad", 0.1))
+    sigma = float(options.get("phase_sigma_rad", 0.1))
     values = []
     for i in pick:
         tag = np.array([track["x"][i], track["y"][i], track["z"][i]])

@@ -99,7 +99,7 @@ def _errors(t_ns: np.ndarray, xy: np.ndarray, truth: Any) -> np.ndarray:
 
 def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict[str, Any]:
     """One simulated recording through the pipeline: errors, candidate choice, runtime."""
-    from fg_rfid.fixed.nn_kf import NnKfConfig, run_recording
+    from fg_rfid.fixed.nn_kf import NnKfOptions, run_recording
     from fg_rfid.fixed.track import recording_geometry, resolve_model, track
     from fg_rfid.recording import open_recording
     from fg_rfid.sim.fixed import simulate_fixed
@@ -115,8 +115,8 @@ def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict
         result = track(file, method="nn-kf", model=model, **options)
         epc = recording.resolve_epc(None)
         reads = recording.reads(epc)
-        detail, _ = run_recording(recording, epc, model, installation, NnKfConfig(**options))
-        rts, _ = run_recording(recording, epc, model, installation, NnKfConfig(rts=True, **options))
+        detail, _ = run_recording(recording, epc, model, installation, NnKfOptions(**options))
+        rts, _ = run_recording(recording, epc, model, installation, NnKfOptions(rts=True, **options))
     truth = sim.truth
     t_kf, xy_kf = result.as_arrays()
     nn_err = _errors(detail.t_ns, detail.xy, truth)

@@ -39,7 +39,7 @@ FACING_DEG = 15.0
 
 def run_one(task: tuple[str, int, str]) -> list[dict]:
     """Rows (one per SCAN) of one simulated session run through the PF."""
-    from fg_rfid.handheld.particle_filter import PFParams, run_particle_filter
+    from fg_rfid.handheld.particle_filter import ParticleFilterOptions, run_particle_filter
     from fg_rfid.signal import wrap_deg
     from fg_rfid.handheld.session import build_session
     from fg_rfid.recording import COMMAND, READS, YAW
@@ -54,7 +54,7 @@ def run_one(task: tuple[str, int, str]) -> list[dict]:
         phase_wrap_rad=sim.setup.phase_wrap_rad, epc=sim.setup.target_epc,
     )
     start = time.perf_counter()
-    estimates, _ = run_particle_filter(session, PFParams(prior=prior), seed=seed)
+    estimates, _ = run_particle_filter(session, ParticleFilterOptions(prior=prior), seed=seed)
     runtime = time.perf_counter() - start
     rows = []
     for est, truth in zip(estimates, sim.truth.scans, strict=True):

@@ -70,7 +70,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     common = {
         "phase_wrap_rad": _wrap(args.wrap),
         "channel_plan": args.channel_plan,
-        "phase_noise_rad": args.phase_noise,
+        "phase_sigma_rad": args.phase_noise,
         "random_pi": args.random_pi,
         "second_tag": args.second_tag,
     }

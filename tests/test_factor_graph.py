@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fg_rfid.errors import EstimationError, SessionError
-from fg_rfid.handheld.factor_graph import FGParams, HandheldGraph, locate_factor_graph, run_session, track_unwrap
+from fg_rfid.handheld.factor_graph import HandheldGraphOptions, HandheldGraph, locate_factor_graph, run_session, track_unwrap
 from fg_rfid.handheld.locate import locate_session
 from fg_rfid.handheld.session import Iteration, Session, build_session
 from fg_rfid.recording import COMMAND, READS, YAW
@@ -34,7 +34,7 @@ def _walk(scenario: str = "exp2c", seed: int = 2):
 @lru_cache(maxsize=2)
 def _streamed(window: int | None):
     _, session = _walk()
-    return run_session(session, FGParams(window_scans=window))
+    return run_session(session, HandheldGraphOptions(window_scans=window))
 
 
 def test_simple_walk_ends_close_with_positive_sigma() -> None:
@@ -86,7 +86,7 @@ def test_incremental_estimate_matches_batch_on_the_first_scans() -> None:
     streamed = _streamed(2)
     for k in (2, len(session.scans) - 1):
         batch = run_session(replace(session, iterations=session.iterations[:k] + [Iteration(session.iterations[k].scan)]),
-                            FGParams(window_scans=None))
+                            HandheldGraphOptions(window_scans=None))
         a, b = streamed.estimates[k], batch.estimates[-1]
         assert a.scan == b.scan == k
         assert a.distance_m == pytest.approx(b.distance_m, rel=0.05, abs=0.05)

@@ -187,7 +187,7 @@ def test_selection_prefers_fewest_violations_then_smallest_mismatch():
 def test_pipeline_keeps_the_true_candidates_and_tracks_accurately():
     reads = _cycling_reads(_far_walk, 20.0, rate_hz=120.0, noise=0.05, dwell_s=0.03, seed=4)
     model = ExactSolver(GEOM)
-    result = nn_kf.run_nn_kf(reads, GEOM, model, nn_kf.NnKfConfig(smoothing="savgol"))
+    result = nn_kf.run_nn_kf(reads, GEOM, model, nn_kf.NnKfOptions(smoothing="savgol"))
     assert len(result.segments) == 1
     seg = result.segments[0]
     # four combinations of the two readings per pair, where both readings are in bound
@@ -205,7 +205,7 @@ def test_pipeline_keeps_the_true_candidates_and_tracks_accurately():
 
 def test_pipeline_with_averaging_reports_every_second():
     reads = _cycling_reads(_far_walk, 21.0, rate_hz=120.0, noise=0.05, dwell_s=0.03, seed=5)
-    result = nn_kf.run_nn_kf(reads, GEOM, ExactSolver(GEOM), nn_kf.NnKfConfig(smoothing="average"))
+    result = nn_kf.run_nn_kf(reads, GEOM, ExactSolver(GEOM), nn_kf.NnKfOptions(smoothing="average"))
     # one network position per 5 s window
     assert len(result.t_ns) == 5
     seconds = set(((result.kf_t_ns - reads.t_ns[0]) // NS).tolist())
@@ -228,11 +228,11 @@ def test_block_average_and_savgol():
 
 def test_unknown_options_are_refused():
     with pytest.raises(EstimationError, match="unknown nn-kf option"):
-        nn_kf.NnKfConfig.from_options({"smoothin": "savgol"})
+        nn_kf.NnKfOptions.from_options({"smoothin": "savgol"})
     with pytest.raises(EstimationError, match="smoothing"):
-        nn_kf.NnKfConfig(smoothing="kalman")
+        nn_kf.NnKfOptions(smoothing="kalman")
     with pytest.raises(EstimationError, match="positive"):
-        nn_kf.NnKfConfig(max_speed_m_s=0.0)
+        nn_kf.NnKfOptions(max_speed_m_s=0.0)
 
 
 # -- track() --------------------------------------------------------------------------------

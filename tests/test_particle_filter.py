@@ -11,7 +11,7 @@ from fg_rfid.errors import EstimationError, RecordingError
 
 from fg_rfid.handheld.particle_filter import (
     ParticleFilter,
-    PFParams,
+    ParticleFilterOptions,
     device_positions,
     move_step,
     normalised_weights,
@@ -61,7 +61,7 @@ def test_weights_eq20_24():
 
 
 def test_estimate_eq25_27_sign_convention():
-    pf = ParticleFilter(PFParams(n_particles=3), seed=0)
+    pf = ParticleFilter(ParticleFilterOptions(n_particles=3), seed=0)
     # Particle 1 is the heaviest: 3 m south of the target, facing +x; the target (+y) is to its
     # left, so the bearing is +90 deg.
     _set_particles(pf, [[5.0, 5.0], [0.0, -3.0], [1.0, 1.0]], [0.0, 0.0, 0.0], h=[0.2, 0.7, 0.1])
@@ -117,7 +117,7 @@ def test_resampling_eq36_37_like_fig12():
 
 
 def test_jitter_statistics_eq38_43():
-    p = PFParams(n_particles=20000)
+    p = ParticleFilterOptions(n_particles=20000)
     pf = ParticleFilter(p, seed=5)
     m = p.n_particles
     h = np.full(m, 1e-12)
@@ -140,7 +140,7 @@ def test_jitter_statistics_eq38_43():
 
 
 def test_prior_targets_in_front_box():
-    pf = ParticleFilter(PFParams(n_particles=5000), seed=1)
+    pf = ParticleFilter(ParticleFilterOptions(n_particles=5000), seed=1)
     # The target in each particle's user frame lies in [-10, 10] x [0, 20].
     rel = -pf.k_xy
     ang = pf.heading - np.pi / 2
@@ -188,7 +188,7 @@ def _final_errors(syn, session, params, seeds):
 
 def test_bearing_converges_when_walking_at_the_tag():
     syn, session = _walk_session(seed=1)
-    bearing_error, _ = _final_errors(syn, session, PFParams(), range(6))
+    bearing_error, _ = _final_errors(syn, session, ParticleFilterOptions(), range(6))
     assert bearing_error < 5.0
 
 
@@ -196,7 +196,7 @@ def test_distance_converges_when_the_radius_is_known():
     # With the radius fixed at the truth (no radius ambiguity) and a dense prior, the SCAN
     # weights resolve the distance as the user approaches.
     syn, session = _walk_session(seed=1)
-    params = PFParams(n_particles=10000, radius_prior_m=(0.5, 0.5), s_a_m=0.0)
+    params = ParticleFilterOptions(n_particles=10000, radius_prior_m=(0.5, 0.5), s_a_m=0.0)
     _, distance_error = _final_errors(syn, session, params, range(4))
     assert distance_error < 0.6
 
@@ -212,7 +212,7 @@ def test_move_at_the_tag_carries_no_range_information():
 
 def test_streaming_api_matches_batch():
     _, session = _walk_session()
-    pf = ParticleFilter(PFParams(), seed=9)
+    pf = ParticleFilter(ParticleFilterOptions(), seed=9)
     streamed = []
     for it in session:
         streamed.append(pf.scan(it.scan))

@@ -95,7 +95,7 @@ def test_reader_cycles_through_antennas_one_at_a_time(human):
 @pytest.mark.parametrize("wrap_rad", [2 * math.pi, math.pi])
 def test_noiseless_phase_without_multipath_is_the_contract_model(wrap_rad):
     sim = simulate_fixed(
-        "random", 2, phase_noise_rad=0.0, random_offsets=True, channel_plan="etsi", phase_wrap_rad=wrap_rad, duration_s=20
+        "random", 2, phase_sigma_rad=0.0, random_offsets=True, channel_plan="etsi", phase_wrap_rad=wrap_rad, duration_s=20
     )
     assert len({m["frequency_hz"] for m in sim.messages[READS]}) >= 4
     assert len(set(sim.truth.offsets_rad.values())) == 16  # per antenna and per frequency
@@ -112,7 +112,7 @@ def test_phase_noise_level_is_recovered(human):
 
 
 def test_multipath_bends_the_phase():
-    sim = simulate_fixed("straight", 2, phase_noise_rad=0.0, scatterers=8, duration_s=20)
+    sim = simulate_fixed("straight", 2, phase_sigma_rad=0.0, scatterers=8, duration_s=20)
     assert 0.02 < np.std(_phase_residual(sim, 2 * math.pi)) < 1.0
 
 

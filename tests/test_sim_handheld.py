@@ -83,7 +83,7 @@ def test_seeding_does_not_depend_on_python_hash_randomisation():
 @pytest.mark.parametrize("wrap_rad", [2 * math.pi, math.pi])
 def test_noiseless_phase_without_multipath_is_the_contract_model(wrap_rad):
     sim = simulate_handheld(
-        "exp2c", 2, phase_noise_rad=0.0, scatterers=0, channel_plan="fcc", phase_wrap_rad=wrap_rad
+        "exp2c", 2, phase_sigma_rad=0.0, scatterers=0, channel_plan="fcc", phase_wrap_rad=wrap_rad
     )
     assert len({m["frequency_hz"] for m in sim.messages[READS]}) > 20
     assert len(set(sim.truth.offsets_rad.values())) > 20  # random per-frequency offsets
@@ -93,12 +93,12 @@ def test_noiseless_phase_without_multipath_is_the_contract_model(wrap_rad):
 def test_phase_noise_level_is_recovered():
     sim = simulate_handheld("exp2a", 3, scatterers=0)
     assert np.std(_phase_residual(sim, 2 * math.pi)) == pytest.approx(0.1, abs=0.01)
-    noisy = simulate_handheld("exp2a", 3, scatterers=0, phase_noise_rad=0.3)
+    noisy = simulate_handheld("exp2a", 3, scatterers=0, phase_sigma_rad=0.3)
     assert np.std(_phase_residual(noisy, 2 * math.pi)) == pytest.approx(0.3, abs=0.03)
 
 
 def test_multipath_bends_the_phase_away_from_the_model():
-    sim = simulate_handheld("exp2a", 3, phase_noise_rad=0.0)  # exp2 defaults to a multipath-rich room
+    sim = simulate_handheld("exp2a", 3, phase_sigma_rad=0.0)  # exp2 defaults to a multipath-rich room
     assert sim.truth.scatterers.positions.shape[0] == 6
     residual = _phase_residual(sim, 2 * math.pi)
     assert 0.02 < np.std(residual) < 1.0
@@ -112,7 +112,7 @@ def test_pi_wrap_reports_phase_in_zero_to_pi():
 
 
 def test_random_pi_jumps_add_pi_to_about_half_the_reads():
-    sim = simulate_handheld("exp1c", 4, random_pi=True, phase_noise_rad=0.0, scatterers=0)
+    sim = simulate_handheld("exp1c", 4, random_pi=True, phase_sigma_rad=0.0, scatterers=0)
     jumped = np.abs(_phase_residual(sim, 2 * math.pi)) > 1.0
     assert 0.4 < jumped.mean() < 0.6
     np.testing.assert_allclose(_phase_residual(sim, math.pi), 0.0, atol=1e-9)

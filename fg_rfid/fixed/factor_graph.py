@@ -123,14 +123,14 @@ METHOD = "fg"
 
 
 @dataclass(frozen=True)
-class FactorGraphOptions:
+class TrackerOptions:
     """Tuning of the tracker; every field can be passed as a keyword to the entry points.
 
     Attributes:
         state_rate_hz: states per second while the tag is read.
         phase_sigma_rad: standard deviation of one read's phase (noise plus fast multipath).
         robust: per-read kernel, ``huber``, ``cauchy`` or ``gaussian`` (none).
-        robust_width: the kernel's width, in standard deviations.
+        robust_threshold: the kernel's width, in standard deviations.
         link_sigma_rad: standard deviation of a pair link (calibration and multipath bias of
             the pair's phase difference).
         accel_psd: power spectral density of the white-noise acceleration, m^2 / s^3.
@@ -163,7 +163,7 @@ class FactorGraphOptions:
     state_rate_hz: float = 10.0
     phase_sigma_rad: float = 0.15
     robust: str = "huber"
-    robust_width: float = 2.5
+    robust_threshold: float = 2.5
     link_sigma_rad: float = 0.03
     accel_psd: float = 1.0
     lost_intervals: int = 10
@@ -190,7 +190,7 @@ class FactorGraphOptions:
         if self.state_dim not in (2, 3):
             raise EstimationError(f"state_dim must be 2 or 3, not {self.state_dim!r}")
         positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "segment_gap_s",
-                    "max_segment_s", "track_gap_s", "acquisition_s", "max_acquisition_s", "robust_width",
+                    "max_segment_s", "track_gap_s", "acquisition_s", "max_acquisition_s", "robust_threshold",
                     "height_sigma_m")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -202,7 +202,7 @@ class FactorGraphOptions:
             )
 
     @classmethod
-    def from_keywords(cls, options: Mapping[str, Any]) -> FactorGraphOptions:
+    def from_keywords(cls, options: Mapping[str, Any]) -> TrackerOptions:
         """Options from keyword arguments; unknown names raise ``EstimationError``."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - known)
@@ -600,7 +600,7 @@ class FactorGraphTracker:
         setup: Setup | Mapping[str, str],
         epc: str,
         model: HyperbolaSeeder | None = None,
-        options: FactorGraphOptions | None = None,
+        options: TrackerOptions | None = None,
         **overrides: Any,
     ):
         if isinstance(setup, Setup):
@@ -609,8 +609,8 @@ class FactorGraphTracker:
             meta = dict(setup)
             parsed = Setup.from_metadata({"format_version": "1", "mode": "fixed", **meta})
         self.geometry = geometry_from_setup(meta)
-        base = options or FactorGraphOptions()
-        self.options = FactorGraphOptions.from_keywords({**_fields(base), **overrides}) if overrides else base
+        base = options or TrackerOptions()
+        self.options = TrackerOptions.from_keywords({**_fields(base), **overrides}) if overrides else base
         o = self.options
         self.epc = epc.lower()
         self.wrap_rad = float(parsed.phase_wrap_rad)
@@ -925,7 +925,7 @@ class FactorGraphTracker:
         k = interval.k
         velocity_keys = [_v(track, k), _v(track, k + 1)] if n_bursts else []
         keys = [_p(track, k), _p(track, k + 1), *velocity_keys, *[_c(sid) for sid in seg_ids]]
-        return IntervalFactor(rows, keys, sigma, o.robust, o.robust_width), seg_ids
+        return IntervalFactor(rows, keys, sigma, o.robust, o.robust_threshold), seg_ids
 
     def _initial_offsets(
         self, interval: _Interval, factor: IntervalFactor, p_a: NDArray, p_b: NDArray, values: gtsam.Values
@@ -1459,7 +1459,7 @@ class FactorGraphTracker:
             self._last_covariance = (t, self._marginal(_p(track, k)))
         self._covariances[(track, k)] = self._last_covariance[1]
 
-def _fields(options: FactorGraphOptions) -> dict[str, Any]:
+def _fields(options: TrackerOptions) -> dict[str, Any]:
     return {f.name: getattr(options, f.name) for f in fields(options)}
 
 
@@ -1639,7 +1639,7 @@ def track_factor_graph(
         epc: the tag; ``None`` takes the setup's ``target_epc`` or the only EPC read.
         model: the hyperbola map for the acquisition seeds: ``None`` (the cached network of the
             geometry), a network file, a loaded ``HyperbolaModel``, or ``ExactHyperbolaSolver``.
-        **options: fields of :class:`FactorGraphOptions`.
+        **options: fields of :class:`TrackerOptions`.
 
     Returns:
         One position per state (``state_rate_hz``) of every track, in the antennas' world frame,
@@ -1649,7 +1649,7 @@ def track_factor_graph(
         RecordingError: not a fixed-mode recording, or the EPC is never read.
         EstimationError: a bad option, or reads that never support a track.
     """
-    opts = FactorGraphOptions.from_keywords(options)
+    opts = TrackerOptions.from_keywords(options)
     rec, chosen, seeder = prepare_recording(recording, epc, model)
     chunks = list(rec.read_chunks())
     tic = time.perf_counter()

@@ -86,7 +86,7 @@ class HyperbolaMap(Protocol):
 
 
 @dataclass(frozen=True)
-class NnKfConfig:
+class NnKfOptions:
     """Every knob of the pipeline; the defaults are the paper's where it gives one.
 
     Attributes:
@@ -147,7 +147,7 @@ class NnKfConfig:
                 raise EstimationError(f"option {f.name} must be positive, not {value!r}")
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any]) -> NnKfConfig:
+    def from_options(cls, options: Mapping[str, Any]) -> NnKfOptions:
         """A config from keyword options, rejecting unknown names with a clear message."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - known)
@@ -470,7 +470,7 @@ def estimate_segments(
     differences: Sequence[pairs_mod.PairDifference],
     geometry: Geometry,
     model: HyperbolaMap,
-    config: NnKfConfig,
+    config: NnKfOptions,
     smoothing: str,
     origin_ns: int,
 ) -> list[SegmentEstimate]:
@@ -517,7 +517,7 @@ def run_nn_kf(
     reads: TagReads,
     geometry: Geometry,
     model: HyperbolaMap,
-    config: NnKfConfig | None = None,
+    config: NnKfOptions | None = None,
     *,
     smoothing: str = "savgol",
     wrap_rad: float = TWO_PI,
@@ -541,7 +541,7 @@ def run_nn_kf(
     Raises:
         EstimationError: too few reads on some antenna to align the pairs.
     """
-    config = config or NnKfConfig()
+    config = config or NnKfOptions()
     smoothing = config.smoothing or smoothing
     if smoothing not in SMOOTHING_METHODS:
         raise EstimationError(f"smoothing {smoothing!r} is not one of {', '.join(SMOOTHING_METHODS)}")
@@ -621,7 +621,7 @@ def check_model_geometry(model: Any, geometry: Geometry) -> None:
 
 
 def run_recording(
-    recording: Any, epc: str, model: HyperbolaMap, geometry: Geometry, config: NnKfConfig | None = None
+    recording: Any, epc: str, model: HyperbolaMap, geometry: Geometry, config: NnKfOptions | None = None
 ) -> tuple[NnKfTrack, float]:
     """The pipeline on a fixed-mode recording, with everything it computed.
 
@@ -643,7 +643,7 @@ def run_recording(
         GeometryError: the network was trained for another installation.
         EstimationError: too few reads to align the pairs.
     """
-    config = config or NnKfConfig()
+    config = config or NnKfOptions()
     check_model_geometry(model, geometry)
     reads = recording.reads(epc)
     setup = recording.setup
@@ -674,13 +674,13 @@ def track_nn_kf(recording: Any, epc: str, model: HyperbolaMap, geometry: Geometr
         epc: the (resolved) EPC to track.
         model: the trained hyperbola network for ``geometry``.
         geometry: the recording's installation.
-        **options: fields of :class:`NnKfConfig`.
+        **options: fields of :class:`NnKfOptions`.
 
     Returns:
         Positions in the antennas' frame, in time order, with one-sigma uncertainties from the
         Kalman filter; ``runtime_s`` excludes reading the file.
     """
-    result, runtime = run_recording(recording, epc, model, geometry, NnKfConfig.from_options(options))
+    result, runtime = run_recording(recording, epc, model, geometry, NnKfOptions.from_options(options))
     positions = [
         TrackPoint(
             t_ns=int(t),

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from fg_rfid.estimate import TrackPoint
-from fg_rfid.fixed.factor_graph import FactorGraphOptions, FactorGraphTracker, prepare_recording
+from fg_rfid.fixed.factor_graph import TrackerOptions, FactorGraphTracker, prepare_recording
 
 
 def track_live(
@@ -45,7 +45,7 @@ def track_live(
         realtime: pace the replay by the recording's clock, divided by ``speed``.
         speed: replay speed factor for ``realtime`` (2.0 is twice as fast as recorded).
         clock, sleep: the wall clock and the wait (for tests).
-        **options: fields of :class:`FactorGraphOptions`.
+        **options: fields of :class:`TrackerOptions`.
 
     Yields:
         ``TrackPoint`` in the antennas' world frame.
@@ -58,7 +58,7 @@ def track_live(
 
     if not speed > 0:
         raise EstimationError(f"speed must be positive, not {speed!r}")
-    opts = FactorGraphOptions.from_keywords(options)
+    opts = TrackerOptions.from_keywords(options)
     rec, chosen, seeder = prepare_recording(recording, epc, model)
     tracker = FactorGraphTracker(rec.setup, chosen, model=seeder, options=opts)
     step_ns = int(round(1e9 / opts.state_rate_hz))

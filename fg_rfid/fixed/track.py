@@ -74,7 +74,7 @@ def track(
         method: ``fg`` (factor graph, the default) or ``nn-kf`` (the published pipeline).
         epc: the tag; default the setup's ``target_epc``, else the only EPC read.
         model: the hyperbola network: ``None`` for the cached one, a file, or a loaded one.
-        **options: the method's own settings (for ``nn-kf`` see ``nn_kf.NnKfConfig``).
+        **options: the method's own settings (for ``nn-kf`` see ``nn_kf.NnKfOptions``).
 
     Returns:
         Positions in the antennas' world frame, in time order.

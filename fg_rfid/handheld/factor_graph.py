@@ -92,12 +92,12 @@ from fg_rfid.signal import SPEED_OF_LIGHT_M_S, TWO_PI, wrap_to_pi
 
 
 @dataclass(frozen=True)
-class FGParams:
+class HandheldGraphOptions:
     """The noise model and the solver's settings. The noise values are physical quantities of
     a COTS reader, an IMU and a person; none is tuned per scenario.
 
     Attributes:
-        phase_noise_rad: the reader's phase noise (paper section II-C: 0.1 rad).
+        phase_sigma_rad: the reader's phase noise (paper section II-C: 0.1 rad).
         multipath_rad: rms phase error of multipath indoors (reflections some 10 dB below the
             direct path bend the round-trip phase by a few tenths of a radian).
         multipath_length_m: how far the device moves before the multipath error changes (about
@@ -173,7 +173,7 @@ class FGParams:
         linear_fraction: see ``window_scans``.
     """
 
-    phase_noise_rad: float = 0.1
+    phase_sigma_rad: float = 0.1
     multipath_rad: float = 0.3
     multipath_length_m: float = 0.08
     imu_noise_deg: float | None = None
@@ -214,8 +214,8 @@ class FGParams:
     linear_fraction: float = 0.1
 
     @classmethod
-    def from_options(cls, options: dict[str, Any]) -> FGParams:
-        """``FGParams`` from keyword options (``params=`` or field names)."""
+    def from_options(cls, options: dict[str, Any]) -> HandheldGraphOptions:
+        """``HandheldGraphOptions`` from keyword options (``params=`` or field names)."""
         base = options.pop("params", None) or cls()
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - names)
@@ -502,9 +502,9 @@ class HandheldGraph:
         target = graph.target()
     """
 
-    def __init__(self, params: FGParams | None = None, phase_wrap_rad: float = TWO_PI,
+    def __init__(self, params: HandheldGraphOptions | None = None, phase_wrap_rad: float = TWO_PI,
                  yaw: YawSamples | None = None):
-        self.params = params or FGParams()
+        self.params = params or HandheldGraphOptions()
         self.phase_wrap_rad = float(phase_wrap_rad)
         self.graph = gtsam.NonlinearFactorGraph()
         #: For every factor of ``graph``, the native factor it wraps (``dense_lm``), or None.
@@ -690,7 +690,7 @@ class HandheldGraph:
         sharing = _reads_within(arc_device_positions(pose_a, radius, reads, pose_b), p.multipath_length_m)
         # Per-read variance: reader noise, multipath (shared by reads close along the path) and
         # the IMU's rotation error through d phi / d rot.
-        sigma = np.sqrt(p.phase_noise_rad**2 + sharing * p.multipath_rad**2 + (jac.pose_a[:, 2] * rot_sigma) ** 2)
+        sigma = np.sqrt(p.phase_sigma_rad**2 + sharing * p.multipath_rad**2 + (jac.pose_a[:, 2] * rot_sigma) ** 2)
         reads = replace(reads, sigma_rad=sigma)
         self.phase_reads.append(reads)
         self._add(ArcPhase(
@@ -1175,7 +1175,7 @@ def _mahalanobis2(delta: NDArray[np.float64], cov: NDArray[np.float64]) -> float
         return math.inf
 
 
-def run_session(session: Session, params: FGParams | None = None) -> HandheldGraph:
+def run_session(session: Session, params: HandheldGraphOptions | None = None) -> HandheldGraph:
     """Runs the factor graph over a whole session; returns the graph with its estimates."""
     if not session.iterations:
         raise SessionError("the session has no SCAN: a handheld session starts with a SCAN")
@@ -1195,7 +1195,7 @@ def locate_factor_graph(recording: Any, epc: str | None = None, **options: Any) 
     Args:
         recording: a :class:`Session`, an open ``Recording`` or a path to one.
         epc: the target (default: the setup's ``target_epc`` or the only EPC read).
-        **options: :class:`FGParams` fields, or ``params=FGParams(...)``.
+        **options: :class:`HandheldGraphOptions` fields, or ``params=HandheldGraphOptions(...)``.
 
     Returns:
         ``LocateResult`` (method ``fg``, mode ``handheld``): one estimate per SCAN, each the
@@ -1206,7 +1206,7 @@ def locate_factor_graph(recording: Any, epc: str | None = None, **options: Any) 
         RecordingError, SessionError: the recording cannot be split into segments.
         EstimationError: a SCAN without usable reads, or the solver fails.
     """
-    params = FGParams.from_options(dict(options))
+    params = HandheldGraphOptions.from_options(dict(options))
     if isinstance(recording, Session):
         session = recording
     else:

@@ -24,8 +24,8 @@ import numpy as np
 
 from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import ScanEstimate
-from fg_rfid.handheld.factor_graph import FGParams, HandheldGraph
-from fg_rfid.handheld.particle_filter import ParticleFilter, PFParams
+from fg_rfid.handheld.factor_graph import HandheldGraphOptions, HandheldGraph
+from fg_rfid.handheld.particle_filter import ParticleFilter, ParticleFilterOptions
 from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Session, build_session
 from fg_rfid.recording import COMMAND, READS, YAW
@@ -36,7 +36,7 @@ METHODS = ("fg", "pf")
 
 
 @dataclass(frozen=True)
-class GuideParams:
+class GuideOptions:
     """How the device instructs the user.
 
     Attributes:
@@ -134,9 +134,9 @@ class GuideResult:
 
 def _split_options(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """Keyword options split between the guide, the simulator and the estimator."""
-    guide_names = {f.name for f in fields(GuideParams)}
+    guide_names = {f.name for f in fields(GuideOptions)}
     sim_names = {f.name for f in fields(HandheldOptions)}
-    fg_names = {f.name for f in fields(FGParams)} | {"params", "pf_params"}
+    fg_names = {f.name for f in fields(HandheldGraphOptions)} | {"params", "pf_params"}
     guide, sim, est = {}, {}, {}
     for key, value in options.items():
         if key in guide_names:
@@ -153,13 +153,13 @@ def _split_options(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, A
 class _Estimator:
     """The factor graph or the particle filter behind one interface: segments in, estimates out."""
 
-    def __init__(self, method: str, est_options: dict[str, Any], params: GuideParams, wrap_rad: float):
+    def __init__(self, method: str, est_options: dict[str, Any], params: GuideOptions, wrap_rad: float):
         self.method = method
         self.time_s = 0.0
         est_options = dict(est_options)
-        pf_params = est_options.pop("pf_params", None) or PFParams()
+        pf_params = est_options.pop("pf_params", None) or ParticleFilterOptions()
         if method == "fg":
-            self.graph = HandheldGraph(FGParams.from_options(est_options), wrap_rad)
+            self.graph = HandheldGraph(HandheldGraphOptions.from_options(est_options), wrap_rad)
         else:
             self.pf = ParticleFilter(pf_params, seed=params.pf_seed)
 
@@ -207,8 +207,8 @@ def guide(scenario: str, seed: int, method: str = "fg", out_png: str | Path | No
         seed: the simulation's seed.
         method: ``fg`` (factor graph) or ``pf`` (the published particle filter).
         out_png: where to draw the walk with the estimates and their 1-sigma ellipses.
-        **options: :class:`GuideParams` fields, ``HandheldOptions`` fields (the simulated
-            world) and :class:`FGParams` fields (the estimator).
+        **options: :class:`GuideOptions` fields, ``HandheldOptions`` fields (the simulated
+            world) and :class:`HandheldGraphOptions` fields (the estimator).
 
     Returns:
         The run, one :class:`GuideIteration` per SCAN.
@@ -220,7 +220,7 @@ def guide(scenario: str, seed: int, method: str = "fg", out_png: str | Path | No
     if method not in METHODS:
         raise EstimationError(f"unknown guide method {method!r}: use one of {', '.join(METHODS)}")
     guide_opts, sim_opts, est_opts = _split_options(options)
-    params = GuideParams(**guide_opts)
+    params = GuideOptions(**guide_opts)
     world = handheld_world(scenario, seed, HandheldOptions.with_overrides(None, sim_opts))
     estimator = _Estimator(method, est_opts, params, world.options.phase_wrap_rad)
     tag = world.tags[world.target_epc]

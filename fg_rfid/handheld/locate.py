@@ -41,7 +41,7 @@ def locate_session(session: Session, method: str = "fg", **options: Any) -> Loca
     Args:
         session: the split session.
         method: ``fg``, ``pf`` or ``scan``.
-        **options: passed to the estimator: ``pf`` takes ``params`` (:class:`PFParams`) and
+        **options: passed to the estimator: ``pf`` takes ``params`` (:class:`ParticleFilterOptions`) and
             ``seed``; ``scan`` takes ``radius_m`` and ``bounds``; ``fg`` its own.
 
     Raises:

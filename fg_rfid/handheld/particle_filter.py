@@ -49,7 +49,7 @@ from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
 
 
 @dataclass(frozen=True)
-class PFParams:
+class ParticleFilterOptions:
     """Parameters of Algorithm 1; the defaults are the paper's (Tables I and II)."""
 
     n_particles: int = 1000  # M
@@ -162,7 +162,7 @@ class ParticleFilter:
         seed: seed of the filter's random numbers; equal seeds give equal results.
     """
 
-    def __init__(self, params: PFParams = PFParams(), seed: int = 0):
+    def __init__(self, params: ParticleFilterOptions = ParticleFilterOptions(), seed: int = 0):
         self.params = params
         self.rng = np.random.default_rng(seed)
         m = params.n_particles
@@ -309,7 +309,7 @@ def _weighted_std(values: NDArray[np.float64], weights: NDArray[np.float64]) -> 
     return float(np.sqrt(max(np.sum(weights * (values - mean) ** 2), 0.0)))
 
 
-def run_particle_filter(session: Session, params: PFParams = PFParams(),
+def run_particle_filter(session: Session, params: ParticleFilterOptions = ParticleFilterOptions(),
                         seed: int = 0) -> tuple[list[ScanEstimate], TargetEstimate]:
     """Runs Algorithm 1 over a whole session; one estimate per SCAN.
 

@@ -77,7 +77,7 @@ class FixedOptions:
         speed_m_s: walking speed; ``None`` draws one per leg in 0.5-1.0 m/s.
         antenna_height_m: height of the antennas of the built-in arrangements.
         tag_height_m: height of the plane the tag moves in (built-in arrangements).
-        phase_noise_rad: standard deviation of the phase noise (paper 2, eq. (2)).
+        phase_sigma_rad: standard deviation of the phase noise (paper 2, eq. (2)).
         phase_wrap_rad: the reader's phase wrap, ``2 pi`` or ``pi``.
         random_pi: the reader adds pi to a read's phase at random (half of the reads).
         channel_plan: ``fixed`` (one carrier, ``frequency_hz``), ``etsi`` or ``fcc`` (hopping).
@@ -102,7 +102,7 @@ class FixedOptions:
     speed_m_s: float | None = None
     antenna_height_m: float = 1.0
     tag_height_m: float = 1.0
-    phase_noise_rad: float = 0.1
+    phase_sigma_rad: float = 0.1
     phase_wrap_rad: float = TWO_PI
     random_pi: bool = False
     channel_plan: str = "fixed"
@@ -510,7 +510,7 @@ class _FixedWorld:
             freq = self._hops.frequency_at(t)
             offset = np.array([self.offsets_rad[(int(p), float(f))] for p, f in zip(antenna, freq)])
             clean = backscatter_phase(ant_xyz, tag_xyz, freq, self.scatterers) + offset if t.size else np.zeros(0)
-            phase = report_phase(clean, rng, opt.phase_noise_rad, opt.phase_wrap_rad, opt.random_pi)
+            phase = report_phase(clean, rng, opt.phase_sigma_rad, opt.phase_wrap_rad, opt.random_pi)
             parts.append((t, np.full(t.size, tag.epc), antenna, tag_xyz, clean, phase, freq, rssi))
 
         t, epc, antenna, tag_xyz, clean, phase, freq, rssi = (np.concatenate(c) for c in zip(*parts))

@@ -78,7 +78,7 @@ class HandheldOptions:
     COTS handheld reader and IMU and a careful adult user.
 
     Attributes:
-        phase_noise_rad: standard deviation of the reader's phase noise (paper 1: 0.1 rad).
+        phase_sigma_rad: standard deviation of the reader's phase noise (paper 1: 0.1 rad).
         phase_wrap_rad: the reader's phase wrap, ``2 pi`` or ``pi``; stated in the setup.
         random_pi: the reader adds pi to a read's phase at random (half of the reads).
         channel_plan: ``fixed`` (one carrier, ``frequency_hz``), ``etsi`` (4 channels, 4 s
@@ -118,7 +118,7 @@ class HandheldOptions:
         truth_rate_hz: rate of ``/truth/user_pose``.
     """
 
-    phase_noise_rad: float = 0.1
+    phase_sigma_rad: float = 0.1
     phase_wrap_rad: float = TWO_PI
     random_pi: bool = False
     channel_plan: str = "fixed"
@@ -634,7 +634,7 @@ class HandheldWorld:
             freq = self._hops.frequency_at(t)
             offset = np.array([self.offsets_rad[float(f)] for f in freq])
             clean = backscatter_phase(device, tag_xyz, freq, self.scatterers) + offset
-            phase = report_phase(clean, rng, opt.phase_noise_rad, opt.phase_wrap_rad, opt.random_pi)
+            phase = report_phase(clean, rng, opt.phase_sigma_rad, opt.phase_wrap_rad, opt.random_pi)
             per_tag.append((t, np.full(t.size, epc), device, yaw, np.array(tag_xyz), clean, phase, freq, rssi))
         if not per_tag:
             return []
@@ -767,7 +767,7 @@ def simulate_handheld(
         seed: the random seed; the same seed gives byte-identical messages.
         out: the ``.mcap`` file to write, or ``None``.
         options: behaviour of user, reader and IMU (``HandheldOptions``).
-        **overrides: ``HandheldOptions`` fields to change, e.g. ``phase_noise_rad=0.0``.
+        **overrides: ``HandheldOptions`` fields to change, e.g. ``phase_sigma_rad=0.0``.
 
     Returns:
         The setup, the messages per topic and the ground truth.
