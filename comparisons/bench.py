@@ -190,7 +190,11 @@ def guide_job(job: tuple[str, int, str, dict[str, Any], str | None]) -> dict[str
     scenario, seed, method, options, png = job
     start = time.perf_counter()
     try:
-        result = guide(scenario, seed, method=method, out_png=png, **options)
+        result = guide(scenario, seed, method=method, **options)
+        if png is not None:
+            from fg_rfid.plots import plot_guide
+
+            plot_guide(result, png)
     except Exception as exc:  # noqa: BLE001
         return {"scenario": scenario, "seed": seed, "method": method, "failed": f"{type(exc).__name__}: {exc}"}
     doc = result.to_json()
@@ -438,3 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = run(QUICK if args.quick else FULL, out, workers=args.workers)
     print(f"bench: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

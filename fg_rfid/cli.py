@@ -206,12 +206,17 @@ def _live_line(p: Any, t0_ns: int) -> str:
 
 
 def _cmd_guide(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
     from fg_rfid.handheld.guide import guide
+    from fg_rfid.plots import plot_guide
 
     plot = args.plot or f"guide-{args.scenario}-seed{args.seed}-{args.method}.png"
     if os.path.dirname(plot):
         os.makedirs(os.path.dirname(plot), exist_ok=True)
-    result = guide(args.scenario, args.seed, method=args.method, out_png=plot)
+    result = guide(args.scenario, args.seed, method=args.method)
+    plot_guide(result, plot)
+    result = replace(result, png=plot)
     if args.json:
         _print_json(result.to_json())
         return
@@ -278,14 +283,10 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
         print(f"wrote {args.out} (geometry {geometry.fingerprint()}): {report}")
 
 
-def _cmd_bench(args: argparse.Namespace) -> None:
-    from comparisons import bench
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from fg_rfid.bench import run_bench
 
-    argv = ["--quick"] if args.quick else []
-    if args.out:
-        argv += ["--out", args.out]
-    argv += ["--workers", str(args.workers)]
-    bench.main(argv)
+    return run_bench(quick=args.quick, out=args.out, workers=args.workers)
 
 
 # -- parser -----------------------------------------------------------------------------

@@ -39,3 +39,8 @@ class ModelFileError(GeometryError):
 
 class SimulationError(FgRfidError):
     """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""
+
+
+class CheckoutError(FgRfidError):
+    """A command needs a checkout of the fg_rfid repository (``fg-rfid bench`` runs its
+    comparisons) and none holds the current directory or the installed package."""

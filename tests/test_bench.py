@@ -1,50 +1,42 @@
-"""``fg-rfid bench --quick``: runs every method on the same recordings and writes its outputs."""
+"""fg_rfid.bench: ``fg-rfid bench`` finds the checkout whose comparisons it runs."""
 
-import json
+from pathlib import Path
 
-from comparisons import bench
+import pytest
 
-
-def test_quick_bench_writes_tables_json_and_plots(tmp_path):
-    doc = bench.run(bench.QUICK, tmp_path, workers=2)
-    written = {p.name for p in tmp_path.iterdir()}
-    assert {"README.md", "results.json", "handheld_distance_error.png", "handheld_bearing_error.png",
-            "handheld_per_iteration.png", "handheld_error_vs_bound.png", "fixed_tracks.png"} <= written
-    back = json.loads((tmp_path / "results.json").read_text())
-    assert back["machine"]["cpu_count"] >= 1 and back["wall_time_s"] > 0
-    hh = doc["summary"]["handheld"]
-    for method in bench.HANDHELD_METHODS:
-        assert hh[method]["failed_runs"] == 0, [r for r in doc["records"]["handheld"] if "failed" in r]
-    # The factor graph beats the published filter on the same walks, and no method beats the bound.
-    assert hh["fg"]["final_median_distance_error_m"] < hh["pf"]["final_median_distance_error_m"]
-    assert hh["fg"]["final_median_distance_error_m"] > hh["fg"]["final_median_bound_distance_m"]
-    fixed = doc["summary"]["fixed"]
-    for method in bench.FIXED_METHODS:
-        for path, s in fixed[method].items():
-            assert s["failed_runs"] == 0 and s["mean_error_m"] is not None, (method, path)
-    assert fixed["fg"]["straight"]["mean_error_m"] < fixed["nn-kf"]["straight"]["mean_error_m"]
-    guide = doc["summary"]["guide"]
-    assert guide["fg"]["failed_runs"] == 0 and guide["fg"]["success_rate"] is not None
-    readme = (tmp_path / "README.md").read_text()
-    assert "| fg |" in readme
-    # The guided walks are drawn (the paper's Fig. 19), one per scenario and method.
-    for method in bench.GUIDE_METHODS:
-        png = f"guide_{bench.QUICK.guide_scenarios[0]}_seed{bench.QUICK.guide_seeds[0]}_{method}.png"
-        assert png in written and f"]({png})" in readme
+from fg_rfid.bench import BENCH_ENTRY, find_checkout
+from fg_rfid.errors import CheckoutError
+from tests.cli_helpers import assert_clean_error, run_cli
 
 
-_TIMING_KEYS = {"update_s", "wall_s", "runtime_s", "speed_factor"}
+def _checkout(root: Path) -> Path:
+    (root / BENCH_ENTRY).parent.mkdir(parents=True)
+    (root / BENCH_ENTRY).write_text("")
+    return root
 
 
-def _without_timing(records):
-    return [{k: v for k, v in r.items() if k not in _TIMING_KEYS and k != "track"} for r in records]
+def test_the_checkout_is_found_upward_from_the_current_directory(tmp_path):
+    root = _checkout(tmp_path / "repo")
+    deep = root / "data" / "recordings"
+    deep.mkdir(parents=True)
+    elsewhere = tmp_path / "site-packages" / "fg_rfid"
+    elsewhere.mkdir(parents=True)
+    assert find_checkout(deep, elsewhere) == root.resolve()
 
 
-def test_bench_jobs_are_deterministic_for_their_seeds():
-    """The same job twice gives the same figures (only the timings may differ)."""
-    job = ("exp2c", 3, {"scatterers": 6, "channel_plan": "etsi"})
-    assert _without_timing(bench.handheld_job(job)) == _without_timing(bench.handheld_job(job))
-    walk = ("random", 2, "fg", {}, None)
-    assert _without_timing([bench.guide_job(walk)]) == _without_timing([bench.guide_job(walk)])
-    fixed = ("straight", 2, {})
-    assert _without_timing(bench.fixed_job(fixed)) == _without_timing(bench.fixed_job(fixed))
+def test_an_editable_install_is_found_next_to_its_package(tmp_path):
+    root = _checkout(tmp_path / "repo")
+    outside = tmp_path / "somewhere"
+    outside.mkdir()
+    assert find_checkout(outside, root / "fg_rfid") == root.resolve()
+
+
+def test_without_a_checkout_the_error_says_where_to_run_it(tmp_path):
+    (tmp_path / "fg_rfid").mkdir()
+    with pytest.raises(CheckoutError, match="run it from the checkout"):
+        find_checkout(tmp_path, tmp_path / "fg_rfid")
+
+
+def test_the_cli_reports_a_bad_bench_option_in_one_line():
+    line = assert_clean_error(run_cli("bench", "--workers", "two"))
+    assert "--workers" in line

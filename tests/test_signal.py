@@ -121,3 +121,11 @@ def test_wrapped_model_is_consistent_modulo_wrap(d, offset, wrap):
     wrapped = signal.phase_model(d, 915e6, offset, wrap_rad=wrap)
     k = (raw - wrapped) / wrap
     assert abs(k - round(k)) < 1e-6
+
+
+def test_wrap_centred_range():
+    x = np.array([-10.0, -np.pi, 0.0, np.pi, 10.0])
+    for wrap in (np.pi, 2 * np.pi):
+        w = signal.wrap_centred(x, wrap)
+        assert np.all((w >= -wrap / 2) & (w < wrap / 2))
+        assert np.allclose(np.mod(w - x, wrap) * (np.mod(w - x, wrap) < wrap - 1e-9), 0.0)

@@ -1,4 +1,4 @@
-"""Jacobians of the handheld residuals (fg_rfid.factors) against numerical derivatives.
+"""fg_rfid.factors.arc_phase: the handheld reads' phase on an arc, against numerical derivatives.
 
 Pose2 derivatives are taken in GTSAM's local tangent space (``pose.retract(xi)``), the
 convention the residuals document; vectors by central differences.
@@ -15,37 +15,8 @@ from fg_rfid.factors import (
     ArcReads,
     arc_phase_factor,
     arc_phase_residual,
-    bounds_residual,
-    log_range_residual,
-    robust_whiten,
-    rssi_range_residual,
 )
-
-EPS = 1e-6
-
-
-def _pose_vec(pose: gtsam.Pose2) -> np.ndarray:
-    return np.array([pose.x(), pose.y(), pose.theta()])
-
-
-def numeric_pose(fun, pose: np.ndarray) -> np.ndarray:
-    """d fun / d xi at ``pose`` in the local tangent space, central differences."""
-    base = gtsam.Pose2(*pose)
-    cols = []
-    for j in range(3):
-        xi = np.zeros(3)
-        xi[j] = EPS
-        cols.append((fun(_pose_vec(base.retract(xi))) - fun(_pose_vec(base.retract(-xi)))) / (2 * EPS))
-    return np.column_stack(cols)
-
-
-def numeric_vector(fun, x: np.ndarray) -> np.ndarray:
-    cols = []
-    for j in range(x.size):
-        e = np.zeros(x.size)
-        e[j] = EPS
-        cols.append((fun(x + e) - fun(x - e)) / (2 * EPS))
-    return np.column_stack(cols)
+from tests.factors.numerical import EPS, numeric_pose, numeric_vector
 
 
 def random_reads(rng: np.random.Generator, n: int, runs: int, moving: bool, nuisance: bool) -> ArcReads:
@@ -102,52 +73,6 @@ def test_wrapped_residual_is_blind_to_whole_wraps() -> None:
     r_shifted, _ = arc_phase_residual(*args, shifted, wrap_rad=2 * np.pi)
     np.testing.assert_allclose(r, r_shifted, atol=1e-9)
     assert np.all(np.abs(r) <= np.pi)
-
-
-@pytest.mark.parametrize("loss", ["huber", "cauchy", "gaussian"])
-def test_robust_whiten_derivative(loss: str) -> None:
-    rng = np.random.default_rng(3)
-    r = np.concatenate([rng.normal(0, 3, 60), [0.0, 1e-7, -1e-7]])
-    sigma = rng.uniform(0.1, 1.0, r.size)
-    out, scale = robust_whiten(r, sigma, loss)
-    numeric = (robust_whiten(r + EPS, sigma, loss)[0] - robust_whiten(r - EPS, sigma, loss)[0]) / (2 * EPS)
-    np.testing.assert_allclose(scale, numeric, atol=1e-6)
-    # The factor's squared error is the robust cost: quadratic inside the threshold.
-    inside = np.abs(r / sigma) < 0.5
-    np.testing.assert_allclose(out[inside], (r / sigma)[inside], rtol=0.05 if loss == "cauchy" else 1e-9)
-
-
-def test_robust_whiten_rejects_unknown_loss() -> None:
-    with pytest.raises(ValueError, match="unknown robust loss"):
-        robust_whiten(np.zeros(2), np.ones(2), "tukey")
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_log_range_rssi_and_bounds_jacobians(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    target = rng.normal(0, 3, 2)
-    centre = rng.normal(0, 1, 2)
-    _, jac = log_range_residual(target, centre, 4.0, 0.4)
-    np.testing.assert_allclose(jac, numeric_vector(lambda t: log_range_residual(t, centre, 4.0, 0.4)[0], target), atol=1e-6)
-
-    pose = np.array([*rng.normal(0, 1, 2), rng.uniform(-3, 3)])
-    radius, level = rng.uniform(0.3, 0.6), rng.normal(-40, 5)
-    target = pose[:2] + rng.uniform(1.5, 6.0) * np.array([np.cos(seed), np.sin(seed)])
-
-    def rssi(p=pose, a=radius, t=target, p0=level):
-        return rssi_range_residual(p, a, t, p0, -62.0, 2.0)[0]
-
-    for tag in (target, np.append(target, rng.uniform(-1.0, 1.0))):
-        _, blocks = rssi_range_residual(pose, radius, tag, level, -62.0, 2.0)
-        np.testing.assert_allclose(blocks[0], numeric_pose(lambda p: rssi(p=p, t=tag), pose), atol=1e-6)
-        np.testing.assert_allclose(blocks[1], numeric_vector(lambda x: rssi(a=x[0], t=tag), np.array([radius])), atol=1e-6)
-        np.testing.assert_allclose(blocks[2], numeric_vector(lambda x: rssi(t=x), tag), atol=1e-6)
-        np.testing.assert_allclose(blocks[3], numeric_vector(lambda x: rssi(p0=x[0], t=tag), np.array([level])), atol=1e-6)
-
-    for value in (0.1, 0.45, 0.95):
-        _, jac = bounds_residual(value, 0.25, 0.8, 0.02)
-        numeric = numeric_vector(lambda x: bounds_residual(float(x[0]), 0.25, 0.8, 0.02)[0], np.array([value]))
-        np.testing.assert_allclose(jac, numeric, atol=1e-6)
 
 
 @pytest.mark.parametrize("moving", [False, True])

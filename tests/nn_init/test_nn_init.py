@@ -27,7 +27,7 @@ from nn_init.model import (
     phase_difference_candidates,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 #: 1 x 1 m area; pair 1 is 0.5 m wide (> lambda / 2 = 0.173 m) and 0.5 m below the tag plane,
 #: pair 2 is 0.15 m wide and 0.5 m above it. Both pair axes lie on y = 0, outside the area.

@@ -1,9 +1,8 @@
-"""The fixed-antenna residuals of fg_rfid.factors against numerical derivatives."""
+"""fg_rfid.factors.interval_rows: every row of an interval as one factor, and many factors stacked."""
 
 import gtsam
 import numpy as np
 import pytest
-from gtsam.utils.numerical_derivative import numericalDerivative11
 
 from fg_rfid.factors import (
     IntervalFactor,
@@ -14,89 +13,24 @@ from fg_rfid.factors import (
     pair_link_residual,
     radial_velocity_residual,
 )
-from fg_rfid.signal import wrap_centred
+from tests.factors.numerical import gtsam_numerical
 
 TOL = 1e-6
 
 
-def _numerical(f, x):
-    return numericalDerivative11(f, np.asarray(x, dtype=float), delta=1e-6)
-
-
-@pytest.fixture
-def reads():
-    rng = np.random.default_rng(7)
-    n, m = 11, 3
-    return dict(
-        alpha=rng.uniform(-0.2, 1.0, n),  # dwells straddling the state are extrapolated a little
-        antenna_xyz=rng.uniform(-0.3, 0.3, (n, 3)) + np.array([1.5, 0.0, 1.0]),
-        kappa=np.full(n, 4 * np.pi / 0.3458),
-        phase=rng.uniform(0.0, 2 * np.pi, n),
-        index=rng.integers(0, m, n),
-        offsets=rng.uniform(0.0, 2 * np.pi, m),
-    )
-
-
-@pytest.mark.parametrize("dim", [2, 3])
-def test_interval_phase_jacobians(reads, dim):
-    rng = np.random.default_rng(dim)
-    p_a, p_b = rng.uniform(0.5, 3.0, dim), rng.uniform(0.5, 3.0, dim)
+def _interval_factor(reads, dim, loss, seed=0):
+    """A factor with reads, two dwells and a link, its keys, its variables (stacked) and the
+    rows' standard deviations."""
     r = reads
-
-    def res(pa=p_a, pb=p_b, off=r["offsets"]):
-        return interval_phase_residual(pa, pb, off, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"])
-
-    value, (j_a, j_b, j_off) = res()
-    assert value.shape == (r["alpha"].size,) and np.all(np.abs(value) <= np.pi)
-    assert np.allclose(j_a, _numerical(lambda x: res(pa=x)[0], p_a), atol=TOL)
-    assert np.allclose(j_b, _numerical(lambda x: res(pb=x)[0], p_b), atol=TOL)
-    assert np.allclose(j_off, _numerical(lambda x: res(off=x)[0], r["offsets"]), atol=TOL)
-
-
-def test_interval_phase_is_zero_on_the_model(reads):
-    r = reads
-    p_a, p_b = np.array([1.0, 2.0]), np.array([1.1, 2.05])
-    w = r["alpha"][:, None]
-    tag = np.c_[(1 - w) * p_a + w * p_b, np.ones(w.size)]
-    d = np.linalg.norm(tag - r["antenna_xyz"], axis=1)
-    phase = np.mod(r["kappa"] * d + r["offsets"][r["index"]], np.pi)  # a pi-ambiguous reader
-    value, _ = interval_phase_residual(p_a, p_b, r["offsets"], r["alpha"], r["antenna_xyz"], 1.0, r["kappa"],
-                                       phase, r["index"], wrap_rad=np.pi)
-    assert np.allclose(value, 0.0, atol=1e-9)
-
-
-@pytest.mark.parametrize("dim", [2, 3])
-def test_radial_velocity_jacobians(reads, dim):
-    rng = np.random.default_rng(10 + dim)
-    states = [rng.uniform(0.5, 3.0, dim), rng.uniform(0.5, 3.0, dim), rng.normal(size=dim), rng.normal(size=dim)]
-    rate = rng.normal(size=reads["alpha"].size)
-
-    def res(i, x):
-        args = list(states)
-        args[i] = x
-        return radial_velocity_residual(*args, reads["alpha"], reads["antenna_xyz"], 1.0, rate)[0]
-
-    _, jacobians = radial_velocity_residual(*states, reads["alpha"], reads["antenna_xyz"], 1.0, rate)
-    for i, jac in enumerate(jacobians):
-        assert np.allclose(jac, _numerical(lambda x, i=i: res(i, x), states[i]), atol=TOL)
-
-
-def test_radial_velocity_of_a_tag_walking_away():
-    antenna = np.array([[0.0, 0.0, 1.0]])
-    p = np.array([0.0, 2.0])
-    v = np.array([0.0, 0.7])  # straight away from the antenna
-    value, _ = radial_velocity_residual(p, p, v, v, np.array([0.5]), antenna, 1.0, np.array([0.7]))
-    assert value == pytest.approx([0.0], abs=1e-12)
-
-
-def test_pair_link_jacobian_and_wrap(reads):
-    offsets = reads["offsets"]
-    a, b = np.array([0, 2, 1]), np.array([1, 0, 2])
-    target = np.array([0.3, -1.0, 3.0])
-    value, (jac,) = pair_link_residual(offsets, a, b, target)
-    assert np.allclose(jac, _numerical(lambda x: pair_link_residual(x, a, b, target)[0], offsets), atol=TOL)
-    shifted, _ = pair_link_residual(offsets + np.array([2 * np.pi, 0.0, -4 * np.pi]), a, b, target)
-    assert np.allclose(shifted, value)  # offsets are known only up to whole wraps
+    rng = np.random.default_rng(seed)
+    m = r["offsets"].size
+    rows = IntervalRows.build(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"], m,
+                              rng.uniform(0.0, 1.0, 2), r["antenna_xyz"][:2] + 0.1, rng.normal(size=2),
+                              np.array([0]), np.array([2]), np.array([0.4]))
+    sigma = np.r_[np.full(r["alpha"].size, 0.15), [0.02, 0.03], [0.05]]
+    keys = list(range(100, 104 + m))
+    x = np.r_[rng.uniform(0.5, 3.0, 2 * dim), rng.normal(size=2 * dim), r["offsets"]]
+    return IntervalFactor(rows, keys, sigma, loss, 2.5), x, sigma
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -134,21 +68,6 @@ def test_interval_rows_stack_the_three_residuals(reads, dim, seed, wrap):
     again = IntervalRows.of_reads(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], b_alpha, b_xyz,
                                   rate, wrap).with_segments(r["index"], m, link_a, link_b, target)
     assert np.array_equal(interval_rows_residual(again, p_a, p_b, offsets, v_a, v_b)[0], alone)
-
-
-def _interval_factor(reads, dim, loss, seed=0):
-    """A factor with reads, two dwells and a link, its keys, its variables (stacked) and the
-    rows' standard deviations."""
-    r = reads
-    rng = np.random.default_rng(seed)
-    m = r["offsets"].size
-    rows = IntervalRows.build(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], r["index"], m,
-                              rng.uniform(0.0, 1.0, 2), r["antenna_xyz"][:2] + 0.1, rng.normal(size=2),
-                              np.array([0]), np.array([2]), np.array([0.4]))
-    sigma = np.r_[np.full(r["alpha"].size, 0.15), [0.02, 0.03], [0.05]]
-    keys = list(range(100, 104 + m))
-    x = np.r_[rng.uniform(0.5, 3.0, 2 * dim), rng.normal(size=2 * dim), r["offsets"]]
-    return IntervalFactor(rows, keys, sigma, loss, 2.5), x, sigma
 
 
 @pytest.mark.parametrize("loss", ["huber", "cauchy", "gaussian"])
@@ -216,14 +135,6 @@ def test_stacked_intervals_give_the_factors_normal_equations(reads, dim):
     assert np.array_equal(stacked.residual(x), r)
 
 
-def test_wrap_centred_range():
-    x = np.array([-10.0, -np.pi, 0.0, np.pi, 10.0])
-    for wrap in (np.pi, 2 * np.pi):
-        w = wrap_centred(x, wrap)
-        assert np.all((w >= -wrap / 2) & (w < wrap / 2))
-        assert np.allclose(np.mod(w - x, wrap) * (np.mod(w - x, wrap) < wrap - 1e-9), 0.0)
-
-
 @pytest.mark.parametrize("state_dim", [2, 3])
 def test_tracker_factor_jacobians_match_numerical(state_dim):
     """The assembled interval factor (phase rows, dwell velocities, pair links, robust weights)
@@ -277,7 +188,7 @@ def test_tracker_factor_jacobians_match_numerical(state_dim):
             trial.update(key, float(x[0]) if kind == "c" else np.asarray(x))
             return factor.whitenedError(trial)
 
-        numerical = _numerical(whitened, np.atleast_1d(x0))
+        numerical = gtsam_numerical(whitened, np.atleast_1d(x0))
         assert np.allclose(a_matrix[:, col:col + dim], numerical, atol=1e-5), kind
         col += dim
     # after evaluations elsewhere, back at the first point: the same linearisation

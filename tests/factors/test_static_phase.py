@@ -1,4 +1,4 @@
-"""Jacobians of every factor in fg_rfid.factors against numerical derivatives."""
+"""fg_rfid.factors.static_phase: phase residuals of a static tag, against numerical derivatives."""
 
 from __future__ import annotations
 
@@ -11,31 +11,17 @@ from gtsam.utils.numerical_derivative import numericalDerivative21, numericalDer
 from fg_rfid.factors import (
     PhaseReads,
     cell_phase_residual,
-    gauss_markov_residual,
-    gauss_markov_sigmas,
-    make_gauss_markov_factor,
     make_phase_factor,
     phase_residual,
 )
 from fg_rfid.signal import wavelength_m
-
-STEP = 1e-6
+from tests.factors.numerical import numeric_vector
 
 
 def _reads(rng: np.random.Generator, n: int = 12, tag_z_m: float = 0.0) -> PhaseReads:
     antenna = np.column_stack([np.linspace(0.0, 1.0, n), rng.normal(0, 0.05, n), rng.normal(0, 0.02, n)])
     k = 4 * np.pi / wavelength_m(rng.choice([920.625e6, 922.125e6, 924.125e6], n))
     return PhaseReads(rng.uniform(0, 2 * np.pi, n), k, antenna, tag_z_m=tag_z_m)
-
-
-def _central(f, x: np.ndarray) -> np.ndarray:
-    """Central differences of a vector function of a vector, (m, len(x))."""
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = STEP
-        cols.append((f(x + e) - f(x - e)) / (2 * STEP))
-    return np.column_stack(cols)
 
 
 def _away_from_seam(r: np.ndarray) -> None:
@@ -55,14 +41,14 @@ def test_phase_residual_jacobians(dim: int) -> None:
     assert r.shape == (len(reads),)
     assert jac[0].shape == (len(reads), dim)
     assert all(j.shape == (len(reads), 1) for j in jac[1:])
-    np.testing.assert_allclose(jac[0], _central(lambda p: phase_residual(p, terms, coeffs, reads)[0], tag), atol=1e-5)
+    np.testing.assert_allclose(jac[0], numeric_vector(lambda p: phase_residual(p, terms, coeffs, reads)[0], tag), atol=1e-5)
     for k in range(len(terms)):
         def f(t: np.ndarray, k: int = k) -> np.ndarray:
             changed = list(terms)
             changed[k] = float(t[0])
             return phase_residual(tag, changed, coeffs, reads)[0]
 
-        np.testing.assert_allclose(jac[1 + k], _central(f, np.array([terms[k]])), atol=1e-6)
+        np.testing.assert_allclose(jac[1 + k], numeric_vector(f, np.array([terms[k]])), atol=1e-6)
 
 
 def test_phase_residual_is_wrapped_and_zero_on_the_model() -> None:
@@ -92,31 +78,18 @@ def test_cell_phase_residual_jacobians(dim: int) -> None:
     _away_from_seam(r)
     assert r.shape == (5,) and jac[0].shape == (5, dim) and jac[1].shape == (5, 1)
     f = lambda p: cell_phase_residual(p, terms, coeffs, near_seam, cell)[0]  # noqa: E731
-    np.testing.assert_allclose(jac[0], _central(f, tag), atol=1e-5)
+    np.testing.assert_allclose(jac[0], numeric_vector(f, tag), atol=1e-5)
     for k in range(2):
         def g(t: np.ndarray, k: int = k) -> np.ndarray:
             changed = list(terms)
             changed[k] = float(t[0])
             return cell_phase_residual(tag, changed, coeffs, near_seam, cell)[0]
 
-        np.testing.assert_allclose(jac[1 + k], _central(g, np.array([terms[k]])), atol=1e-6)
+        np.testing.assert_allclose(jac[1 + k], numeric_vector(g, np.array([terms[k]])), atol=1e-6)
     # The circular mean is not fooled by the seam: the plain mean of wrapped residuals would be.
     single, _ = phase_residual(tag, terms, coeffs, near_seam)
     spread = np.array([np.ptp(single[cell == c]) for c in range(5)])
     assert np.all(np.abs(r) <= np.pi) and np.any(spread > np.pi)
-
-
-def test_gauss_markov_residual_jacobians_and_prior() -> None:
-    rng = np.random.default_rng(2)
-    u = rng.normal(size=6)
-    a = np.exp(-rng.uniform(0.01, 0.5, 5))
-    r, jac = gauss_markov_residual(u, a)
-    numeric = _central(lambda x: gauss_markov_residual(x, a)[0], u)
-    np.testing.assert_allclose(np.hstack(jac), numeric, atol=1e-8)
-    # Whitened by its sigmas, the chain is the stationary exponential-kernel prior.
-    L = np.hstack(jac) / gauss_markov_sigmas(a)[:, None]
-    s = np.concatenate([[0.0], np.cumsum(-np.log(a))])
-    np.testing.assert_allclose(np.linalg.inv(L.T @ L), np.exp(-np.abs(s[:, None] - s[None, :])), atol=1e-10)
 
 
 def test_cell_phase_factor_matches_cell_residual() -> None:
@@ -160,20 +133,3 @@ def test_phase_factor_matches_residual_and_gtsam_numerical_derivative(dim: int) 
 
     np.testing.assert_allclose(numericalDerivative21(h, point(*tag), 0.4), jac[0], atol=1e-5)
     np.testing.assert_allclose(numericalDerivative22(h, point(*tag), 0.4), jac[1], atol=1e-6)
-
-
-def test_gauss_markov_factor_error_is_the_prior() -> None:
-    a = np.array([0.9, 0.5, 0.99])
-    keys = [M(j) for j in range(4)]
-    values = gtsam.Values()
-    u = np.array([0.2, -0.1, 0.4, 0.35])
-    for k, x in zip(keys, u):
-        values.insert(k, float(x))
-    sigma = 0.7
-    factor = make_gauss_markov_factor(keys, a, sigma=sigma)
-    s = np.concatenate([[0.0], np.cumsum(-np.log(a))])
-    cov = sigma**2 * np.exp(-np.abs(s[:, None] - s[None, :]))
-    np.testing.assert_allclose(factor.error(values), 0.5 * u @ np.linalg.solve(cov, u), rtol=1e-9)
-    A, _ = factor.linearize(values).jacobian()
-    r, jac = gauss_markov_residual(u, a)
-    np.testing.assert_allclose(A, np.hstack(jac) / (sigma * gauss_markov_sigmas(a))[:, None], atol=1e-12)

@@ -14,7 +14,7 @@ from fg_rfid.importers import CLOCK_SET_AFTER_NS, ImportReport, MappedColumn, im
 from fg_rfid.importers.imu import madgwick_yaw
 from fg_rfid.recording import COMMAND, READS, YAW, open_recording, summarize
 
-DATA = Path(__file__).parent / "data" / "import"
+DATA = Path(__file__).parents[1] / "data" / "import"
 ETSI_HZ = [865.7e6, 866.3e6, 866.9e6, 867.5e6]
 HANDHELD_MAP = "t=time_s:s,epc=tag,antenna=ant,phase=phase_deg:deg,frequency=freq_mhz:mhz,rssi=rssi"
 FIXED = {"mode": "fixed", "antennas": [{"port": 1, "x": 0.0, "y": 0.0, "z": 1.0}]}
