@@ -70,6 +70,26 @@ SPEED_TARGET = 60.0
 SPEED_DURATION_S = 600.0
 MEMORY_DURATION_S = 3600.0
 MEMORY_SAMPLE_S = 60.0
+#: A profile of one offline run of ``SPEED_DURATION_S``, taken once by hand (this script does not
+#: re-measure it): what the tracker's time is spent on.
+WHERE_THE_TIME_GOES = """### Where the time goes
+
+Profiled once on the 10-minute human path (6000 states; 2-core Xeon shared with other work), when
+the offline run took about 8.5 s: 3.5-4 s of GTSAM's own work in the fixed-lag iSAM2 updates
+(0.6 ms per state: every update re-eliminates the whole window, as the oldest state is
+marginalised, and about one in fifteen relinearises most of it), 0.6 s in the interval factors'
+Python callbacks (25 000 linearisations of 15-25 us, 10 us of them GTSAM's own), 1.4 s in marginal
+covariances and estimate back-substitution, 0.4 s in the turn checks (about 100, each 4 coarse and
+1-5 fine window solutions of 1.2 s of reads, 0.2 ms each), the rest, about 2 s, in Python
+bookkeeping.
+
+What keeps it there: the per-read work is compiled (`fg_rfid._kernels`: the interval rows with
+their Jacobian, the dwell velocities, the initial velocities, the windows' Levenberg-Marquardt),
+the reads' rows of an interval are made once for all its factors, a factor linearised again at the
+point it was last evaluated at (iSAM2's batch steps relinearise every factor, most of them where
+they were) answers from memory, and turn-model seeds that reach the same coarse solution share one
+fine solution. The kernels compile once (about 10 s, then cached in `__pycache__`); loading them
+costs about 0.2 s per process."""
 
 
 def accuracy_job(task: tuple[str, str, dict[str, Any], int]) -> list[dict[str, Any]]:
@@ -133,16 +153,18 @@ def _hyperbola_floor(sim: Any) -> float:
 
 def speed_job(duration_s: float) -> dict[str, Any]:
     """Update times and the speed factor on a long human path."""
-    from fg_rfid.fixed.factor_graph import FactorGraphTracker, prepare_recording, track_factor_graph
+    from fg_rfid.fixed.factor_graph import FactorGraphTracker, track_factor_graph
+    from fg_rfid.fixed.inputs import open_fixed
     from fg_rfid.sim.fixed import simulate_fixed
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "long.mcap"
         sim = simulate_fixed("human", 11, path, duration_s=duration_s, keep_messages=False)
-        result = track_factor_graph(path)
-        rec, epc, model = prepare_recording(path, None, None)
+        fixed = open_fixed(path)
+        result = track_factor_graph(fixed)
+        rec = fixed.recording
         chunks = list(rec.read_chunks())
-        tracker = FactorGraphTracker(rec.setup, epc, model=model)
+        tracker = FactorGraphTracker(rec.setup, fixed.epc, model=fixed.model)
         for chunk in chunks:
             tracker.push(chunk)
         tracker.flush()
@@ -169,14 +191,16 @@ def speed_job(duration_s: float) -> dict[str, Any]:
 
 def memory_job(duration_s: float) -> dict[str, Any]:
     """Resident memory and solver size over a long stream with the fixed lag."""
-    from fg_rfid.fixed.factor_graph import FactorGraphTracker, prepare_recording
+    from fg_rfid.fixed.factor_graph import FactorGraphTracker
+    from fg_rfid.fixed.inputs import open_fixed
     from fg_rfid.sim.fixed import simulate_fixed
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "hour.mcap"
         simulate_fixed("human", 12, path, duration_s=duration_s, keep_messages=False)
-        rec, epc, model = prepare_recording(path, None, None)
-        tracker = FactorGraphTracker(rec.setup, epc, model=model, keep_history=False)
+        fixed = open_fixed(path)
+        rec = fixed.recording
+        tracker = FactorGraphTracker(rec.setup, fixed.epc, model=fixed.model, keep_history=False)
         samples: list[dict[str, float]] = []
         start_ns = next_ns = None
         tic = time.perf_counter()
@@ -392,6 +416,8 @@ def _markdown(doc: dict[str, Any], figures: list[str]) -> str:
         f"Tracker counters: {speed['counters']}.",
         "",
         "![update times](update_times.png)",
+        "",
+        WHERE_THE_TIME_GOES,
         "",
         "## Memory",
         "",

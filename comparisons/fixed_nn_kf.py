@@ -4,7 +4,8 @@ Paper: Megalou et al., "Passive UHF-RFID Hyperbolic Positioning of Moving Tags b
 Neural Networks". Every (path, seed) is simulated by ``fg_rfid.sim.fixed`` (a 3 x 6 m area,
 two antenna pairs 0.15 m apart, a calibrated reader at 866.9 MHz with 0.1 rad phase noise,
 cycling its antennas), written to a recording, and tracked with
-``fg_rfid.fixed.track.track(path, method='nn-kf')`` and the cached hyperbola network for the
+``fg_rfid.fixed.nn_kf.track_nn_kf`` (what ``fg_rfid.fixed.track.track(path, method='nn-kf')``
+runs) and the cached hyperbola network for the
 geometry (``nn_init.cache.model_for``, trained on first use). Two geometries:
 
 - ``D``: ``nn_init.geometry.arrangement('D')``, the pairs' axes at 150 and 30 degrees,
@@ -99,9 +100,8 @@ def _errors(t_ns: np.ndarray, xy: np.ndarray, truth: Any) -> np.ndarray:
 
 def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict[str, Any]:
     """One simulated recording through the pipeline: errors, candidate choice, runtime."""
-    from fg_rfid.fixed.nn_kf import NnKfOptions, run_recording
-    from fg_rfid.fixed.track import recording_geometry, resolve_model, track
-    from fg_rfid.recording import open_recording
+    from fg_rfid.fixed.inputs import open_fixed
+    from fg_rfid.fixed.nn_kf import NnKfOptions, run_recording, track_nn_kf
     from fg_rfid.sim.fixed import simulate_fixed
 
     geometry_name, label, path_name, smoothing, sim_options, seed = task
@@ -109,14 +109,11 @@ def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         file = Path(tmp) / f"{path_name}-{seed}.mcap"
         sim = simulate_fixed(path_name, seed, out=file, arrangement=geometry(geometry_name), **sim_options)
-        recording = open_recording(file)
-        installation = recording_geometry(recording)
-        model = resolve_model(None, installation, progress=False)
-        result = track(file, method="nn-kf", model=model, **options)
-        epc = recording.resolve_epc(None)
-        reads = recording.reads(epc)
-        detail, _ = run_recording(recording, epc, model, installation, NnKfOptions(**options))
-        rts, _ = run_recording(recording, epc, model, installation, NnKfOptions(rts=True, **options))
+        recording = open_fixed(file, progress=False)
+        result = track_nn_kf(recording, **options)
+        reads = recording.recording.reads(recording.epc)
+        detail, _ = run_recording(recording, NnKfOptions(**options))
+        rts, _ = run_recording(recording, NnKfOptions(rts=True, **options))
     truth = sim.truth
     t_kf, xy_kf = result.as_arrays()
     nn_err = _errors(detail.t_ns, detail.xy, truth)
@@ -334,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     names = GEOMETRIES if args.geometry == "both" else (args.geometry,)
     start = time.perf_counter()
 
-    from fg_rfid.fixed.track import resolve_model
+    from fg_rfid.fixed.inputs import resolve_model
 
     models = {}
     for name in names:

@@ -153,13 +153,12 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
             f"--live needs --method fg: {args.method} averages 5 s windows of the whole recording offline"
         )
     from fg_rfid.estimate import TrackResult
+    from fg_rfid.fixed.inputs import open_fixed
     from fg_rfid.fixed.streaming import track_live
-    from fg_rfid.recording import open_recording
 
-    rec = open_recording(args.file)
-    rec.require_mode("fixed")
-    epc = rec.resolve_epc(args.epc)
-    first = rec.read_chunks(chunk_size=1)
+    fixed = open_fixed(args.file, args.epc, args.model)
+    epc = fixed.epc
+    first = fixed.recording.read_chunks(chunk_size=1)
     t0_ns = int(next(first).t_ns[0])
     first.close()
     lines = sys.stderr if args.json else sys.stdout
@@ -174,7 +173,7 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
             slept += time.perf_counter() - tic
 
     positions = []
-    stream = track_live(rec, epc, args.model, realtime=True, speed=args.speed or 1.0, sleep=sleep, **options)
+    stream = track_live(fixed, realtime=True, speed=args.speed or 1.0, sleep=sleep, **options)
     tic = time.perf_counter()
     interrupted = False
     try:

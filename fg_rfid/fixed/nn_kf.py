@@ -58,15 +58,17 @@ import itertools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
-from fg_rfid.errors import EstimationError, GeometryError
+from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint, TrackResult
 from fg_rfid.fixed import pairs as pairs_mod
+from fg_rfid.fixed.inputs import FixedRecording, HyperbolaMap
+from fg_rfid.options import with_overrides
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI
 from nn_init.geometry import Area, Geometry
@@ -75,14 +77,6 @@ Smoothing = Literal["savgol", "average"]
 SMOOTHING_METHODS = ("savgol", "average")
 METHOD = "nn-kf"
 _NS_PER_S = 1_000_000_000
-
-
-class HyperbolaMap(Protocol):
-    """What the pipeline needs of a trained network: distance differences -> positions."""
-
-    def predict_distance_differences(self, dd: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Positions (n, 2) of the tag for distance differences (n, pairs) in metres."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -145,17 +139,6 @@ class NnKfOptions:
             may_be_zero = f.name in ("area_margin_m", "bound_margin_m", "step_tolerance_m")
             if isinstance(value, float) and not value > 0 and not may_be_zero:
                 raise EstimationError(f"option {f.name} must be positive, not {value!r}")
-
-    @classmethod
-    def from_options(cls, options: Mapping[str, Any]) -> NnKfOptions:
-        """A config from keyword options, rejecting unknown names with a clear message."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(options) - known)
-        if unknown:
-            raise EstimationError(
-                f"unknown nn-kf option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**options)
 
 
 # -- step 2: filtering of the phase differences ----------------------------------------
@@ -594,35 +577,7 @@ def default_smoothing(setup: Any) -> str:
     return "savgol" if extra.get("simulator") else "average"
 
 
-def check_model_geometry(model: Any, geometry: Geometry) -> None:
-    """The network must be trained for the recording's antennas, pairs, area and tag plane.
-
-    The frequency may differ: the pipeline hands the network distance differences.
-
-    Raises:
-        GeometryError: the network was trained for another installation.
-    """
-    trained = getattr(model, "geometry", None)
-    if trained is None:
-        return
-    same = (
-        trained.pairs == geometry.pairs
-        and trained.area == geometry.area
-        and np.isclose(trained.tag_height_m, geometry.tag_height_m)
-        and set(trained.antennas) == set(geometry.antennas)
-        and all(np.allclose(trained.antennas[p], geometry.antennas[p]) for p in geometry.antennas)
-    )
-    if not same:
-        raise GeometryError(
-            f"the hyperbola network was trained for another installation ({getattr(trained, 'name', '?')}) "
-            "than the recording's antennas, pairs, area and tag height; train one with `fg-rfid train-nn` "
-            "or leave out --model to use the cached one"
-        )
-
-
-def run_recording(
-    recording: Any, epc: str, model: HyperbolaMap, geometry: Geometry, config: NnKfOptions | None = None
-) -> tuple[NnKfTrack, float]:
+def run_recording(recording: FixedRecording, config: NnKfOptions | None = None) -> tuple[NnKfTrack, float]:
     """The pipeline on a fixed-mode recording, with everything it computed.
 
     The phases are calibrated from the setup's ``reference_tags`` when it lists any
@@ -630,24 +585,21 @@ def run_recording(
     paper's for the kind of recording (:func:`default_smoothing`).
 
     Args:
-        recording: an open fixed-mode recording.
-        epc: the (resolved) EPC to track.
-        model: the trained hyperbola network for ``geometry``.
-        geometry: the recording's installation.
+        recording: the recording, its tag, geometry and checked network
+            (``fg_rfid.fixed.inputs.open_fixed``).
         config: the pipeline's settings.
 
     Returns:
         ``(track, runtime_s)``: the pipeline's results and its own time, without reading the file.
 
     Raises:
-        GeometryError: the network was trained for another installation.
         EstimationError: too few reads to align the pairs.
     """
     config = config or NnKfOptions()
-    check_model_geometry(model, geometry)
-    reads = recording.reads(epc)
-    setup = recording.setup
-    reference_reads = recording.reads(None) if setup.reference_tags else None
+    rec, geometry = recording.recording, recording.geometry
+    reads = rec.reads(recording.epc)
+    setup = rec.setup
+    reference_reads = rec.reads(None) if setup.reference_tags else None
     start = time.perf_counter()
     offsets = None
     if reference_reads is not None:
@@ -657,7 +609,7 @@ def run_recording(
     result = run_nn_kf(
         reads,
         geometry,
-        model,
+        recording.model,
         config,
         smoothing=default_smoothing(setup),
         wrap_rad=setup.phase_wrap_rad,
@@ -666,21 +618,23 @@ def run_recording(
     return result, time.perf_counter() - start
 
 
-def track_nn_kf(recording: Any, epc: str, model: HyperbolaMap, geometry: Geometry, **options: Any) -> TrackResult:
+def track_nn_kf(recording: FixedRecording, **options: Any) -> TrackResult:
     """The published pipeline on a fixed-mode recording, as a :class:`TrackResult`.
 
     Args:
-        recording: an open fixed-mode recording.
-        epc: the (resolved) EPC to track.
-        model: the trained hyperbola network for ``geometry``.
-        geometry: the recording's installation.
+        recording: the recording, its tag, geometry and checked network
+            (``fg_rfid.fixed.inputs.open_fixed``).
         **options: fields of :class:`NnKfOptions`.
 
     Returns:
         Positions in the antennas' frame, in time order, with one-sigma uncertainties from the
         Kalman filter; ``runtime_s`` excludes reading the file.
+
+    Raises:
+        EstimationError: an unknown or bad option, or too few reads to align the pairs.
     """
-    result, runtime = run_recording(recording, epc, model, geometry, NnKfOptions.from_options(options))
+    config = with_overrides(NnKfOptions, None, options, "nn-kf", EstimationError)
+    result, runtime = run_recording(recording, config)
     positions = [
         TrackPoint(
             t_ns=int(t),
@@ -692,4 +646,4 @@ def track_nn_kf(recording: Any, epc: str, model: HyperbolaMap, geometry: Geometr
         )
         for t, p, c in zip(result.kf_t_ns, result.kf_xy, result.kf_cov)
     ]
-    return TrackResult(method=METHOD, epc=epc, runtime_s=runtime, positions=positions)
+    return TrackResult(method=METHOD, epc=recording.epc, runtime_s=runtime, positions=positions)

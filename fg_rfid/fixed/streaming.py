@@ -14,14 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint
-from fg_rfid.fixed.factor_graph import TrackerOptions, FactorGraphTracker, prepare_recording
+from fg_rfid.fixed.factor_graph import FactorGraphTracker, tracker_options
+from fg_rfid.fixed.inputs import FixedRecording
 
 
 def track_live(
-    recording: Any,
-    epc: str | None = None,
-    model: Any = None,
+    recording: FixedRecording,
     *,
     realtime: bool = False,
     speed: float = 1.0,
@@ -38,29 +38,24 @@ def track_live(
     (:func:`fg_rfid.fixed.factor_graph.track_factor_graph`), so the stream never goes back in time.
 
     Args:
-        recording: a ``Recording`` or the path of one.
-        epc: the tag; ``None`` takes the setup's ``target_epc`` or the only EPC read.
-        model: the hyperbola network (``None``: the cached one for the geometry), as for
-            ``track_factor_graph``.
+        recording: the recording, its tag and the hyperbola map for the acquisition seeds
+            (``fg_rfid.fixed.inputs.open_fixed``).
         realtime: pace the replay by the recording's clock, divided by ``speed``.
         speed: replay speed factor for ``realtime`` (2.0 is twice as fast as recorded).
         clock, sleep: the wall clock and the wait (for tests).
-        **options: fields of :class:`TrackerOptions`.
+        **options: fields of :class:`~fg_rfid.fixed.factor_graph.TrackerOptions`.
 
     Yields:
         ``TrackPoint`` in the antennas' world frame.
 
     Raises:
-        RecordingError: not a fixed-mode recording, or the EPC is never read.
         EstimationError: a bad option or speed.
     """
-    from fg_rfid.errors import EstimationError
-
     if not speed > 0:
         raise EstimationError(f"speed must be positive, not {speed!r}")
-    opts = TrackerOptions.from_keywords(options)
-    rec, chosen, seeder = prepare_recording(recording, epc, model)
-    tracker = FactorGraphTracker(rec.setup, chosen, model=seeder, options=opts)
+    opts = tracker_options(**options)
+    rec = recording.recording
+    tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
     step_ns = int(round(1e9 / opts.state_rate_hz))
     start_wall: float | None = None
     start_ns = 0
@@ -69,7 +64,7 @@ def track_live(
         if start_wall is None and len(chunk):
             start_wall, start_ns = clock(), int(chunk.t_ns[0])
         bins = (chunk.t_ns - start_ns) // step_ns
-        for lo, hi in zip(*_runs(bins)):
+        for lo, hi in zip(*_equal_stretches(bins)):
             part = chunk.select(slice(lo, hi))
             if realtime:
                 due = start_wall + (int(part.t_ns[-1]) - start_ns) * 1e-9 / speed
@@ -86,7 +81,7 @@ def track_live(
             yield point
 
 
-def _runs(bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end indices of the runs of equal values of a sorted array."""
+def _equal_stretches(bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end indices of the stretches of equal values of a sorted array."""
     cuts = np.flatnonzero(np.diff(bins)) + 1
     return np.r_[0, cuts], np.r_[cuts, bins.size]

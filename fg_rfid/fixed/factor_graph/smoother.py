@@ -1,0 +1,176 @@
+"""The incremental solver (iSAM2, or GTSAM's fixed-lag smoother over it) and its bookkeeping:
+the states it holds and which track reports each, the estimates of the states that left the
+window, the live runs' timestamps and the cached marginal covariances."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from fg_rfid.estimate import TrackPoint
+from fg_rfid.fixed.factor_graph.intervals import StateClock
+from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
+from fg_rfid.fixed.factor_graph.track_factors import position_key
+from nn_init.geometry import Area
+
+
+class Smoother:
+    """The solver of the running track and the states it holds.
+
+    Args:
+        clock: the states' times.
+        dim: the states' dimension (2 or 3).
+        options: ``lag_s``, the relinearisation, covariance and history settings.
+    """
+
+    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions):
+        self.clock = clock
+        self.dim = dim
+        self.options = options
+        self._solver: Any = None
+        self._states: deque[tuple[int, int]] = deque()  # (track, k) the solver holds, oldest first
+        self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
+        self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
+        self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # of the states held
+        self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
+        #: Run -> its latest read (the current track's runs the solver holds): the offsets'
+        #: timestamps, by which the fixed lag lets them go.
+        self.live_runs: dict[int, int] = {}
+
+    @property
+    def num_variables(self) -> int:
+        """Variables the solver currently holds."""
+        return 0 if self._solver is None else int(self._solver.calculateEstimate().size())
+
+    def start(self) -> None:
+        """Makes the solver, at the first track."""
+        if self._solver is not None:
+            return
+        o = self.options
+        params = gtsam.ISAM2Params()
+        # offsets and velocities enter the residuals linearly (up to the wrap): only the
+        # positions need relinearising
+        thresholds = gtsam.ISAM2ThresholdMap()
+        thresholds.insert(("p", np.full(o.state_dim, o.relinearize_threshold)))
+        thresholds.insert(("v", np.full(o.state_dim, LINEAR_THRESHOLD)))
+        thresholds.insert(("c", np.full(1, LINEAR_THRESHOLD)))
+        params.setRelinearizeThreshold(thresholds)
+        params.relinearizeSkip = o.relinearize_skip
+        # the fixed lag removes factors all the time: reuse their slots, or the graph grows
+        params.findUnusedFactorSlots = True
+        self._solver = gtsam.ISAM2(params) if o.lag_s is None else gtsam.IncrementalFixedLagSmoother(o.lag_s, params)
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
+        """One incremental update with new factors and variables (``stamps``: their times, s)."""
+        if self.options.lag_s is None:
+            self._solver.update(graph, values)
+        else:
+            self._solver.update(graph, values, stamps)
+
+    def hold(self, track: int, ks: Iterable[int]) -> None:
+        """The states ``ks`` of ``track`` entered the solver; ``track`` reports them."""
+        for k in ks:
+            self._states.append((track, k))
+            self._owner[k] = track
+
+    def reorder(self) -> None:
+        """Keeps the states in time order (a re-seeded window repeats times already held)."""
+        self._states = deque(sorted(self._states, key=lambda state: state[1]))
+
+    def withdraw(self, track: int, recent_from_k: int, area: Area, margin_m: float) -> None:
+        """Withdraws a lost track's states from ``recent_from_k`` on, and those outside the area."""
+        for held, k in self._states:
+            if held != track or self._owner.get(k) != track:
+                continue
+            p = self.position(position_key(track, k))
+            if k > recent_from_k or not area.contains(p[:1], p[1:2], margin_m=margin_m)[0]:
+                self._owner[k] = None
+
+    def retire(self, t_new_ns: int) -> None:
+        """With a fixed lag: keeps the estimates of the states about to leave the window, and
+        forgets the runs that leave it."""
+        lag = self.options.lag_s
+        if lag is None:
+            return
+        # one interval early: the smoother compares float seconds, and a state exactly at the
+        # lag may go either way
+        cutoff = t_new_ns - lag * 1e9 + self.clock.dt_ns
+        while self._states and self.clock.t(self._states[0][1]) < cutoff:
+            track, k = self._states.popleft()
+            if self._owner.get(k) == track:
+                if self.options.keep_history:
+                    self._history[k] = self.point(track, k)
+                del self._owner[k]
+            elif self._owner.get(k, 0) is None:
+                del self._owner[k]
+            self._covariances.pop((track, k), None)
+        for run in [run for run, t in self.live_runs.items() if t < cutoff]:
+            del self.live_runs[run]
+
+    def position(self, key: int) -> NDArray:
+        """The estimate of a position variable."""
+        if self.dim == 2:
+            return self._solver.calculateEstimatePoint2(key)
+        return self._solver.calculateEstimatePoint3(key)
+
+    def velocity(self, key: int) -> NDArray:
+        """The estimate of a velocity variable."""
+        return self._solver.calculateEstimateVector(key)
+
+    def offset(self, key: int) -> float:
+        """The estimate of a run's offset."""
+        return self._solver.calculateEstimateDouble(key)
+
+    def marginal(self, key: int) -> NDArray[np.float64]:
+        """Marginal covariance of one variable, from the iSAM2 Bayes tree (the fixed-lag
+        smoother's own ``marginalCovariance`` is an order of magnitude slower)."""
+        isam = self._solver if self.options.lag_s is None else self._solver.getISAM2()
+        return np.asarray(isam.marginalCovariance(key))
+
+    def point(self, track: int, k: int, covariance: bool | None = None) -> TrackPoint:
+        """A state's estimate as a point. ``covariance=True`` computes its marginal covariance
+        now; ``None`` takes the one stored when the state entered the graph (see
+        ``covariance_every_s``); ``False`` none."""
+        key = position_key(track, k)
+        p = self.position(key)
+        if covariance is None:
+            cov = self._covariances.get((track, k))
+        else:
+            cov = self.marginal(key) if covariance else None
+        sigma = [None] * self.dim if cov is None else [math.sqrt(max(cov[i, i], 0.0)) for i in range(self.dim)]
+        point = TrackPoint(t_ns=int(self.clock.t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sigma[0],
+                           sigma_y=sigma[1], covariance=None if cov is None else cov[:2, :2])
+        if self.dim == 3:
+            point.z, point.sigma_z = float(p[2]), sigma[2]
+        return point
+
+    def store_covariance(self, track: int, k: int) -> None:
+        """Keeps a new state's covariance: its marginal every ``covariance_every_s``, the last
+        one computed in between (the marginal costs more than the rest of an update)."""
+        o = self.options
+        if not o.compute_covariance:
+            return
+        t = self.clock.t(k)
+        if self._last_covariance is None or t - self._last_covariance[0] >= o.covariance_every_s * 1e9 - 1:
+            self._last_covariance = (t, self.marginal(position_key(track, k)))
+        self._covariances[(track, k)] = self._last_covariance[1]
+
+    def smoothed(self) -> list[TrackPoint]:
+        """Every reported state's estimate in time order, after ``final_iterations`` more
+        iterations: those held as they are now, the others as they left the window."""
+        if self._solver is not None:
+            for _ in range(self.options.final_iterations):
+                self._solver.update()
+        points = dict(self._history)
+        # with the full iSAM2 the marginals are the smoothed ones; within a lag, as stored
+        fresh = True if self.options.lag_s is None and self.options.compute_covariance else None
+        for track, k in self._states:
+            if self._owner.get(k) == track:
+                points[k] = self.point(track, k, covariance=fresh)
+        return [points[k] for k in sorted(points)]

@@ -1,0 +1,436 @@
+"""The streaming tracker (push reads, read the estimate) and the offline solution of a recording."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from fg_rfid.errors import EstimationError
+from fg_rfid.estimate import TrackPoint, TrackResult
+from fg_rfid.factors import IntervalFactor
+from fg_rfid.fixed.factor_graph.acquisition import Acquisition
+from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.factor_graph.intervals import Interval, IntervalReads, StateClock
+from fg_rfid.fixed.factor_graph.options import (
+    LOST_MARGIN_M,
+    MISFIT_MIN_READS,
+    MISFIT_SIGMAS,
+    UPDATE_TIMES_KEPT,
+    WITHDRAW_STATES,
+    TrackerOptions,
+)
+from fg_rfid.fixed.factor_graph.runs import ChannelRuns
+from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
+from fg_rfid.fixed.factor_graph.smoother import Smoother
+from fg_rfid.fixed.factor_graph.track_factors import (
+    StatePlane,
+    TrackFactors,
+    offset_key,
+    position_key,
+    velocity_key,
+)
+from fg_rfid.fixed.factor_graph.turns import TurnWatcher
+from fg_rfid.fixed.factor_graph.windows import Batch, Windows, optimize
+from fg_rfid.fixed.inputs import FixedRecording, HyperbolaMap
+from fg_rfid.options import with_overrides
+from fg_rfid.recording.setup import Setup
+from fg_rfid.recording.types import TagReads
+from nn_init.geometry import geometry_from_setup
+
+METHOD = "fg"
+
+
+def tracker_options(options: TrackerOptions | None = None, **overrides: Any) -> TrackerOptions:
+    """``options`` (default: the defaults) with fields replaced by keyword.
+
+    Raises:
+        EstimationError: an unknown name or a value out of range.
+    """
+    return with_overrides(TrackerOptions, options, overrides, "factor-graph", EstimationError)
+
+
+class FactorGraphTracker:
+    """Streaming tracker of one tag from fixed antennas: push reads, read the estimate.
+
+    Args:
+        setup: the recording's setup (``Setup`` or its metadata dict) with ``antennas``,
+            ``antenna_pairs``, ``area`` and optionally ``tag_height_m``, ``reference_tags``.
+        epc: the tracked tag; reads of other EPCs are ignored, except reference tags'.
+        model: the hyperbola map seeding each acquisition (``nn_init`` ``HyperbolaModel`` or
+            anything with ``predict_distance_differences``); ``None`` uses the exact solver.
+        options: tuning; keyword ``overrides`` replace single fields.
+
+    Raises:
+        GeometryError: the setup does not describe a fixed installation.
+        EstimationError: an option is out of range.
+    """
+
+    def __init__(
+        self,
+        setup: Setup | Mapping[str, str],
+        epc: str,
+        model: HyperbolaMap | None = None,
+        options: TrackerOptions | None = None,
+        **overrides: Any,
+    ):
+        if isinstance(setup, Setup):
+            parsed, meta = setup, setup.to_metadata()
+        else:
+            meta = dict(setup)
+            parsed = Setup.from_metadata({"format_version": "1", "mode": "fixed", **meta})
+        self.geometry = geometry_from_setup(meta)
+        self.options = tracker_options(options, **overrides) if overrides else (options or TrackerOptions())
+        o = self.options
+        self.epc = epc.lower()
+        self.wrap_rad = float(parsed.phase_wrap_rad)
+        self.model: HyperbolaMap = model if model is not None else ExactHyperbolaSolver(self.geometry)
+        self.calibration = PhaseOffsetCalibration(parsed.reference_tags, self.geometry.antennas, self.wrap_rad)
+        antennas = {p: self.geometry.antenna_position(p) for p in self.geometry.antennas}
+        self.clock = StateClock(o.state_rate_hz)
+        self.plane = StatePlane(o.state_dim, float(self.geometry.tag_height_m))
+        self.reads = IntervalReads(self.clock, antennas, self.wrap_rad, o.phase_sigma_rad)
+        self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s)
+        self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad)
+        self.windows = Windows(self.factors)
+        self.smoother = Smoother(self.clock, o.state_dim, o)
+        self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
+                                       self.clock, self.plane, o, self.wrap_rad)
+        self.turns = TurnWatcher(self.clock, self.plane, self.smoother, self.windows, self.geometry.pairs,
+                                 self.calibration, o.run_gap_s)
+        self._ports = list(antennas)
+
+        self._pending_k = 0
+        self._pending: list[Interval] = []  # parts of the open interval
+        self._last_read_ns: int | None = None
+        self._track = 0  # current track; 0 before the first
+        self._tracking = False
+        self._k: int | None = None  # newest state of the current track
+        self._streak = 0  # consecutive intervals that misfit the track
+        self._ahead: Interval | None = None  # the newest interval, held back one interval
+        #: Wall time of the latest updates (one per state, and one per track start), seconds.
+        self.update_times_s: deque[float] = deque(maxlen=UPDATE_TIMES_KEPT)
+        #: Counters: intervals that misfit their track, tracks lost, re-seeds at sharp turns,
+        #: tracks started (all causes).
+        self.misfits = 0
+        self.reseeds = 0
+        self.losses = 0
+        self.tracks = 0
+
+    # -- public streaming API ----------------------------------------------------------
+
+    def push(self, reads: TagReads) -> list[TrackPoint]:
+        """Feeds reads (any EPCs, in time order) and returns the estimates of the states they closed.
+
+        A state's estimate is returned when the state enters the graph: the filtered estimate
+        of a tracked state, or the batch estimate of each state of an acquisition window. When
+        the tracker re-seeds a track, the states of the re-seeded window come again, with
+        earlier times than the last estimate returned.
+
+        Raises:
+            EstimationError: the reads are older than reads already pushed.
+        """
+        if len(reads) == 0:
+            return []
+        if self.calibration.enabled:
+            self.calibration.add(reads)
+        mine = (np.char.lower(reads.epc.astype(str)) == self.epc) & np.isin(reads.antenna, self._ports)
+        if not np.any(mine):
+            return []
+        target = reads.select(mine)
+        if np.any(np.diff(target.t_ns) < 0):
+            target = target.select(np.argsort(target.t_ns, kind="stable"))
+        self.clock.start(int(target.t_ns[0]))
+        step = self.clock.steps(target.t_ns)
+        if step[0] < self._pending_k:
+            raise EstimationError(
+                f"reads pushed out of time order: t_ns={int(target.t_ns[0])} is older than reads already processed"
+            )
+        out: list[TrackPoint] = []
+        columns = self.reads.columns(target, step)
+        bounds = np.flatnonzero(np.diff(step)) + 1
+        for lo, hi in zip(np.r_[0, bounds].tolist(), np.r_[bounds, step.size].tolist()):
+            k = int(step[lo])
+            while self._pending_k < k:
+                out.extend(self._close_interval())
+            self._pending.append(columns.part(k, lo, hi))
+        return out
+
+    def advance(self, t_ns: int) -> list[TrackPoint]:
+        """Declares that no read older than ``t_ns`` is still to come; closes the intervals due."""
+        out: list[TrackPoint] = []
+        if not self.clock.started:
+            return out
+        while self.clock.t(self._pending_k + 1) <= t_ns:
+            out.extend(self._close_interval())
+        return out
+
+    def flush(self) -> list[TrackPoint]:
+        """Ends the stream: closes the open interval and settles a pending acquisition."""
+        out: list[TrackPoint] = []
+        if not self.clock.started:
+            return out
+        if self._pending:
+            out.extend(self._close_interval())
+        out.extend(self._settle_ahead(None))
+        if self._tracking:
+            turn_ns = self.turns.pending()
+            if turn_ns is not None:
+                out.extend(self._check_turn(turn_ns))
+        if not self._tracking and self.acquisition.buffer:
+            out.extend(self._try_acquire(force=True))
+        return out
+
+    def estimate(self) -> TrackPoint | None:
+        """The current estimate of the newest state, with its covariance; ``None`` between tracks."""
+        if not self._tracking:
+            return None
+        return self.smoother.point(self._track, self._k, covariance=True)
+
+    def smoothed(self) -> list[TrackPoint]:
+        """The smoothed track in time order: every state's estimate given all data so far (full
+        iSAM2), or, with ``lag_s``, the fixed-lag estimate each state had when it left the window."""
+        return self.smoother.smoothed()
+
+    @property
+    def num_variables(self) -> int:
+        """Variables the incremental solver currently holds."""
+        return self.smoother.num_variables
+
+    @property
+    def tracking(self) -> bool:
+        """Whether a track is running (else the tracker waits for, or acquires, one)."""
+        return self._tracking
+
+    # -- intervals ---------------------------------------------------------------------
+
+    def _close_interval(self) -> list[TrackPoint]:
+        k = self._pending_k
+        parts, self._pending = self._pending, []
+        self._pending_k = k + 1
+        if not parts and (
+            self._last_read_ns is None or self.clock.t(k + 1) - self._last_read_ns > self.options.track_gap_s * 1e9
+        ):
+            out = self._settle_ahead(None)
+            self._end_track()
+            return out
+        if parts:
+            interval = Interval.join(k, parts)
+            self.reads.measure_dwells(interval)
+            self._last_read_ns = interval.last_read_ns
+        else:
+            interval = self.reads.interval(k, None)
+        out: list[TrackPoint] = []
+        if self._tracking:
+            # the interval before enters the graph now, its new state's velocity seeded by
+            # this interval's dwells too
+            out = self._settle_ahead(interval)
+        if self._tracking:
+            self.runs.assign(interval)
+            self._ahead = interval
+            return out
+        if not self.acquisition.buffer and interval.n_reads == 0:
+            return out
+        self.runs.assign(interval)
+        self.acquisition.add(interval)
+        return out + self._try_acquire()
+
+    def _settle_ahead(self, following: Interval | None) -> list[TrackPoint]:
+        """Adds the interval held back for look-ahead to the graph."""
+        if self._ahead is None or not self._tracking:
+            return []
+        interval, self._ahead = self._ahead, None
+        return self._extend(interval, following)
+
+    # -- tracks ------------------------------------------------------------------------
+
+    def _try_acquire(self, force: bool = False) -> list[TrackPoint]:
+        decision = self.acquisition.attempt(self._track + 1, force)
+        if decision.give_up:
+            self._end_track()
+        if decision.start is None:
+            return []
+        acquired = decision.start
+        return self._start_track(self._track + 1, acquired.intervals, acquired.batch, acquired.solution)
+
+    def _inside(self, k: int) -> bool:
+        p = self.smoother.position(position_key(self._track, k))
+        return bool(self.geometry.area.contains(float(p[0]), float(p[1]), margin_m=LOST_MARGIN_M))
+
+    def _lose_track(self) -> None:
+        """Ends a track whose reads stopped fitting it, or that left the area; the states since
+        the misfit began (at least the last ``WITHDRAW_STATES``: a track runs off before its
+        reads misfit), and those outside the area, are withdrawn from the smoothed track, and
+        the next reads re-acquire."""
+        self.smoother.withdraw(self._track, self._k - max(self._streak, WITHDRAW_STATES), self.geometry.area,
+                               self.options.area_margin_m)
+        self.losses += 1
+        self._end_track()
+
+    def _end_track(self) -> None:
+        if self._tracking or self.acquisition.buffer:
+            self._tracking = False
+            self._streak = 0
+            self._ahead = None
+            self.acquisition.clear()
+            self.turns.clear()
+            self.runs.reset()
+
+    def _misfit(self, interval: Interval, factor: IntervalFactor) -> bool:
+        """Whether the interval's reads misfit the updated track: more than half of its phase
+        residuals beyond ``MISFIT_SIGMAS``. A track whose intervals keep misfitting has lost
+        the tag (a wrong basin of the wrapped phase) and is re-acquired."""
+        if interval.n_reads < MISFIT_MIN_READS:
+            return False
+        track, k, smoother = self._track, interval.k, self.smoother
+        offsets = np.array([smoother.offset(key) for key in factor.keys[-factor.rows.n_offsets :]])
+        r = factor.read_residuals(smoother.position(position_key(track, k)),
+                                  smoother.position(position_key(track, k + 1)), offsets)
+        return np.count_nonzero(np.abs(r) > MISFIT_SIGMAS * self.options.phase_sigma_rad) > 0.5 * r.size
+
+    def _check_turn(self, turn_ns: int) -> list[TrackPoint]:
+        reseed = self.turns.check(self._track, turn_ns)
+        if reseed is None:
+            return []
+        return self._reseed(reseed.intervals, reseed.positions, reseed.velocities, reseed.start)
+
+    def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start) -> list[TrackPoint]:
+        """Starts a new track over ``window`` from the given trajectory, tied to the old track at
+        the window's first state; its estimates replace the old track's from there on."""
+        self.runs.reset()
+        intervals = []
+        for interval in window:
+            copy = replace(interval, links=[], new_runs=[])
+            self.runs.assign(copy)
+            intervals.append(copy)
+        track = self._track + 1
+        batch = self.windows.batch(self.windows.window(track, intervals), positions, velocities, start)
+        x, _ = optimize(batch)
+        self.reseeds += 1
+        return self._start_track(track, intervals, batch, x)
+
+    # -- incremental updates -----------------------------------------------------------
+
+    def _start_track(
+        self, track: int, intervals: Sequence[Interval], batch: Batch, solution: NDArray[np.float64]
+    ) -> list[TrackPoint]:
+        """Puts a solved window into the solver as a new track."""
+        smoother, stamp, t = self.smoother, self.clock.stamp, self.clock.t
+        smoother.start()
+        ks = [iv.k for iv in intervals] + [intervals[-1].k + 1]
+        stamps = {}
+        for k in ks:
+            stamps[position_key(track, k)] = stamps[velocity_key(track, k)] = stamp(t(k))
+        smoother.live_runs = {}
+        for interval in intervals:
+            for run in np.unique(interval.run).tolist():
+                smoother.live_runs[run] = interval.last_read_ns
+        for run, t_ns in smoother.live_runs.items():
+            stamps[offset_key(run)] = stamp(t_ns)
+        tic = time.perf_counter()
+        smoother.retire(t(ks[-1]))
+        smoother.update(batch.factor_graph(), batch.window.values(solution), stamps)
+        self.update_times_s.append(time.perf_counter() - tic)
+        smoother.hold(track, ks)
+        smoother.reorder()
+        self._track, self._tracking, self._k, self._streak = track, True, ks[-1], 0
+        self.tracks += 1
+        self.turns.clear()
+        for interval in intervals:
+            self.turns.remember(interval, self._k)
+        for k in ks:
+            smoother.store_covariance(track, k)
+        return [smoother.point(track, k) for k in ks]
+
+    def _extend(self, interval: Interval, following: Interval | None = None) -> list[TrackPoint]:
+        """Adds the state at the interval's end and the interval's factor: one iSAM2 update."""
+        tic = time.perf_counter()
+        smoother, stamp = self.smoother, self.clock.stamp
+        track, k = self._track, interval.k
+        p_k = smoother.position(position_key(track, k))
+        v_k = smoother.velocity(velocity_key(track, k))
+        v_next = turned_velocity([interval] if following is None else [interval, following], p_k, v_k,
+                                 self.clock, self.plane.plane_z)
+        p_next = p_k + 0.5 * (v_k + v_next) * self.clock.dt_s
+        # a link to a run that already left the fixed-lag window cannot be added
+        live = smoother.live_runs
+        interval.links = [
+            link for link in interval.links if all(run in live or run in interval.new_runs for run in link[:2])
+        ]
+        factor, run_ids = self.factors.interval_factor(track, interval)
+        values = gtsam.Values()
+        values.insert(position_key(track, k + 1), p_next)
+        values.insert(velocity_key(track, k + 1), v_next)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(self.factors.motion_factor(track, k))
+        if self.plane.dim == 3:
+            graph.add(self.factors.height_prior(position_key(track, k + 1)))
+        if factor is not None:
+            self.factors.initial_offsets(interval, factor, p_k, p_next, values)
+            graph.add(factor.custom_factor())
+        t_new = self.clock.t(k + 1)
+        stamps = {position_key(track, k + 1): stamp(t_new), velocity_key(track, k + 1): stamp(t_new)}
+
+        read_runs = set(interval.run.tolist())
+        for run in run_ids:
+            if run in read_runs:
+                live[run] = interval.last_read_ns
+            stamps[offset_key(run)] = stamp(live.setdefault(run, t_new))
+        smoother.retire(t_new)
+        smoother.update(graph, values, stamps)
+        smoother.hold(track, [k + 1])
+        self._k = k + 1
+        self.turns.remember(interval, self._k)
+        smoother.store_covariance(track, k + 1)
+        point = smoother.point(track, k + 1)
+        self.update_times_s.append(time.perf_counter() - tic)
+        self._streak = self._streak + 1 if factor is not None and self._misfit(interval, factor) else 0
+        self.misfits += self._streak > 0
+        if self._streak >= self.options.lost_intervals or not self._inside(k + 1):
+            self._lose_track()
+            return [point]
+        turn_ns = self.turns.watch(track, self._k)
+        return [point] + ([] if turn_ns is None else self._check_turn(turn_ns))
+
+
+def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult:
+    """Tracks the tag of an opened fixed-mode recording with the factor graph: the offline solution.
+
+    The reads are streamed through :class:`FactorGraphTracker`; the result is every state's
+    smoothed estimate (with ``lag_s``, as it left the fixed-lag window, i.e. smoothed with
+    ``lag_s`` of later reads; with ``lag_s=None``, given all reads).
+
+    Args:
+        recording: the recording, its tag and the hyperbola map for the acquisition seeds
+            (``fg_rfid.fixed.inputs.open_fixed``).
+        **options: fields of :class:`TrackerOptions`.
+
+    Returns:
+        One position per state (``state_rate_hz``) of every track, in the antennas' world frame,
+        with 1-sigma uncertainties; ``runtime_s`` is the tracking time without file reading.
+
+    Raises:
+        EstimationError: a bad option, or reads that never support a track.
+    """
+    opts = tracker_options(**options)
+    rec = recording.recording
+    chunks = list(rec.read_chunks())
+    tic = time.perf_counter()
+    tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
+    for chunk in chunks:
+        tracker.push(chunk)
+    tracker.flush()
+    positions = tracker.smoothed()
+    runtime = time.perf_counter() - tic
+    if not positions:
+        raise EstimationError(
+            f"{rec.path}: the reads of EPC {recording.epc} never supported a track: too few reads per antenna, "
+            "or no position in the area explains their phase differences"
+        )
+    return TrackResult(method=METHOD, epc=recording.epc, runtime_s=runtime, positions=positions)
