@@ -17,14 +17,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import ScanEstimate
-from fg_rfid.handheld.factor_graph import HandheldGraphOptions, HandheldGraph
+from fg_rfid.handheld.factor_graph import HandheldGraph, HandheldGraphOptions, graph_options
 from fg_rfid.handheld.particle_filter import ParticleFilter, ParticleFilterOptions
 from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Session, build_session
@@ -100,7 +99,11 @@ class GuideIteration:
 
 @dataclass
 class GuideResult:
-    """A closed-loop run: every iteration, where the user ended, whether that is a success."""
+    """A closed-loop run: every iteration, where the user ended, whether that is a success.
+
+    ``png`` is where a picture of the run was drawn (``fg_rfid.plots.plot_guide``), if one was;
+    ``failure`` why the device stopped without an estimate, if it did.
+    """
 
     method: str
     scenario: str
@@ -159,7 +162,7 @@ class _Estimator:
         est_options = dict(est_options)
         pf_params = est_options.pop("pf_params", None) or ParticleFilterOptions()
         if method == "fg":
-            self.graph = HandheldGraph(HandheldGraphOptions.from_options(est_options), wrap_rad)
+            self.graph = HandheldGraph(graph_options(est_options), wrap_rad)
         else:
             self.pf = ParticleFilter(pf_params, seed=params.pf_seed)
 
@@ -198,20 +201,18 @@ def _session(world: HandheldWorld) -> Session:
     )
 
 
-def guide(scenario: str, seed: int, method: str = "fg", out_png: str | Path | None = None,
-          **options: Any) -> GuideResult:
+def guide(scenario: str, seed: int, method: str = "fg", **options: Any) -> GuideResult:
     """Runs the closed loop on a simulated user.
 
     Args:
         scenario: a simulator scenario (``exp2a``, ``random``, ...): where the user and tag start.
         seed: the simulation's seed.
         method: ``fg`` (factor graph) or ``pf`` (the published particle filter).
-        out_png: where to draw the walk with the estimates and their 1-sigma ellipses.
         **options: :class:`GuideOptions` fields, ``HandheldOptions`` fields (the simulated
             world) and :class:`HandheldGraphOptions` fields (the estimator).
 
     Returns:
-        The run, one :class:`GuideIteration` per SCAN.
+        The run, one :class:`GuideIteration` per SCAN (``fg_rfid.plots.plot_guide`` draws it).
 
     Raises:
         EstimationError: unknown method or option, or the estimator fails.
@@ -259,11 +260,6 @@ def guide(scenario: str, seed: int, method: str = "fg", out_png: str | Path | No
     result.final_true_distance_m = float(world.target_distance_m())
     result.success = result.final_true_distance_m < params.success_distance_m
     result.runtime_s = estimator.time_s
-    if out_png is not None:
-        from fg_rfid.plots import plot_guide
-
-        plot_guide(result, out_png)
-        result.png = str(out_png)
     return result
 
 

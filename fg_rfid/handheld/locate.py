@@ -12,7 +12,6 @@ Known-trajectory recordings are handed to ``fg_rfid.handheld.known_trajectory``.
 
 from __future__ import annotations
 
-import importlib
 import os
 import time
 from typing import Any
@@ -22,17 +21,6 @@ from fg_rfid.estimate import LocateResult
 from fg_rfid.handheld.session import Session, session_from_recording
 
 METHODS = ("fg", "pf", "scan")
-
-
-def _optional(module: str, name: str, method: str) -> Any:
-    """``module.name``, imported only when needed; a missing module is a clear EstimationError."""
-    try:
-        return getattr(importlib.import_module(module), name)
-    except ModuleNotFoundError as exc:
-        missing = exc.name or module
-        raise EstimationError(
-            f"locate method {method!r} is not available in this build ({module} needs {missing}, which is missing)"
-        ) from None
 
 
 def locate_session(session: Session, method: str = "fg", **options: Any) -> LocateResult:
@@ -45,12 +33,15 @@ def locate_session(session: Session, method: str = "fg", **options: Any) -> Loca
             ``seed``; ``scan`` takes ``radius_m`` and ``bounds``; ``fg`` its own.
 
     Raises:
-        EstimationError: unknown or unavailable method, or the estimator cannot work.
+        EstimationError: unknown method, or the estimator cannot work.
     """
     if method not in METHODS:
         raise EstimationError(f"unknown locate method {method!r}: use one of {', '.join(METHODS)}")
+    # The estimators are imported when used: each pulls in its solver (GTSAM and the compiled
+    # kernels, casadi), seconds of start-up that the other methods do not need.
     if method == "fg":
-        locate_factor_graph = _optional("fg_rfid.handheld.factor_graph", "locate_factor_graph", method)
+        from fg_rfid.handheld.factor_graph import locate_factor_graph
+
         return locate_factor_graph(session, **options)  # reports its own runtime_s
     start = time.perf_counter()
     if method == "pf":
@@ -78,7 +69,7 @@ def locate(path: str | os.PathLike[str], method: str = "fg", epc: str | None = N
     Raises:
         RecordingError: the file is unreadable, of fixed mode, or never reads the EPC.
         SessionError: the handheld markers cannot be split into segments.
-        EstimationError: unknown or unavailable method, or the estimator cannot work.
+        EstimationError: unknown method, or the estimator cannot work.
     """
     from fg_rfid.recording import open_recording
 
@@ -89,7 +80,8 @@ def locate(path: str | os.PathLike[str], method: str = "fg", epc: str | None = N
     if recording.setup.mode == "known_trajectory":
         if method != "fg":
             raise EstimationError(f"locate method {method!r} needs a handheld recording; known_trajectory takes fg")
-        locate_known = _optional("fg_rfid.handheld.known_trajectory", "locate_known_trajectory", method)
-        return locate_known(recording, epc, **options)
+        from fg_rfid.handheld.known_trajectory import locate_known_trajectory
+
+        return locate_known_trajectory(recording, epc, **options)
     session = session_from_recording(recording, epc)
     return locate_session(session, method, **options)

@@ -204,7 +204,7 @@ class ParticleFilter:
             t_ns: time of the estimate (the SCAN's end).
         """
         if self._pending_resample:
-            self._resample()
+            self.resample()
         phase = np.asarray(phase_rad, dtype=float)
         rot = np.asarray(rot_rad, dtype=float)
         lam = np.broadcast_to(np.asarray(wavelength, dtype=float), phase.shape)
@@ -235,7 +235,7 @@ class ParticleFilter:
             step = move_step(self.k_xy, self.heading, self.radius, float(delta_phase_rad), float(wavelength))
             self.k_xy = self.k_xy + step[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], axis=-1)  # eq. (35)
         if self._pending_resample:
-            self._resample()
+            self.resample()
 
     def move(self, move: Move) -> None:
         """MOVE from a session's :class:`Move`.
@@ -285,9 +285,16 @@ class ParticleFilter:
 
     # -- resampling ---------------------------------------------------------------------------
 
-    def _resample(self) -> None:
-        """Resampling by the cumulative weights (36)-(37), jitter (38)-(42), ``w = h`` (43)."""
-        assert self.h is not None
+    def resample(self) -> None:
+        """Ends an iteration: resampling by the cumulative weights (36)-(37), jitter (38)-(42),
+        ``w = h`` (43). ``move()`` calls it, and so does the next ``scan()`` after an iteration
+        without a MOVE; a caller may end an iteration itself.
+
+        Raises:
+            EstimationError: no SCAN has weighed the particles yet.
+        """
+        if self.h is None:
+            raise EstimationError("no SCAN yet: the particle filter has no weights to resample by")
         p, m = self.params, self.h.size
         t = resample_indices(self.h, self.rng.uniform(0.0, 1.0, m))
         self.k_xy = self.k_xy[t] + self.rng.normal(0.0, p.s_xy_m, (m, 2))  # eqs. (38)-(39)

@@ -19,9 +19,8 @@ goes silent for longer than ``max_gap_s`` (the reader hopped away and back, or t
 beam) starts a new *run* with a new unknown offset: across such a gap the phase may have moved
 by more than half a wrap and the two sides cannot be linked. Estimators compare phase only
 within one run (``Scan.run``). Within a run, unwrapping follows the phase rate
-(:func:`unwrap_tracking`), because a walking user turns the phase faster than plain unwrapping
-can follow at common read rates; mod-pi readers (``phase_wrap_rad = pi``) are unwrapped with
-period pi, which also removes a reader's random pi jumps.
+(:func:`fg_rfid.handheld.unwrap.unwrap_rate_predicted`), because a walking user turns the phase
+faster than plain unwrapping can follow at common read rates.
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import SessionError
+from fg_rfid.handheld.unwrap import unwrap_rate_predicted
 from fg_rfid.recording.schemas import COMMANDS, EVENTS
 from fg_rfid.recording.types import Commands, TagReads, YawSamples
 from fg_rfid.signal import TWO_PI, unwrap_per_channel, wavelength_m
@@ -44,15 +44,6 @@ MIN_SCAN_READS = 10
 #: about 1 m/s the round-trip phase moves about 35 rad/s, so a gap much longer than this cannot
 #: be unwrapped even with a 2 pi reader; the two sides become separate runs.
 MAX_GAP_S = 0.25
-#: Phase-rate predictor of the unwrapping: the slope of the last reads of the run within this
-#: window (at most ``RATE_POINTS`` of them).
-RATE_WINDOW_S = 0.2
-RATE_POINTS = 10
-#: The rate is estimated only over reads spanning at least this long (two reads a millisecond
-#: apart give a rate dominated by phase noise), and clipped at the round-trip phase rate of a
-#: device moving at ``MAX_SPEED_M_S`` straight at the tag.
-RATE_MIN_SPAN_S = 0.04
-MAX_SPEED_M_S = 3.0
 
 
 @dataclass
@@ -198,44 +189,6 @@ def _fmt_t(t_ns: int) -> str:
     return f"t={t_ns * 1e-9:.3f} s"
 
 
-def unwrap_tracking(t_ns: NDArray[np.int64], phase_rad: NDArray[np.float64], run: NDArray[np.int64],
-                    frequency_hz: NDArray[np.float64], wrap_rad: float) -> NDArray[np.float64]:
-    """Unwraps every run with a phase-rate predictor instead of assuming a small step.
-
-    Plain unwrapping (``numpy.unwrap``) takes each step as the one below half a wrap, which
-    fails whenever the phase moves by more than that between two reads: walking at 1-2 m/s the
-    round-trip phase turns at 35-70 rad/s, so a gap of 50-90 ms between Poisson-timed reads
-    (common at 30-50 reads/s) slips a whole wrap, lambda/2 of range. Here every read is unwrapped
-    to the multiple of the wrap nearest the prediction ``last + rate * dt``, with the rate the
-    least-squares slope of the run's last reads (``RATE_WINDOW_S``, ``RATE_POINTS``, at least
-    ``RATE_MIN_SPAN_S`` apart, clipped at ``MAX_SPEED_M_S``); with no rate yet (the first reads)
-    it is plain unwrapping. Reads are taken in time order; ``run``
-    comes from :func:`fg_rfid.signal.unwrap_per_channel` (one channel, no long gap).
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    out = np.empty(t.size)
-    for r in np.unique(run):
-        idx = np.flatnonzero(run == r)
-        idx = idx[np.argsort(t[idx], kind="stable")]
-        ts = (t[idx] - t[idx[0]]) * 1e-9
-        raw = np.asarray(phase_rad, dtype=float)[idx]
-        max_rate = 4.0 * np.pi / float(wavelength_m(frequency_hz[idx[0]])) * MAX_SPEED_M_S
-        u = np.empty(idx.size)
-        u[0] = raw[0]
-        for k in range(1, idx.size):
-            j0 = max(0, k - RATE_POINTS)
-            j0 += int(np.searchsorted(ts[j0:k], ts[k - 1] - RATE_WINDOW_S))
-            rate = 0.0
-            if ts[k - 1] - ts[j0] >= RATE_MIN_SPAN_S:
-                tw, uw = ts[j0:k], u[j0:k]
-                dt = tw - tw.mean()
-                rate = float(np.clip(dt @ (uw - uw.mean()) / (dt @ dt), -max_rate, max_rate))
-            predicted = u[k - 1] + rate * (ts[k] - ts[k - 1])
-            u[k] = raw[k] + wrap_rad * np.round((predicted - raw[k]) / wrap_rad)
-        out[idx] = u
-    return out
-
-
 def _pair_markers(commands: Commands) -> list[tuple[str, int, int]]:
     """``(command, t_start_ns, t_end_ns)`` for every marked segment, validating the markers."""
     order = np.argsort(commands.t_ns, kind="stable")
@@ -366,7 +319,7 @@ def build_session(
             seg_reads.t_ns, seg_reads.phase_rad, seg_reads.antenna, seg_reads.frequency_hz,
             wrap_rad=phase_wrap_rad, max_gap_s=max_gap_s,
         )
-        phase = unwrap_tracking(seg_reads.t_ns, seg_reads.phase_rad, run, seg_reads.frequency_hz, phase_wrap_rad)
+        phase = unwrap_rate_predicted(seg_reads.t_ns, seg_reads.phase_rad, run, seg_reads.frequency_hz, phase_wrap_rad)
         k = counters[cmd]
         counters[cmd] += 1
         base = dict(index=k, t_start_ns=t0, t_end_ns=t1, reads=seg_reads, phase_rad=phase, run=run)

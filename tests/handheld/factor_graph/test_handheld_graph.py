@@ -1,4 +1,4 @@
-"""The handheld factor graph (fg_rfid.handheld.factor_graph) on simulated sessions."""
+"""The handheld factor graph (fg_rfid.handheld.factor_graph.HandheldGraph) on simulated sessions."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fg_rfid.errors import EstimationError, SessionError
-from fg_rfid.handheld.factor_graph import HandheldGraphOptions, HandheldGraph, locate_factor_graph, run_session, track_unwrap
+from fg_rfid.handheld.factor_graph import HandheldGraph, HandheldGraphOptions, locate_factor_graph, run_session
 from fg_rfid.handheld.locate import locate_session
 from fg_rfid.handheld.session import Iteration, Session, build_session
 from fg_rfid.recording import COMMAND, READS, YAW
@@ -108,18 +108,6 @@ def test_robust_loss_resists_an_outlier_burst() -> None:
     a, b = clean.estimates[-1], dirty.estimates[-1]
     assert abs(a.distance_m - b.distance_m) < max(0.1, 0.5 * a.sigma_distance_m)
     assert abs(a.bearing_deg - b.bearing_deg) < max(1.0, 0.5 * a.sigma_bearing_deg)
-
-
-def test_track_unwrap_follows_fast_phase_and_splits_gaps() -> None:
-    t = np.cumsum(np.full(200, 0.02))
-    true = 40.0 * t + 30.0 * t**2  # rad: 40 rad/s accelerating, > pi between some reads
-    wrapped = np.mod(true, 2 * np.pi)
-    out, starts, _ = track_unwrap(t, wrapped, 2 * np.pi)
-    np.testing.assert_allclose(np.diff(out), np.diff(true), atol=1e-9)
-    assert not starts.any()
-    gap = np.concatenate([t[:100], t[100:] + 2.0])
-    _, starts, _ = track_unwrap(gap, np.mod(40.0 * gap, 2 * np.pi), 2 * np.pi)
-    assert starts[100] and starts.sum() == 1
 
 
 def test_no_scan_and_empty_scan_are_clear_errors() -> None:

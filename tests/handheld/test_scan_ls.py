@@ -17,7 +17,7 @@ from fg_rfid.handheld.scan_ls import (
 )
 from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import build_session
-from tests.test_session import EPC, LAM, synthetic_handheld
+from tests.handheld.synthetic import EPC, LAM, synthetic_handheld
 
 ROT = np.radians(np.linspace(-45, 45, 61))
 

@@ -8,11 +8,13 @@ import pytest
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.handheld.guide import guide, guide_summary
+from fg_rfid.plots import plot_guide
 
 
 def test_guide_reaches_the_tag_and_draws_the_walk(tmp_path) -> None:
     png = tmp_path / "walk.png"
-    result = guide("random", 3, "fg", out_png=png, channel_plan="fcc", scatterers=6)
+    result = guide("random", 3, "fg", channel_plan="fcc", scatterers=6)
+    plot_guide(result, png)
     assert result.success and result.stopped
     assert result.final_true_distance_m < 0.75
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

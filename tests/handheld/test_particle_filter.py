@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from fg_rfid.errors import EstimationError, RecordingError
+from fg_rfid.errors import EstimationError
 
 from fg_rfid.handheld.particle_filter import (
     ParticleFilter,
@@ -21,7 +19,7 @@ from fg_rfid.handheld.particle_filter import (
     subsample_scan,
 )
 from fg_rfid.handheld.session import build_session
-from tests.test_session import EPC, LAM, synthetic_handheld, write_synthetic
+from tests.handheld.synthetic import EPC, LAM, synthetic_handheld
 
 K_PHASE = 4 * np.pi / LAM
 
@@ -124,8 +122,7 @@ def test_jitter_statistics_eq38_43():
     h[7] = 1.0
     h /= h.sum()
     _set_particles(pf, np.tile([1.0, 2.0], (m, 1)) + np.arange(m)[:, None], np.arange(m) * 0.001, np.full(m, 0.5), h=h)
-    pf._pending_resample = True
-    pf._resample()
+    pf.resample()
     assert np.mean(pf.k_xy[:, 0] == 0) == 0.0
     np.testing.assert_allclose(pf.k_xy.mean(axis=0), [8.0, 9.0], atol=0.005)
     np.testing.assert_allclose(pf.k_xy.std(axis=0), [0.05, 0.05], rtol=0.03)
@@ -225,21 +222,6 @@ def test_streaming_api_matches_batch():
     assert pf.finished(streamed[-1]) is False
 
 
-def test_locate_dispatch(tmp_path):
-    from fg_rfid.handheld.locate import _optional, locate
-
-    path = write_synthetic(tmp_path / "walk.mcap", _walk_session()[0])
-    for method in ("pf", "scan"):
-        result = locate(path, method=method)
-        doc = json.loads(json.dumps(result.to_json()))
-        assert doc["method"] == method and doc["mode"] == "handheld" and doc["epc"] == EPC
-        assert [e["scan"] for e in doc["estimates"]] == [0, 1, 2, 3, 4]
-        assert doc["target"]["frame"] == "first_scan" and doc["runtime_s"] > 0
-        assert (doc["estimates"][0]["sigma_bearing_deg"] is None) == (method == "scan")
-    assert locate(path, method="pf", seed=3).to_json()["estimates"] == locate(path, method="pf", seed=3).to_json()["estimates"]
-    with pytest.raises(EstimationError, match="unknown locate method"):
-        locate(path, method="nn")
-    with pytest.raises(EstimationError, match="not available"):
-        _optional("fg_rfid.handheld.no_such_estimator", "locate", "fg")
-    with pytest.raises(RecordingError, match="never read"):
-        locate(path, method="pf", epc="abcd")
+def test_resampling_needs_a_scan_first():
+    with pytest.raises(EstimationError, match="no SCAN yet"):
+        ParticleFilter(ParticleFilterOptions(n_particles=10)).resample()

@@ -1,0 +1,112 @@
+"""Solving each hypothesis on its active graph, summarising old factors, smoothing at the end.
+
+Each hypothesis is solved by Levenberg-Marquardt, warm-started, after every SCAN, on dense
+normal equations (``fg_rfid.dense_lm``: a window of a few dozen variables, where GTSAM's sparse
+machinery and its Python callbacks cost more than the arithmetic; the phase factors' inner
+loops are compiled, ``fg_rfid._kernels``). Its active graph holds every factor of the last
+``window_scans`` iterations and a linear prior (a marginal, ``LinearContainerFactor``)
+summarising the older ones once the bank has settled, so an update costs the same however long
+the walk; :meth:`HypothesisSmoother.smooth` re-solves the whole graph at the end. An iSAM2
+smoother was measured in place of the warm-started LM: one Gauss-Newton step per update,
+relinearising only what moved, did not converge on these robust, wrapped phase factors (its
+errors several times LM's), so it is not used.
+"""
+
+from __future__ import annotations
+
+import gtsam
+
+from fg_rfid import dense_lm
+from fg_rfid.handheld.factor_graph.graph import SessionGraph
+from fg_rfid.handheld.factor_graph.hypotheses import Hypothesis
+from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions
+from fg_rfid.handheld.factor_graph.variables import copy_value, graph_keys
+
+
+class HypothesisSmoother:
+    """Brings hypotheses up to date with the shared graph.
+
+    Args:
+        graph: the session's factors.
+        options: the solver's settings (``max_iterations``, ``relative_tolerance``).
+    """
+
+    def __init__(self, graph: SessionGraph, options: HandheldGraphOptions):
+        self.graph = graph
+        self.options = options
+
+    def update(self, h: Hypothesis) -> dense_lm.DenseSolution:
+        """Adds the shared graph's new factors to the hypothesis's active graph and solves it,
+        warm-started (:func:`fg_rfid.dense_lm.solve`: dense algebra beats GTSAM's sparse
+        elimination on a window this small, and gives the covariance for free); keeps the
+        solution and its error."""
+        shared = self.graph
+        for i in range(h.n_factors, shared.size()):
+            h.graph.add(shared.factors.at(i))
+            h.natives.append(shared.natives[i])
+        h.n_factors = shared.size()
+        solution = dense_lm.solve(h.graph, self._active_values(h), self.options.max_iterations,
+                                  self.options.relative_tolerance, natives=h.natives)
+        h.error = solution.error
+        h.values.update(solution.values)
+        return solution
+
+    def marginalize(self, h: Hypothesis, boundary: int) -> None:
+        """Replaces the hypothesis's factors older than ``boundary`` (an index into the shared
+        graph) by their marginal on the variables the newer factors share with them."""
+        if boundary <= h.window_start:
+            return
+        shared = self.graph
+        old = gtsam.NonlinearFactorGraph()
+        for factor in h.summary:
+            old.add(factor)
+        for i in range(h.window_start, boundary):
+            old.add(shared.factors.at(i))
+        recent = gtsam.NonlinearFactorGraph()
+        recent.add(dense_lm.custom_factor(h.anchor))
+        for i in range(boundary, shared.size()):
+            recent.add(shared.factors.at(i))
+        recent_keys = set(graph_keys(recent))
+        old_keys = graph_keys(old)
+        keep = [key for key in old_keys if key in recent_keys]
+        linearization = gtsam.Values()
+        for key in old_keys:
+            copy_value(h.values, linearization, key)
+        at_keep = gtsam.Values()
+        for key in keep:
+            copy_value(h.values, at_keep, key)
+        marginal = old.linearize(linearization).marginal(keep)
+        summary = [gtsam.LinearContainerFactor(marginal.at(i), at_keep) for i in range(marginal.size())]
+        # The summary keeps the old factors' shape, not their level: carry the level so that
+        # hypotheses stay comparable.
+        h.summary_error += float(old.error(linearization)) - sum(float(f.error(at_keep)) for f in summary)
+        h.summary = summary
+        h.window_start = boundary
+        h.graph = gtsam.NonlinearFactorGraph(recent)
+        for factor in h.summary:
+            h.graph.add(factor)
+        h.natives = [h.anchor] + shared.natives[boundary:] + [None] * len(h.summary)
+
+    def smooth(self, h: Hypothesis) -> None:
+        """Re-solves the hypothesis on the whole graph (every read of the session), from its
+        current estimate, with GTSAM's Levenberg-Marquardt."""
+        shared = self.graph
+        full = gtsam.NonlinearFactorGraph(shared.factors)
+        full.add(dense_lm.custom_factor(h.anchor))
+        h.values = gtsam.LevenbergMarquardtOptimizer(full, h.values, self._lm_params()).optimize()
+        h.graph, h.summary, h.window_start, h.n_factors = full, [], 0, shared.size()
+        h.natives = shared.natives + [h.anchor]
+        h.summary_error = 0.0
+
+    def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(self.options.max_iterations)
+        lm.setRelativeErrorTol(self.options.relative_tolerance)
+        return lm
+
+    def _active_values(self, h: Hypothesis) -> gtsam.Values:
+        """The hypothesis's values of the variables its active graph holds."""
+        out = gtsam.Values()
+        for key in graph_keys(h.graph):
+            copy_value(h.values, out, key)
+        return out
