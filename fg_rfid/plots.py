@@ -36,7 +36,7 @@ def _ellipse(ax, centre: np.ndarray, cov: np.ndarray, **style) -> None:
 
 
 def plot_guide(result: GuideResult, path: str | Path) -> None:
-    """The guided walk (like the paper's Fig. 19): the user's pose at every SCAN, the target,
+    """The guided walk (like [P1] Fig. 19): the user's pose at every SCAN, the target,
     and where each SCAN's estimate put the target, with its 1-sigma ellipse and its distance
     error. World frame of the simulation, metres."""
     plt = _pyplot()
@@ -109,7 +109,7 @@ def plot_track(
     ellipse_every_s: float = 2.0,
 ) -> None:
     """A tracked path against the truth (when given), with 1-sigma ellipses every
-    ``ellipse_every_s`` seconds (like paper 2, Fig. 16). World frame of the antennas, metres."""
+    ``ellipse_every_s`` seconds (like [P2] Fig. 16). World frame of the antennas, metres."""
     plt = _pyplot()
     t, xy = result.as_arrays()
     fig, ax = plt.subplots(figsize=(5, 8))
@@ -144,7 +144,7 @@ def plot_track_comparison(
     ellipse_every_s: float = 2.0,
     title: str = "",
 ) -> None:
-    """Several trackers' paths of one recording against the truth, like paper 2, Fig. 16, which
+    """Several trackers' paths of one recording against the truth, like [P2] Fig. 16, which
     compares the estimates before and after its Kalman filter: one panel per method, each with
     its 1-sigma ellipses every ``ellipse_every_s`` seconds and its error over time below.
     World frame of the antennas, metres."""

@@ -1,4 +1,4 @@
-"""Closed loop: the handheld device guides a simulated user to the tag (paper section III-C).
+"""Closed loop: the handheld device guides a simulated user to the tag ([P1] section III-C).
 
 After every SCAN the device shows its estimate and instructs a TURN by the estimated bearing
 and a MOVE forward, ``min(distance - stop, max_step)`` but at least ``min_step`` (the last
@@ -25,10 +25,10 @@ from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import ScanEstimate
 from fg_rfid.handheld.factor_graph import HandheldGraph, HandheldGraphOptions, graph_options
 from fg_rfid.handheld.particle_filter import ParticleFilter, ParticleFilterOptions
-from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Session, build_session
 from fg_rfid.recording import COMMAND, READS, YAW
 from fg_rfid.recording.types import Commands, TagReads, YawSamples
+from fg_rfid.signal import wrap_deg
 from fg_rfid.sim.handheld import HandheldOptions, HandheldWorld, handheld_world
 
 METHODS = ("fg", "pf")

@@ -1,4 +1,4 @@
-"""The published particle filter (paper section II-E, Algorithm 1, eqs. (18)-(43)).
+"""The published particle filter ([P1] section II-E, Algorithm 1, eqs. (18)-(43)).
 
 A baseline, implemented as published. Particles live in the frame of the target, which is at
 ``T_ar = [0, 0]``; particle ``m`` is a user pose and arc radius:
@@ -43,9 +43,8 @@ from numpy.typing import ArrayLike, NDArray
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.scan_ls import SEARCH_BOX
-from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import Move, Scan, Session
-from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
+from fg_rfid.signal import TWO_PI, wavelength_m, wrap_deg, wrap_to_pi
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Single-scan least squares (paper section II-B, eqs. (9)-(15)).
+"""Single-scan least squares ([P1] section II-B, eqs. (9)-(15)).
 
 In the frame of the user at a SCAN (user ``U`` at the origin facing +y), the device at read
 ``i`` is on a circle of radius ``a`` (eq. 9)::

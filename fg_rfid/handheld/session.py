@@ -1,4 +1,4 @@
-"""A handheld session split into its SCAN, TURN and MOVE segments (paper section II).
+"""A handheld session split into its SCAN, TURN and MOVE segments ([P1] section II).
 
 The reader reads continuously; the device marks where each command starts and ends
 (``/handheld/command``). This module turns one recording (or in-memory arrays) into typed
@@ -9,7 +9,7 @@ segments that every handheld estimator consumes:
 - :class:`Turn`: the user's turn angle, unwrapped IMU yaw at the end minus at the start;
 - :class:`Move`: the phase change of the step (eq. 30) and the reads taken while walking.
 
-Conventions (CONTRACT.md): a SCAN starts with the device pointing straight ahead, so the
+Conventions (docs/conventions.md): a SCAN starts with the device pointing straight ahead, so the
 user's facing direction during the SCAN is the IMU yaw at the SCAN's start; angles are
 counter-clockwise positive.
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from fg_rfid.errors import EstimationError
-
 from fg_rfid.handheld.particle_filter import (
     ParticleFilter,
     ParticleFilterOptions,

@@ -15,8 +15,8 @@ from fg_rfid.handheld.scan_ls import (
     pairwise_cost,
     scan_cost,
 )
-from fg_rfid.signal import wrap_deg
 from fg_rfid.handheld.session import build_session
+from fg_rfid.signal import wrap_deg
 from tests.handheld.synthetic import EPC, LAM, synthetic_handheld
 
 ROT = np.radians(np.linspace(-45, 45, 61))

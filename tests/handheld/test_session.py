@@ -11,6 +11,7 @@ from fg_rfid.recording.types import Commands
 from fg_rfid.signal import TWO_PI
 from tests.handheld.synthetic import EPC, LAM, Synthetic, synthetic_handheld, write_synthetic
 
+
 def _session(syn: Synthetic, wrap=TWO_PI, **kw):
     return build_session(syn.reads, syn.yaw, syn.commands, phase_wrap_rad=wrap, epc=EPC, **kw)
 

@@ -29,7 +29,15 @@ from gtsam.symbol_shorthand import N, P
 from numpy.typing import NDArray
 
 from fg_rfid import dense_lm
-from fg_rfid.factors import ArcPhase, ArcReads, Bounds, RssiRange, arc_device_positions, arc_phase_residual, rssi_range_residual
+from fg_rfid.factors import (
+    ArcPhase,
+    ArcReads,
+    Bounds,
+    RssiRange,
+    arc_device_positions,
+    arc_phase_residual,
+    rssi_range_residual,
+)
 from fg_rfid.handheld.factor_graph.hypotheses import Hypothesis, HypothesisBank
 from fg_rfid.handheld.factor_graph.imu import HeadingWander
 from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions

@@ -11,7 +11,7 @@ class HandheldGraphOptions:
     a COTS reader, an IMU and a person; none is tuned per scenario.
 
     Attributes:
-        phase_sigma_rad: the reader's phase noise (paper section II-C: 0.1 rad).
+        phase_sigma_rad: the reader's phase noise ([P1] section II-C: 0.1 rad).
         multipath_rad: rms phase error of multipath indoors (reflections some 10 dB below the
             direct path bend the round-trip phase by a few tenths of a radian).
         multipath_length_m: how far the device moves before the multipath error changes (about
@@ -35,7 +35,7 @@ class HandheldGraphOptions:
         walk_lateral_frac: sideways error of a step as a fraction of its length (walking a few
             degrees off the facing), plus ``turn_shift_m``.
         imu_wander_deg: the slow error of an orientation filter's yaw (magnetic disturbances,
-            gyro integration): the paper's measured 2 deg, changing over seconds. It cancels in
+            gyro integration): [P1]'s measured 2 deg, changing over seconds. It cancels in
             a rotation measured over a short time and adds up over a longer one, so it enters
             the heading change between two poses as ``2 s^2 (1 - exp(-dt / tau))`` and every
             segment's device headings as a slowly varying error (a spline per SCAN, an offset
