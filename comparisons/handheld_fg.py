@@ -4,7 +4,7 @@ Every (scenario, seed) is simulated by ``fg_rfid.sim.handheld`` with multipath (
 point scatterers, also in ``random``, which has none by default) and frequency hopping
 (``--channel-plan``, FCC by default), split into a session and run through both estimators on
 the same reads: the factor graph (``HandheldGraph``, one SCAN at a time, as a device would, its
-update per SCAN timed) and the particle filter (paper parameters, PF seed = scenario seed). The
+update per SCAN timed) and the particle filter ([P1]'s parameters, PF seed = scenario seed). The
 estimate after every SCAN is compared with the truth at that SCAN.
 
 Figures of merit (the issue's done criteria): the final distance error (median, 90th
@@ -44,10 +44,10 @@ def run_one(task: tuple[str, int, str, int]) -> dict[str, Any]:
     from fg_rfid.errors import SessionError
     from fg_rfid.handheld.factor_graph import HandheldGraph
     from fg_rfid.handheld.particle_filter import run_particle_filter
-    from fg_rfid.signal import wrap_deg
     from fg_rfid.handheld.session import build_session
     from fg_rfid.recording import COMMAND, READS, YAW
     from fg_rfid.recording.types import Commands, TagReads, YawSamples
+    from fg_rfid.signal import wrap_deg
     from fg_rfid.sim.handheld import simulate_handheld
 
     scenario, seed, plan, scatterers = task

@@ -1,5 +1,5 @@
-"""Monte Carlo of the published particle filter on the simulated experiments of the handheld
-paper (section III: ExpSet1 ``exp1a``-``exp1c``, ExpSet2 ``exp2a``, ``exp2c``).
+"""Monte Carlo of the published particle filter on the simulated experiments of [P1]
+(section III: ExpSet1 ``exp1a``-``exp1c``, ExpSet2 ``exp2a``, ``exp2c``).
 
 Every (scenario, seed) is simulated by ``fg_rfid.sim.handheld``, split into a session, and run
 through ``fg_rfid.handheld.particle_filter`` with the paper's parameters (M = 1000, N = 20,
@@ -40,10 +40,10 @@ FACING_DEG = 15.0
 def run_one(task: tuple[str, int, str]) -> list[dict]:
     """Rows (one per SCAN) of one simulated session run through the PF."""
     from fg_rfid.handheld.particle_filter import ParticleFilterOptions, run_particle_filter
-    from fg_rfid.signal import wrap_deg
     from fg_rfid.handheld.session import build_session
     from fg_rfid.recording import COMMAND, READS, YAW
     from fg_rfid.recording.types import Commands, TagReads, YawSamples
+    from fg_rfid.signal import wrap_deg
     from fg_rfid.sim.handheld import simulate_handheld
 
     scenario, seed, prior = task

@@ -1,4 +1,4 @@
-"""The assumed-radius study of the handheld paper, section II-C (Figs. 5-7).
+"""The assumed-radius study of [P1] section II-C (Figs. 5-7).
 
 One SCAN sweeps +-45 deg at the true radius 0.5 m; the target is 1-10 m from the user at a
 random bearing within the sweep. The single-scan least squares (``fg_rfid.handheld.scan_ls``)
