@@ -6,9 +6,9 @@ noise of standard deviation ``sigma_i``, the Fisher information of the parameter
     J = sum_i g_i g_i' / sigma_i^2,     g_i = d phi_i / d theta,
 
 and any unbiased estimator has ``cov(theta_hat) >= J^-1``. The unknown offsets ``o_c`` (one per
-channel, or per contiguous unwrapped segment) and, for the handheld device, the arc radius are
-nuisance parameters: the bound on the target is the target block of the full inverse (their
-Schur complement), never the inverse of the target block alone.
+channel, or per run: a contiguous unwrapped stretch of one channel) and, for the handheld
+device, the arc radius are nuisance parameters: the bound on the target is the target block of
+the full inverse (their Schur complement), never the inverse of the target block alone.
 
 IMU yaw noise enters as extra per-read phase noise, ``sigma_i^2 = sigma_phi^2 +
 (d phi_i / d rot_i)^2 sigma_rot^2`` (first-order propagation of the device-position error).
@@ -65,7 +65,7 @@ def handheld_scan_bound(
 ) -> dict[str, float]:
     """CRB of one SCAN in the user's frame (user at the origin facing +y, CONTRACT.md).
 
-    The device is at ``P_i = a [-sin rot_i, cos rot_i]`` (paper 1, eq. 9). Parameters: target
+    The device is at ``P_i = a [-sin rot_i, cos rot_i]`` ([P1] eq. 9). Parameters: target
     (x, y), then the radius ``a`` (unless known) and one offset per channel.
 
     Returns:
@@ -142,7 +142,7 @@ def fixed_position_bound(
     sigma_phase_rad: float,
     reads_per_antenna: float,
 ) -> NDArray[np.float64]:
-    """CRB covariance (2x2) of a tag position from one burst of reads of calibrated fixed
+    """CRB covariance (2x2) of a tag position from one dwell of reads of calibrated fixed
     antennas (offsets known), ``reads_per_antenna`` reads on each antenna at one instant."""
     t = np.asarray(tag_xyz, dtype=float)
     a = np.asarray(antenna_xyz, dtype=float)

@@ -1,6 +1,6 @@
 """The signal model: wavelength, phase, wrapping and unwrapping, channel plans, reader units.
 
-Conventions (CONTRACT.md section 1):
+Conventions (the contract, docs/contract.md section 1):
 
     phase = (4 pi / lambda) d + offset   (mod wrap),   lambda = c / f
 
@@ -129,8 +129,8 @@ def unwrap_per_channel(
 
     Unwrapping across channels would mix offsets and wavelengths, so each channel is unwrapped
     on its own. A gap longer than ``max_gap_s`` between two reads of the same channel starts a
-    new segment: across such a gap the phase may have moved by more than half a wrap and the
-    two sides cannot be linked, so each segment carries its own unknown offset.
+    new run: across such a gap the phase may have moved by more than half a wrap and the
+    two sides cannot be linked, so each run carries its own unknown offset.
 
     Args:
         t_ns: read times (any order; each channel is taken in time order).
@@ -141,8 +141,9 @@ def unwrap_per_channel(
         max_gap_s: longest gap that unwrapping may bridge; ``None`` bridges any gap.
 
     Returns:
-        ``(unwrapped, segment)``: the unwrapped phase in the input order, and for every read the
-        index of its contiguous segment (0, 1, ... in order of first appearance in time).
+        ``(unwrapped, run)``: the unwrapped phase in the input order, and for every read the
+        index of its run, a contiguous stretch of one channel (0, 1, ... in order of first
+        appearance in time).
     """
     t = np.asarray(t_ns, dtype=np.int64)
     phase = np.asarray(phase_rad, dtype=float)
@@ -150,38 +151,38 @@ def unwrap_per_channel(
     freq = np.asarray(frequency_hz, dtype=float)
     n = t.size
     unwrapped = np.empty(n, dtype=float)
-    segment = np.full(n, -1, dtype=np.int64)
+    run = np.full(n, -1, dtype=np.int64)
     if n == 0:
-        return unwrapped, segment
+        return unwrapped, run
     keys = np.stack([ant.astype(float), np.round(freq)], axis=1)
     _, channel = np.unique(keys, axis=0, return_inverse=True)
     channel = channel.ravel()
     order = np.lexsort((t, channel))
     c_sorted, t_sorted = channel[order], t[order]
-    new_segment = np.ones(n, dtype=bool)
+    new_run = np.ones(n, dtype=bool)
     same_channel = c_sorted[1:] == c_sorted[:-1]
     if max_gap_s is None:
-        new_segment[1:] = ~same_channel
+        new_run[1:] = ~same_channel
     else:
         gap = np.diff(t_sorted) > max_gap_s * 1e9
-        new_segment[1:] = ~same_channel | gap
-    seg_sorted = np.cumsum(new_segment) - 1
-    starts = np.flatnonzero(new_segment)
+        new_run[1:] = ~same_channel | gap
+    run_sorted = np.cumsum(new_run) - 1
+    starts = np.flatnonzero(new_run)
     ends = np.append(starts[1:], n)
     phase_sorted = phase[order]
     out_sorted = np.empty(n, dtype=float)
     for s, e in zip(starts, ends):
         out_sorted[s:e] = unwrap_phase(phase_sorted[s:e], wrap_rad)
     unwrapped[order] = out_sorted
-    raw_segment = np.empty(n, dtype=np.int64)
-    raw_segment[order] = seg_sorted
-    # Renumber segments by the time of their first read, so numbering is stable and readable.
-    first_time = np.full(seg_sorted[-1] + 1, np.iinfo(np.int64).max)
-    np.minimum.at(first_time, raw_segment, t)
+    raw_run = np.empty(n, dtype=np.int64)
+    raw_run[order] = run_sorted
+    # Renumber runs by the time of their first read, so numbering is stable and readable.
+    first_time = np.full(run_sorted[-1] + 1, np.iinfo(np.int64).max)
+    np.minimum.at(first_time, raw_run, t)
     rank = np.empty_like(first_time)
     rank[np.argsort(first_time, kind="stable")] = np.arange(first_time.size)
-    segment[:] = rank[raw_segment]
-    return unwrapped, segment
+    run[:] = rank[raw_run]
+    return unwrapped, run
 
 
 @dataclass(frozen=True)

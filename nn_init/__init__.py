@@ -1,7 +1,7 @@
-"""The hyperbola network of paper 2: tag position from the phase differences of two antenna pairs.
+"""The hyperbola network of [P2]: tag position from the phase differences of two antenna pairs.
 
 A network trained for one fixed installation maps the unwrapped phase difference of every
-antenna pair to the tag's position (paper 2, eq. 11); the fixed-antenna tracker uses it as
+antenna pair to the tag's position ([P2] eq. 11); the fixed-antenna tracker uses it as
 the initial guess of the factor graph, and the ``nn-kf`` method as its measurement.
 
 - ``nn_init.geometry``: the installation (antennas, pairs, area, tag plane, frequency).

@@ -1,12 +1,12 @@
 """Where a geometry's phase differences do not fix the tag's position: twin points.
 
-The network of paper 2 assumes "a unique 1-to-1 mapping between the phase differences and the
+The network of [P2] assumes "a unique 1-to-1 mapping between the phase differences and the
 actual positions" (section II-B). That fails where two points of the area lie on the same
 hyperbola of every pair. A pair's hyperbolas are symmetric about the pair's axis, so when
 that axis runs through the area, a point and its mirror image share that pair's phase
 difference; if the other pair's hyperbola through the point crosses the mirrored branch
 inside the area too, both points give identical inputs and no network can tell them apart.
-Trained with the distance loss of eq. (12), under which every point between two twins costs
+Trained with the distance loss of eq. 12, under which every point between two twins costs
 the same, the network settles on one of them, and the other gets their whole separation as
 its error.
 
@@ -109,6 +109,6 @@ def _residual_and_jacobian(
         to_b = tag - geometry.antenna_position(b)
         d_a = np.linalg.norm(to_a, axis=1)
         d_b = np.linalg.norm(to_b, axis=1)
-        residual[:, j] = scale * (d_a - d_b) - goal[:, j]  # eq. (7)
+        residual[:, j] = scale * (d_a - d_b) - goal[:, j]  # eq. 7
         jacobian[:, j, :] = scale * (to_a[:, :2] / d_a[:, None] - to_b[:, :2] / d_b[:, None])
     return residual, jacobian

@@ -103,7 +103,7 @@ class Geometry:
         """``d_a - d_b`` for every pair at tag positions ``(x, y)`` on the tag plane: shape (n, pairs).
 
         3-D distances, so antennas at other heights than the tag give the cut of a 3-D
-        hyperboloid with the tag's plane (paper 2, section II-D).
+        hyperboloid with the tag's plane ([P2] section II-D).
         """
         pts = np.stack([np.ravel(x), np.ravel(y), np.full(np.size(x), self.tag_height_m)], axis=1)
         out = np.empty((pts.shape[0], len(self.pairs)))
@@ -114,7 +114,7 @@ class Geometry:
         return out
 
     def phase_differences(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Theoretical unwrapped phase differences ``4 pi (d_a - d_b) / lambda`` (paper 2, eq. 7)."""
+        """Theoretical unwrapped phase differences ``4 pi (d_a - d_b) / lambda`` ([P2] eq. 7)."""
         return 4.0 * np.pi / self.wavelength_m * self.distance_differences(x, y)
 
     def to_dict(self) -> dict:
@@ -202,7 +202,7 @@ def _pair(center: tuple[float, float], axis_deg: float, z: float) -> list[tuple[
 
 
 def arrangement(name: str, antenna_height_m: float = 1.0, tag_height_m: float = 1.0) -> Geometry:
-    """One of the four arrangements of paper 2, Fig. 8, in its 3 x 6 m area.
+    """One of the four arrangements of [P2] Fig. 8, in its 3 x 6 m area.
 
     The area is x in [0, 3], y in [0, 6]; the antennas stand on the wall y = 0 or at its
     corners, pairs 0.15 m apart (below lambda / 2):
@@ -215,7 +215,7 @@ def arrangement(name: str, antenna_height_m: float = 1.0, tag_height_m: float = 
 
     A pair's phase difference is symmetric about the line through its two antennas, so where
     that line crosses the area, mirrored points ("twins") give the same phase differences and no
-    network can tell them apart (paper 2, section II-B, needs a 1-to-1 map). In ``D`` both axes
+    network can tell them apart ([P2] section II-B, needs a 1-to-1 map). In ``D`` both axes
     therefore point out of the area: pairs centred 0.3 m from the corners of the wall, at 150
     and 30 degrees. (Axes at 30 and 150 degrees, pointing into the room, would leave 28 % of
     the area with twins and double the median position error per read.)

@@ -1,12 +1,12 @@
-"""The hyperbola network of paper 2 (Fig. 6) as a pure-numpy model: load, check, predict.
+"""The hyperbola network of [P2] (Fig. 6) as a pure-numpy model: load, check, predict.
 
 The network maps the unwrapped phase difference of every antenna pair to the tag's position
-in the tag plane, ``F_NN(dphi_12, dphi_34) = A_tag`` (paper 2, eq. 11): it stands for solving
+in the tag plane, ``F_NN(dphi_12, dphi_34) = A_tag`` ([P2] eq. 11): it stands for solving
 the two hyperbola equations (9) and (10), which has no closed form. It is trained once per
 installation (``nn_init.train``, which needs torch); this module needs only numpy, so
 tracking never imports torch.
 
-Architecture (paper 2, section II-C, Fig. 6): inputs one phase difference per pair, hidden
+Architecture ([P2] section II-C, Fig. 6): inputs one phase difference per pair, hidden
 layers of 12, 24, 48, 64, 128 and 256 ReLU units, two outputs (x, y). Two choices of ours:
 
 - Inputs and outputs are normalised inside the model: every pair's phase difference is mapped
@@ -41,7 +41,7 @@ from fg_rfid.errors import GeometryError, ModelFileError
 from fg_rfid.signal import TWO_PI
 from nn_init.geometry import Area, Geometry
 
-#: Hidden layer widths of paper 2, Fig. 6.
+#: Hidden layer widths of [P2] Fig. 6.
 HIDDEN_LAYER_WIDTHS = (12, 24, 48, 64, 128, 256)
 MODEL_FORMAT = "fg_rfid.hyperbola_model/1"
 
@@ -50,7 +50,7 @@ MODEL_FORMAT = "fg_rfid.hyperbola_model/1"
 class TrainingReport:
     """How a model was trained and how accurate it is on a dense grid of its area.
 
-    The error of a grid point is ``||A_est - A_real||`` (paper 2, section III-A); the
+    The error of a grid point is ``||A_est - A_real||`` ([P2] section III-A); the
     statistics are over ``eval_points`` points ``eval_step_m`` apart covering the area.
     ``history`` holds ``(epoch, held-out mean error in m, elapsed s)`` at every check, the
     held-out points being the centres of the training grid's cells. ``twin_fraction`` is the
@@ -158,7 +158,7 @@ def area_grid(area: Area, step_m: float, *, cell_centres: bool = False) -> NDArr
 
 
 def max_phase_difference_rad(geometry: Geometry) -> NDArray[np.float64]:
-    """The largest |dphi| each pair can show, ``4 pi d_12 / lambda`` (paper 2, eq. 6, Fig. 1).
+    """The largest |dphi| each pair can show, ``4 pi d_12 / lambda`` ([P2] eq. 6, Fig. 1).
 
     With the tag plane at another height than the antennas, |d_a - d_b| is still at most the
     spacing (triangle inequality), so the bound holds in 3-D too.
@@ -170,7 +170,7 @@ def max_phase_difference_rad(geometry: Geometry) -> NDArray[np.float64]:
 def phase_difference_candidates(
     dphi_rad: ArrayLike, limit_rad: ArrayLike, period_rad: float = TWO_PI
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Every shift ``dphi + k * period`` a pair's phase difference can take (paper 2, II-D).
+    """Every shift ``dphi + k * period`` a pair's phase difference can take ([P2] II-D).
 
     For pairs wider than lambda / 2 a measured phase difference is known only modulo 2 pi;
     ``k`` runs over every integer for which some sample stays within ``|dphi| <= limit``.
@@ -274,7 +274,7 @@ class HyperbolaModel:
         )
 
     def predict(self, dphi_rad: ArrayLike) -> NDArray[np.float64]:
-        """Tag positions for unwrapped phase differences, eq. (11).
+        """Tag positions for unwrapped phase differences, eq. 11.
 
         Args:
             dphi_rad: phase differences ``phi_a - phi_b`` of every pair, in radians at the

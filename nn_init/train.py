@@ -1,4 +1,4 @@
-"""Training the hyperbola network of paper 2 (section II-C) for one antenna geometry (torch).
+"""Training the hyperbola network of [P2] (section II-C) for one antenna geometry (torch).
 
 Data: the theoretical unwrapped phase differences (eq. 7) on a regular grid of the area, the
 targets the grid points themselves; no validation split, since the network only has to fit
@@ -107,7 +107,7 @@ def torch_network(model: HyperbolaModel) -> HyperbolaNet:
 
 
 def distance_loss(estimate: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
-    """Mean Euclidean distance between positions, eq. (12).
+    """Mean Euclidean distance between positions, eq. 12.
 
     A 1e-12 m^2 floor under the square root keeps the gradient finite at zero error.
     """

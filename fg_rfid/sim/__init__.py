@@ -1,8 +1,8 @@
 """Simulators of handheld and fixed-antenna recordings, and the propagation they share.
 
 - ``simulate_handheld`` / ``HandheldWorld``: a user finding a tag with SCAN / TURN / MOVE
-  (paper 1), as whole scenarios or stepped command by command for a guide loop;
-- ``simulate_fixed``: a tag moving in front of fixed antenna pairs (paper 2).
+  ([P1]), as whole scenarios or stepped command by command for a guide loop;
+- ``simulate_fixed``: a tag moving in front of fixed antenna pairs ([P2]).
 
 Both return the setup, the messages per topic and the ground truth, and write MCAP on request.
 The same seed gives byte-identical messages.

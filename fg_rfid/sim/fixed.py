@@ -1,9 +1,9 @@
-"""Fixed-antenna simulator: a tag moves in a room watched by antenna pairs (paper 2).
+"""Fixed-antenna simulator: a tag moves in a room watched by antenna pairs ([P2]).
 
-The antennas stand where ``nn_init.geometry`` puts them (arrangements A-D of paper 2, Fig. 8,
+The antennas stand where ``nn_init.geometry`` puts them (arrangements A-D of [P2] Fig. 8,
 in a 3 x 6 m area); the tag moves in the plane ``z = tag_height_m`` along one of the paths:
 
-- ``straight``: back and forth along a line 3-5 m long across the area (paper 2, Fig. 9);
+- ``straight``: back and forth along a line 3-5 m long across the area ([P2] Fig. 9);
 - ``triangle``: round and round a triangle (Fig. 9);
 - ``random``: from random waypoint to random waypoint (Fig. 9);
 - ``human``: a museum visitor (section IV-B): walks to an exhibit, stops there for some
@@ -11,10 +11,10 @@ in a 3 x 6 m area); the tag moves in the plane ``z = tag_height_m`` along one of
 
 Walking speed is 0.5-1 m/s, drawn per leg. The reader cycles through its antennas, dwelling
 25-50 ms on each (less 1 ms for switching), and reads at random (Poisson) times within a dwell,
-so reads of different antennas are never simultaneous (paper 2, section IV-A: "the
+so reads of different antennas are never simultaneous ([P2] section IV-A: "the
 measurements are not collected at the same time for each antenna"). A read's phase is the
 round-trip phase (with multipath when there are scatterers) plus the offset of its antenna
-port and carrier frequency, plus noise, wrapped (paper 2, eq. (1)).
+port and carrier frequency, plus noise, wrapped ([P2] eq. 1).
 
 Everything is generated in time order, a few seconds at a time, and can be streamed to the
 file without keeping the messages (``keep_messages=False``), so an hour-long recording needs
@@ -77,7 +77,7 @@ class FixedOptions:
         speed_m_s: walking speed; ``None`` draws one per leg in 0.5-1.0 m/s.
         antenna_height_m: height of the antennas of the built-in arrangements.
         tag_height_m: height of the plane the tag moves in (built-in arrangements).
-        phase_sigma_rad: standard deviation of the phase noise (paper 2, eq. (2)).
+        phase_sigma_rad: standard deviation of the phase noise ([P2] eq. 2).
         phase_wrap_rad: the reader's phase wrap, ``2 pi`` or ``pi``.
         random_pi: the reader adds pi to a read's phase at random (half of the reads).
         channel_plan: ``fixed`` (one carrier, ``frequency_hz``), ``etsi`` or ``fcc`` (hopping).
@@ -578,7 +578,7 @@ def simulate_fixed(
         path: one of ``PATHS``: ``straight``, ``triangle``, ``random``, ``human``.
         seed: the random seed; the same seed gives byte-identical messages.
         out: the ``.mcap`` file to write (streamed, in time order), or ``None``.
-        arrangement: ``A``-``D`` (paper 2, Fig. 8; ``D`` is the paper's choice) built with
+        arrangement: ``A``-``D`` ([P2] Fig. 8; ``D`` is the paper's choice) built with
             ``options.antenna_height_m`` and ``options.tag_height_m``, or a ``Geometry``
             (its own tag plane is used).
         options: behaviour of tag and reader (``FixedOptions``).

@@ -1,4 +1,4 @@
-"""Handheld reader simulator: a user finds a tag with SCAN / TURN / MOVE (paper 1, section II).
+"""Handheld reader simulator: a user finds a tag with SCAN / TURN / MOVE ([P1] section II).
 
 The world holds one target tag (and optionally a second, non-target tag), the user and the
 handheld device: one reader antenna and an IMU. The user stands at ``U`` facing ``facing``;
@@ -7,7 +7,7 @@ user, so the device is at
 
     P = U + a (cos(yaw), sin(yaw)),   yaw = facing + rot
 
-where ``rot`` is the sweep of a SCAN (0 outside SCANs). That is paper 1, eq. (9), written in
+where ``rot`` is the sweep of a SCAN (0 outside SCANs). That is [P1] eq. 9, written in
 the world frame: a SCAN starts with ``rot = 0`` (device straight ahead), the user's facing
 during a SCAN is the device yaw at its start, and the user's position is the centre of the
 circle the device sweeps (CONTRACT.md, handheld semantics). ``a`` is the user's and unknown to
@@ -20,11 +20,11 @@ with distance (``beam_gain``, ``rssi_dbm``, ``read_probability``). Its phase is 
 phase (with multipath when there are scatterers) plus the per-frequency offset, plus noise,
 wrapped (``report_phase``). The IMU reports the device yaw at 100 Hz with white noise (2 deg),
 a constant bias (0.2 deg), a slow random-walk drift, an arbitrary zero, wrapped to
-``[0, 2 pi)`` (paper 1, eqs. (5)-(6) and section II-A).
+``[0, 2 pi)`` ([P1] eq. 5-6 and section II-A).
 
 Two ways in:
 
-- ``simulate_handheld(scenario, seed)``: the scenarios of paper 1, section III (``exp1a``,
+- ``simulate_handheld(scenario, seed)``: the scenarios of [P1] section III (``exp1a``,
   ``exp1b``, ``exp1c``, ``exp2a``, ``exp2c``) and ``random``, scripted end to end;
 - ``HandheldWorld``: a world stepped command by command (``scan``, ``turn``, ``move``), for a
   guide loop that instructs the simulated user after every SCAN. The scenarios are scripts
@@ -78,7 +78,7 @@ class HandheldOptions:
     COTS handheld reader and IMU and a careful adult user.
 
     Attributes:
-        phase_sigma_rad: standard deviation of the reader's phase noise (paper 1: 0.1 rad).
+        phase_sigma_rad: standard deviation of the reader's phase noise ([P1]: 0.1 rad).
         phase_wrap_rad: the reader's phase wrap, ``2 pi`` or ``pi``; stated in the setup.
         random_pi: the reader adds pi to a read's phase at random (half of the reads).
         channel_plan: ``fixed`` (one carrier, ``frequency_hz``), ``etsi`` (4 channels, 4 s
@@ -94,7 +94,7 @@ class HandheldOptions:
         read_rate_hz: the reader's read attempts per second per tag; ``None`` draws one in
             30-80 per recording. Attempts succeed with the RSSI-dependent read probability.
         second_tag: a non-target tag 1-3 m from the target is read as well.
-        tag_height_offset_m: tag height minus antenna height (paper 1, section II-D).
+        tag_height_offset_m: tag height minus antenna height ([P1] section II-D).
         device_height_m: height of the antenna above the floor.
         radius_m: the user's sweep radius ``a``; ``None`` draws one in 0.35-0.6 m.
         radius_walk_m: standard deviation of the slow wander of the radius (periods of
@@ -113,7 +113,7 @@ class HandheldOptions:
             (magnetic disturbances, gyro integration; it changes over seconds, with frequencies
             0.05-0.5 Hz). An orientation filter's output is smooth, so its error is mostly slow:
             with the white jitter it makes the paper's measured 2 deg standard deviation.
-        imu_bias_deg: the IMU's constant yaw error (paper 1: mean error 0.2 deg).
+        imu_bias_deg: the IMU's constant yaw error ([P1]: mean error 0.2 deg).
         imu_drift_deg_per_sqrt_s: random-walk drift of the IMU yaw.
         truth_rate_hz: rate of ``/truth/user_pose``.
     """
@@ -665,11 +665,11 @@ class HandheldWorld:
         ]
 
 
-# -- scenarios (paper 1, section III) ---------------------------------------------------------
+# -- scenarios ([P1] section III) ---------------------------------------------------------
 
-#: exp1*: the target's initial distance along the walking direction (paper 1, Table I, 1.C).
+#: exp1*: the target's initial distance along the walking direction ([P1] Table I, 1.C).
 EXP1_AHEAD_M = 3.07
-#: exp1*: the initial angle between the walking direction and the target (paper 1, section III-A).
+#: exp1*: the initial angle between the walking direction and the target ([P1] section III-A).
 EXP1_ANGLE_DEG = {"exp1a": 15.9, "exp1b": 8.1, "exp1c": 0.0}
 EXP1_STEP_M = 0.41
 EXP1_SCANS = 6
@@ -680,7 +680,7 @@ WIDE_SWEEP_DEG = 80.0
 SWEEP_DEG = 45.0
 #: random: the user stops stepping once closer than 1.1 m, or after this many steps.
 RANDOM_MAX_STEPS = 12
-#: exp2* take place in a multipath-rich computer lab (paper 1, section III-B).
+#: exp2* take place in a multipath-rich computer lab ([P1] section III-B).
 EXP2_SCATTERERS = 6
 
 
@@ -701,7 +701,7 @@ def handheld_world(scenario: str, seed: int, options: HandheldOptions | None = N
     rng = np.random.default_rng(seeded_rng(seed, "handheld-scenario", scenario))
     facing = math.pi / 2
     if scenario in EXP1_ANGLE_DEG:
-        # Target to the right (negative bearing), as in paper 1, Table I and Fig. 14.
+        # Target to the right (negative bearing), as in [P1] Table I and Fig. 14.
         tag_xy = (EXP1_AHEAD_M * math.tan(math.radians(EXP1_ANGLE_DEG[scenario])), EXP1_AHEAD_M)
         scatterers = 0
     elif scenario in EXP2_STEPS_M:
@@ -726,7 +726,7 @@ def _script(world: HandheldWorld, scenario: str) -> None:
     performed with a human's error). In ``random`` the user just steps.
     """
     if scenario in EXP1_ANGLE_DEG:
-        # The user walks straight on (+y) and never turns towards the tag (paper 1, section III-A).
+        # The user walks straight on (+y) and never turns towards the tag ([P1] section III-A).
         world.scan(SWEEP_DEG)
         for k in range(1, EXP1_SCANS):
             world.move(max(0.0, k * EXP1_STEP_M - world.user_pose()[1]))
