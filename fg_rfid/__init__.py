@@ -1,7 +1,7 @@
 """fg_rfid: find and track UHF RFID tags from the phase of the reader's signal.
 
-The conventions (units, frames, the phase model) are those of CONTRACT.md, reproduced in
-``docs/conventions.md``.
+The conventions (units, frames, the phase model) are those of the contract, docs/contract.md,
+summarised with what the code adds in docs/conventions.md.
 """
 
 from fg_rfid.errors import (

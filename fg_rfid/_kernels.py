@@ -4,7 +4,8 @@ The handheld factor graph evaluates each SCAN's, TURN's and MOVE's phase factor 
 per update and hypothesis; in numpy each evaluation is some fifty array operations on a few
 hundred reads, so its cost is numpy's per-call overhead, not arithmetic. One fused loop over
 the reads does the same work in a few microseconds. The model and its Jacobian are documented
-where they are used, in ``fg_rfid/factors.py`` (``arc_phase_residual``).
+where they are used, in ``fg_rfid/factors/`` (``arc_phase.arc_phase_residual``,
+``interval.interval_phase_residual``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from fg_rfid import levenberg_marquardt as lm
 
 #: Robust losses, by code: plain whitening, Huber, Cauchy.
 GAUSSIAN, HUBER, CAUCHY = 0, 1, 2
@@ -27,7 +30,7 @@ def arc_phase(
     wrap: float, loss: int, threshold: float, jac: np.ndarray,
 ) -> np.ndarray:
     """Whitened, robust residuals of the reads; with ``jac`` of shape (n, width) (zeros on
-    entry), their Jacobian in the layout of ``fg_rfid.factors._ArcLayout``. ``wobble`` and
+    entry), their Jacobian in the layout of ``fg_rfid.factors.arc_phase._ArcLayout``. ``wobble`` and
     ``heading`` are empty when not modelled, ``wrap`` <= 0 keeps residuals unwrapped; with
     ``sigma`` all ones and ``loss`` GAUSSIAN the raw residuals and Jacobian come out."""
     n = phase.size
@@ -63,7 +66,7 @@ def arc_phase(
             r -= k * basis[i, j] * wobble[j]
         if wrap > 0.0:
             r = (r + 0.5 * wrap) % wrap - 0.5 * wrap
-        # Robust whitening (fg_rfid.factors.robust_whiten): 0.5 out^2 = rho(r / sigma).
+        # Robust whitening (fg_rfid.factors.robust.robust_whiten): 0.5 out^2 = rho(r / sigma).
         e = r / sigma[i]
         a = abs(e)
         de = 1.0
@@ -208,7 +211,7 @@ def local_quadratic(q: np.ndarray, ts: np.ndarray, ys: np.ndarray, h: float) -> 
 # The fixed-antenna tracker linearises one interval's factor (a dozen reads, a few dwells) in
 # every iSAM2 update, measures every interval's dwells, and solves windows of 50-80 variables
 # some ten times per sharp turn: small problems, where numpy's and GTSAM's per-call overheads
-# are most of the cost. The model and its Jacobians are documented in ``fg_rfid/factors.py``.
+# are most of the cost. The model and its Jacobians are documented in ``fg_rfid/factors/interval.py``.
 
 #: Rows of a fixed-antenna interval, by kind: a read's phase, a dwell's radial velocity, a pair link.
 READ, DWELL, LINK = 0, 1, 2
@@ -231,7 +234,7 @@ def interval_rows(
     on entry) their Jacobian is written into it; with ``hessian`` of shape (x.size, x.size)
     and ``gradient`` (x.size), ``J'J`` and ``-J'r`` are added to them (a dense solver's normal
     equations). With ``sigma`` empty and ``loss`` GAUSSIAN the raw residuals and Jacobian come
-    out. The model is documented in ``fg_rfid/factors.py`` (``interval_phase_residual``,
+    out. The model is documented in ``fg_rfid/factors/interval.py`` (``interval_phase_residual``,
     ``radial_velocity_residual``, ``pair_link_residual``).
     """
     rows = kind.size
@@ -349,8 +352,7 @@ def reader_dwells(
     wrap: float, gap_ns: float, min_reads: int, min_s: float, sigma_scale: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The radial velocity of every reader dwell of an interval's reads (in time order): the
-    loop of ``fg_rfid.fixed.factor_graph.FactorGraphTracker._measure_bursts`` (documented
-    there).
+    loop of ``measure_dwells`` in ``fg_rfid.fixed.factor_graph.intervals`` (documented there).
 
     Returns:
         For each dwell of at least ``min_reads`` reads over ``min_s``: the index of its first
@@ -465,7 +467,7 @@ def turned_velocity(
     xyz_b: np.ndarray, rate_b: np.ndarray, sigma_b: np.ndarray, alpha_b: np.ndarray, t_b: float,
     prior_sigma: float, relevance_rate: float, max_speed: float,
 ) -> np.ndarray:
-    """The Kalman update of ``fg_rfid.fixed.factor_graph.FactorGraphTracker._turned_velocity``
+    """The Kalman update of ``fg_rfid.fixed.factor_graph.seeding.turned_velocity``
     (documented there) for a tag at ``p`` (in the plane ``plane_z`` when 2-D), from the dwells
     of two intervals starting at ``t_a``, ``t_b`` (ns; a dwell at ``alpha`` is at ``t + alpha
     dt_ns``): ``v + P U' (U P U' + R)^-1 (rate - U v)``, ``P = prior_sigma^2 I``, ``R`` the
@@ -541,11 +543,10 @@ def window_lm(
     relative_tol: float, absolute_tol: float, lambda_initial: float, lambda_factor: float, lambda_max: float,
     min_fidelity: float,
 ) -> tuple[np.ndarray, float]:
-    """The Levenberg-Marquardt loop of ``fg_rfid.fixed.factor_graph._optimize`` (GTSAM's, step
-    for step; documented there) on a window's linear rows ``A x - c`` and interval rows
-    (``interval_rows``): the solution and its error."""
+    """Levenberg-Marquardt with GTSAM's rule (``fg_rfid.levenberg_marquardt.GTSAM``, which takes
+    every decision) on a window's linear rows ``A x - c`` and interval rows (``interval_rows``):
+    the solution and its error."""
     n = x0.size
-    eps = np.finfo(np.float64).eps
     none2, none1 = np.zeros((0, 0)), np.zeros(0)
     hessian = np.empty((n, n))
     gradient = np.empty(n)
@@ -554,47 +555,40 @@ def window_lm(
     error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states, offsets, wrap,
                           min_range, loss, width, none2, none1)
     lam = lambda_initial
-    done = 0
+    iterations = 0
     while error > 0.0:
         before = error
         linear_error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states,
                                      offsets, wrap, min_range, loss, width, hessian, gradient)
-        while True:
-            success = stop = False
-            trial, trial_error = x, error
-            damped = hessian.copy()
-            for i in range(n):
-                damped[i, i] += lam
+        iterations += 1
+        accepted = False
+        predicted = 0.0
+        while not lm.exhausted(lm.GTSAM, lam, lambda_max):
+            verdict = lm.REJECT
             solved = True
             try:
-                lower = np.linalg.cholesky(damped)
+                lower = np.linalg.cholesky(lm.damped(hessian, lam, lm.GTSAM))
             except Exception:  # not positive definite: GTSAM's indeterminate system
                 solved = False
             if solved:
                 # (H + lambda I) step = g by the two triangular solves
                 step = _cholesky_solve(lower, gradient)
                 # the decrease of the linearised cost (GTSAM's GaussianFactorGraph::deltaError)
-                linear_change = gradient @ step - 0.5 * (step @ (hessian @ step))
-                if linear_change >= 0.0:
+                predicted = gradient @ step - 0.5 * (step @ (hessian @ step))
+                verdict = lm.screen(lm.GTSAM, predicted, absolute_tol)
+                if verdict == lm.TRY:
                     trial = x + step
-                    trial_error = _window_error(trial, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma,
-                                                states, offsets, wrap, min_range, loss, width, none2, none1)
-                    change = error - trial_error
-                    if linear_change > eps * linear_error:
-                        success = change / linear_change > min_fidelity
-                    stop = abs(change) < relative_tol * error
-            if success:
-                x, error, done = trial, trial_error, done + 1
-                lam /= lambda_factor
+                    trial_error = _window_error(trial, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured,
+                                                sigma, states, offsets, wrap, min_range, loss, width, none2, none1)
+                    verdict = lm.judge(lm.GTSAM, error, trial_error, predicted, linear_error, relative_tol, min_fidelity)
+                    if verdict == lm.ACCEPT:
+                        x, error, accepted = trial, trial_error, True
+            if verdict == lm.STOP:
                 break
-            if stop:
+            lam = lm.next_damping(lam, verdict, lambda_factor, 0.0)
+            if accepted:
                 break
-            lam *= lambda_factor
-            if lam >= lambda_max:
-                break
-        # GTSAM's checkConvergence
-        decrease = before - error
-        if (done >= max_iterations or error <= 0.0 or decrease <= relative_tol * before or decrease <= absolute_tol
-                or not np.isfinite(before)):
+        if lm.converged(lm.GTSAM, before, error, predicted, accepted, iterations, max_iterations, relative_tol,
+                        absolute_tol):
             break
     return x, error

@@ -36,6 +36,12 @@ from scipy.linalg import LinAlgError
 from scipy.linalg.lapack import dpotrf, dpotrs
 from threadpoolctl import ThreadpoolController
 
+from fg_rfid import levenberg_marquardt as lm
+
+#: Marquardt's damping: tenfold up after a refused step, down after a taken one, never below the floor.
+LAMBDA_FACTOR = 10.0
+LAMBDA_MIN = 1e-12
+
 
 @cache
 def _blas() -> ThreadpoolController:
@@ -250,10 +256,11 @@ def solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iteratio
 
     Each iteration linearises the graph at the current values and tries damped steps,
     ``(H + lambda diag(H)) dx = g``, raising lambda tenfold until one lowers the error and
-    lowering it after every success. It stops after a step whose predicted decrease (the
-    Gauss-Newton model's) is below ``absolute_tolerance`` or ``relative_tolerance`` of the
-    error: the information matrix returned is then the one linearised just before that last,
-    small step.
+    lowering it after every success; the rule is :data:`fg_rfid.levenberg_marquardt.MARQUARDT`
+    (its damping, step acceptance and stopping are stated there). It stops after a step whose
+    predicted decrease (the Gauss-Newton model's) is below ``absolute_tolerance`` or
+    ``relative_tolerance`` of the error: the information matrix returned is then the one
+    linearised just before that last, small step.
 
     Args:
         graph: the factors; every key they name must be in ``initial``.
@@ -292,33 +299,31 @@ def _solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterati
     hessian, gradient = problem.normal_equations(values)
     iterations = 1
     while True:
-        diag = np.diag(np.maximum(np.diag(hessian), 1e-12))
-        predicted, accepted = 0.0, False
-        while lam <= lambda_max:
+        before, predicted, accepted = error, 0.0, False
+        while not lm.exhausted(lm.MARQUARDT, lam, lambda_max):
             try:
-                step = _cho_solve(_cholesky(hessian + lam * diag), gradient)
+                step = _cho_solve(_cholesky(lm.damped(hessian, lam, lm.MARQUARDT)), gradient)
             except LinAlgError:
-                lam *= 10.0
+                lam = lm.next_damping(lam, lm.REJECT, LAMBDA_FACTOR, LAMBDA_MIN)
                 continue
             # The decrease the (undamped) Gauss-Newton model predicts for this step.
             predicted = float(gradient @ step - 0.5 * step @ hessian @ step)
-            if predicted < absolute_tolerance:
-                break  # at a minimum already: nothing to gain
+            if lm.screen(lm.MARQUARDT, predicted, absolute_tolerance) == lm.STOP:
+                break
             delta = gtsam.VectorValues()
             for key in keys:
                 start, dim = index[key]
                 delta.insert(key, step[start : start + dim])
             trial = values.retract(delta)
             trial_error = problem.error(trial)
-            if np.isfinite(trial_error) and trial_error < error:
+            verdict = lm.judge(lm.MARQUARDT, error, trial_error, predicted, error, relative_tolerance, 0.0)
+            lam = lm.next_damping(lam, verdict, LAMBDA_FACTOR, LAMBDA_MIN)
+            if verdict == lm.ACCEPT:
                 values, error, accepted = trial, trial_error, True
-                lam = max(lam / 10.0, 1e-12)
                 break
-            lam *= 10.0
-        # Converged when the model promised (and the step took) less than the tolerance: near
-        # a minimum Gauss-Newton converges quadratically, so the step just taken left far less.
-        # The information matrix is then the one linearised just before that last small step.
-        if not accepted or predicted < max(absolute_tolerance, relative_tolerance * error) or iterations >= max_iterations:
+        # The information matrix is the one linearised just before the last (small) step.
+        if lm.converged(lm.MARQUARDT, before, error, predicted, accepted, iterations, max_iterations,
+                        relative_tolerance, absolute_tolerance):
             break
         hessian, gradient = problem.normal_equations(values)
         iterations += 1
