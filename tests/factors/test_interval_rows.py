@@ -153,18 +153,20 @@ def test_tracker_factor_jacobians_match_numerical(state_dim):
         sim.setup, sim.truth.target_epc, model=ExactHyperbolaSolver(sim.truth.geometry), robust="gaussian",
         state_dim=state_dim,
     )
-    tracker._origin_ns = int(reads.t_ns[0])
+    clock = tracker.clock
+    clock.start(int(reads.t_ns[0]))
     k = 3
-    sel = (reads.t_ns >= tracker._t(k)) & (reads.t_ns < tracker._t(k + 1))
-    interval = tracker._interval(k, reads.select(sel))
-    tracker._segmenter.assign(tracker._interval(k - 1, reads.select((reads.t_ns >= tracker._t(k - 1)) & ~sel & (reads.t_ns < tracker._t(k)))))
-    tracker._segmenter.assign(interval)
-    assert interval.n_reads and interval.burst_alpha.size and interval.links
-    native, seg_ids = tracker._interval_factor(1, interval)
+    sel = (reads.t_ns >= clock.t(k)) & (reads.t_ns < clock.t(k + 1))
+    before = (reads.t_ns >= clock.t(k - 1)) & (reads.t_ns < clock.t(k))
+    interval = tracker.reads.interval(k, reads.select(sel))
+    tracker.runs.assign(tracker.reads.interval(k - 1, reads.select(before)))
+    tracker.runs.assign(interval)
+    assert interval.n_reads and interval.dwell_alpha.size and interval.links
+    native, _ = tracker.factors.interval_factor(1, interval)
     factor = native.custom_factor()
     values = gtsam.Values()
     rng = np.random.default_rng(0)
-    truth = sim.truth.position_at(np.array([tracker._t(k), tracker._t(k + 1)]))[:, :state_dim]
+    truth = sim.truth.position_at(np.array([clock.t(k), clock.t(k + 1)]))[:, :state_dim]
     keys = factor.keys()
     for key in keys:
         kind = chr(gtsam.Symbol(key).chr())
@@ -194,5 +196,5 @@ def test_tracker_factor_jacobians_match_numerical(state_dim):
     # after evaluations elsewhere, back at the first point: the same linearisation
     again, b_again = factor.linearize(values).jacobian()
     assert np.array_equal(again, a_matrix) and np.array_equal(b_again, b_vector)
-    fresh, _ = tracker._interval_factor(1, interval)
+    fresh, _ = tracker.factors.interval_factor(1, interval)
     assert np.array_equal(fresh.custom_factor().linearize(values).jacobian()[0], a_matrix)
