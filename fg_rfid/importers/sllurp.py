@@ -34,7 +34,7 @@ import os
 from typing import Any
 
 from fg_rfid.errors import ImportFormatError
-from fg_rfid.importers import rows as R
+import fg_rfid.importers.rows as R
 from fg_rfid.importers.text_files import header_key, open_text
 from fg_rfid.importers.timebase import parse_time_ns
 
