@@ -1,4 +1,4 @@
-"""Training time and accuracy of the hyperbola network (paper 2, section III-A, Figs. 7 and 8).
+"""Training time and accuracy of the hyperbola network ([P2] section III-A, Figs. 7 and 8).
 
 Run ``python -m comparisons.nn_training [--quick] [--out DIR]``. It writes, into
 ``comparisons/results/nn/`` (``comparisons/results/tmp/nn/`` with ``--quick``):
@@ -187,7 +187,7 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         f"in {total_s / 60:.1f} min. {'QUICK RUN: a few epochs only, the errors are not representative.' if quick else ''}",
         "",
         f"Errors are `||A_est - A_real||` at every point of a {plan.eval_step_m * 1000:.0f} mm grid over the area "
-        "(paper 2, section III-A),",
+        "([P2] section III-A),",
         "on theoretical phase differences. Training time is the optimisation only (one torch thread).",
         "",
         "## Machine",
@@ -252,7 +252,7 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         "",
         "\"Area with twins\" is the share of the area where two points give the same phase differences",
         "(`nn_init.ambiguity.find_twins`), so that no network can tell them apart: with the distance loss",
-        "of eq. (12) (every point between two twins costs the same) it settles on one, and the other gets",
+        "of eq. 12 (every point between two twins costs the same) it settles on one, and the other gets",
         "their whole separation as its error. A pair's phase difference is mirror-symmetric about the",
         "line through its antennas; A and B have those lines on the wall, and their only twins are on the",
         "wall beyond the pairs, where the phase difference of a pair is constant. In A-C the large errors",

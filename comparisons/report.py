@@ -83,7 +83,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         md.append(f"![{png}]({png})")
     walks = [r for r in doc["records"]["guide"] if r.get("png")]
     if walks:
-        md += ["", "## Guided walks (paper 1, Fig. 19)", "",
+        md += ["", "## Guided walks ([P1] Fig. 19)", "",
                "The user's pose at every SCAN, the target, and where each SCAN's estimate put it with its "
                "1-sigma ellipse and its distance error; one walk per scenario and method, from the same start.", ""]
         for r in walks:
@@ -126,27 +126,27 @@ def _finish(fig: Any, ax: Any, out: Path, name: str, xlabel: str, ylabel: str, t
 
 
 def _distance_vs_truth(records: list[dict[str, Any]], out: Path) -> str:
-    """Paper 1, Fig. 17: absolute distance error against the true distance."""
+    """[P1] Fig. 17: absolute distance error against the true distance."""
     fig, ax = plt.subplots(figsize=(6, 4))
     _scatter_by_method(ax, records, lambda r: r["true_distance_m"], lambda r: abs(r["distance_error_m"]))
     ax.set_yscale("log")
     return _finish(fig, ax, out, "handheld_distance_error.png", "true distance (m)", "|distance error| (m)",
-                   "Distance error vs true distance (cf. paper 1, Fig. 17)")
+                   "Distance error vs true distance (cf. [P1] Fig. 17)")
 
 
 def _bearing_vs_angle(records: list[dict[str, Any]], out: Path) -> str:
-    """Paper 1, Fig. 16: absolute bearing error against the true angle; the diagonal is where
+    """[P1] Fig. 16: absolute bearing error against the true angle; the diagonal is where
     guidance stops converging (eq. 48)."""
     fig, ax = plt.subplots(figsize=(6, 4))
     _scatter_by_method(ax, records, lambda r: abs(r["true_bearing_deg"]), lambda r: abs(r["bearing_error_deg"]))
     lim = max(45.0, max(abs(r["true_bearing_deg"]) for r in records))
     ax.plot([0, lim], [0, lim], color="tab:green", lw=1, label="|error| = |angle|")
     return _finish(fig, ax, out, "handheld_bearing_error.png", "|true bearing| (deg)", "|bearing error| (deg)",
-                   "Bearing error vs true angle (cf. paper 1, Fig. 16)")
+                   "Bearing error vs true angle (cf. [P1] Fig. 16)")
 
 
 def _per_iteration(records: list[dict[str, Any]], out: Path) -> str:
-    """Paper 1, Fig. 18: normalised distance error per iteration (median and quartiles)."""
+    """[P1] Fig. 18: normalised distance error per iteration (median and quartiles)."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for method in COLOURS:
         rs = [r for r in records if r["method"] == method]
@@ -163,7 +163,7 @@ def _per_iteration(records: list[dict[str, Any]], out: Path) -> str:
         ax.fill_between(scans, lo, hi, color=COLOURS[method], alpha=0.15)
     ax.set_yscale("log")
     return _finish(fig, ax, out, "handheld_per_iteration.png", "iteration (SCAN)", "|distance error| / true distance",
-                   "Normalised distance error per iteration (cf. paper 1, Fig. 18)")
+                   "Normalised distance error per iteration (cf. [P1] Fig. 18)")
 
 
 def _error_vs_bound(records: list[dict[str, Any]], out: Path) -> str:
@@ -182,7 +182,7 @@ def _error_vs_bound(records: list[dict[str, Any]], out: Path) -> str:
 
 
 def _tracks(records: list[dict[str, Any]], out: Path) -> str:
-    """Paper 2, Fig. 16: estimated paths against the truth, one panel per path."""
+    """[P2] Fig. 16: estimated paths against the truth, one panel per path."""
     paths = sorted({r["path"] for r in records})
     fig, axes = plt.subplots(1, len(paths), figsize=(4 * len(paths), 6), squeeze=False)
     for ax, path in zip(axes[0], paths):
@@ -203,7 +203,7 @@ def _tracks(records: list[dict[str, Any]], out: Path) -> str:
         ax.set_xlabel("x (m)")
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("y (m)")
-    fig.suptitle("Fixed antennas: tracks vs truth (cf. paper 2, Fig. 16)")
+    fig.suptitle("Fixed antennas: tracks vs truth (cf. [P2] Fig. 16)")
     fig.tight_layout()
     fig.savefig(out / "fixed_tracks.png", dpi=110)
     plt.close(fig)
