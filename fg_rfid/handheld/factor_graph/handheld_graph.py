@@ -20,7 +20,7 @@ from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import LocateResult, ScanEstimate, TargetEstimate
 from fg_rfid.factors import ArcReads
 from fg_rfid.handheld.factor_graph.graph import SessionGraph
-from fg_rfid.handheld.factor_graph.hypotheses import Hypothesis, HypothesisBank
+from fg_rfid.handheld.factor_graph.hypotheses import HypothesisBank
 from fg_rfid.handheld.factor_graph.imu import HeadingWander, YawTrack
 from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions
 from fg_rfid.handheld.factor_graph.readout import Readout
@@ -77,11 +77,6 @@ class HandheldGraph:
         self._yaw: YawTrack | None = None
         self._smoothed_at = -1
         self._yaw_track(yaw)
-
-    @property
-    def hypotheses(self) -> list[Hypothesis]:
-        """The bank's hypotheses, the most likely first."""
-        return self.bank.members
 
     # -- inputs ---------------------------------------------------------------------------
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from fg_rfid.factors import ArcReads
 from fg_rfid.handheld.factor_graph.reads import SegmentReads
 from fg_rfid.handheld.unwrap import track_unwrap
+from fg_rfid.signal import wrap_phase
 
 
 def unwrap_segment(seg: SegmentReads, predictions: list[NDArray[np.float64]], wrap_rad: float,
@@ -44,7 +45,7 @@ def unwrap_segment(seg: SegmentReads, predictions: list[NDArray[np.float64]], wr
         next_run, score = 0, 0.0
         for r_id in np.unique(seg.run):
             idx = np.flatnonzero(seg.run == r_id)
-            x = np.mod(seg.reported_rad[idx] - predicted[idx], wrap_rad)
+            x = wrap_phase(seg.reported_rad[idx] - predicted[idx], wrap_rad)
             tracked, starts, sc = track_unwrap(seg.t_s[idx], x, wrap_rad, model_aided=aided)
             phase[idx] = tracked + predicted[idx]
             run[idx] = next_run + np.cumsum(starts)
