@@ -1,6 +1,6 @@
 """The result types every estimator returns, so the CLI, plots and comparisons treat all alike.
 
-``LocateResult`` and ``TrackResult`` serialise to the JSON documents of CONTRACT.md section 3.
+``LocateResult`` and ``TrackResult`` serialise to the JSON documents of docs/contract.md section 3.
 """
 
 from __future__ import annotations
