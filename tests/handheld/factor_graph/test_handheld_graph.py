@@ -94,15 +94,15 @@ def test_incremental_estimate_matches_batch_on_the_first_scans() -> None:
         assert a.sigma_distance_m == pytest.approx(b.sigma_distance_m, rel=0.3)
 
 
-def test_robust_loss_resists_an_outlier_burst() -> None:
+def test_robust_loss_resists_a_stretch_of_outliers() -> None:
     _, session = _walk()
     k = 3
     clean = run_session(replace(session, iterations=session.iterations[:k] + [Iteration(session.iterations[k].scan)]))
     scan = session.iterations[k].scan
     rng = np.random.default_rng(0)
     phase = scan.reads.phase_rad.copy()
-    burst = slice(len(phase) // 3, len(phase) // 3 + 15)
-    phase[burst] = np.mod(phase[burst] + rng.uniform(0.5 * np.pi, 1.5 * np.pi, 15), 2 * np.pi)
+    outliers = slice(len(phase) // 3, len(phase) // 3 + 15)
+    phase[outliers] = np.mod(phase[outliers] + rng.uniform(0.5 * np.pi, 1.5 * np.pi, 15), 2 * np.pi)
     corrupted = replace(scan, reads=replace(scan.reads, phase_rad=phase))
     dirty = run_session(replace(session, iterations=session.iterations[:k] + [Iteration(corrupted)]))
     a, b = clean.estimates[-1], dirty.estimates[-1]
