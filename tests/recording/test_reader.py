@@ -1,7 +1,6 @@
-"""Recording round trips and every validation error of the reader."""
+"""fg_rfid.recording.reader: summaries, streaming, and every validation error of the reader."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -18,76 +17,11 @@ from fg_rfid.recording import (
     summarize,
     write_recording,
 )
-
-
-def _reads(n=50, epc="e200aa", t0=1_000, dt=10_000_000, wrap=2 * math.pi):
-    rng = np.random.default_rng(0)
-    return [
-        {
-            "t_ns": t0 + i * dt,
-            "epc": epc,
-            "antenna": 1 + i % 2,
-            "phase_rad": float(rng.uniform(0, wrap)),
-            "frequency_hz": 866.9e6,
-            "rssi_dbm": -55.5 if i % 3 else None,
-            "doppler_hz": 1.25 if i % 2 else None,
-        }
-        for i in range(n)
-    ]
-
-
-def _handheld(tmp_path, reads=None, setup=None, extra_topics=None, name="h.mcap"):
-    path = tmp_path / name
-    topics = {
-        READS: _reads() if reads is None else reads,
-        YAW: [{"t_ns": 1_000 + i * 5_000_000, "yaw_rad": 0.01 * i} for i in range(100)],
-        COMMAND: [
-            {"t_ns": 1_000, "command": "SCAN", "event": "start"},
-            {"t_ns": 400_000_000, "command": "SCAN", "event": "end"},
-        ],
-    }
-    topics.update(extra_topics or {})
-    write_recording(path, setup or Setup(mode="handheld", target_epc="e200aa"), topics)
-    return path
-
-
-def test_round_trip_same_values(tmp_path):
-    reads = _reads()
-    path = _handheld(tmp_path, reads=reads)
-    rec = open_recording(path)
-    assert rec.setup.mode == "handheld" and rec.setup.target_epc == "e200aa"
-    got = rec.reads("e200aa")
-    assert got.to_messages() == reads
-    assert np.isnan(got.rssi_dbm[0]) and got.rssi_dbm[1] == -55.5
-    yaw = rec.yaw()
-    assert len(yaw) == 100 and yaw.yaw_rad[3] == pytest.approx(0.03)
-    cmds = rec.commands()
-    assert list(cmds.command) == ["SCAN", "SCAN"] and list(cmds.event) == ["start", "end"]
-    rec.require_mode("handheld")
-    assert rec.topic_counts()[READS] == 50
-
-
-def test_setup_round_trip_keeps_structured_and_extra_keys(tmp_path):
-    setup = Setup(
-        mode="fixed",
-        phase_wrap_rad=math.pi,
-        antennas=[{"port": 1, "x": 0.0, "y": 0.0, "z": 1.0}, {"port": 2, "x": 0.15, "y": 0.0, "z": 1.0}],
-        antenna_pairs=[[1, 2]],
-        area={"x_min": 0.0, "x_max": 3.0, "y_min": 0.0, "y_max": 6.0},
-        tag_height_m=1.0,
-        reference_tags=[{"epc": "ab", "x": 1.0, "y": 1.0, "z": 1.0}],
-        hop_table_hz=[865.7e6, 866.3e6],
-        extra={"site": "museum hall 3"},
-    )
-    path = tmp_path / "f.mcap"
-    write_recording(path, setup, {READS: _reads(wrap=math.pi)})
-    back = open_recording(path).setup
-    assert back == setup
-    assert back.antenna_positions()[2] == (0.15, 0.0, 1.0)
+from tests.recording.recordings import handheld, sample_reads
 
 
 def test_summary(tmp_path):
-    path = _handheld(tmp_path)
+    path = handheld(tmp_path)
     s = summarize(path)
     assert s.mode == "handheld"
     assert s.topics == {COMMAND: 2, READS: 50, YAW: 100}
@@ -133,7 +67,7 @@ def test_missing_file(tmp_path):
 
 
 def test_truncated(tmp_path):
-    path = _handheld(tmp_path)
+    path = handheld(tmp_path)
     data = path.read_bytes()
     for cut in (len(data) // 2, len(data) - 3, 12):
         p = tmp_path / f"cut{cut}.mcap"
@@ -151,13 +85,13 @@ def test_no_setup_record(tmp_path):
 
 
 def test_unknown_format_version(tmp_path):
-    path = _handheld(tmp_path, setup=Setup(mode="handheld", format_version="7"))
+    path = handheld(tmp_path, setup=Setup(mode="handheld", format_version="7"))
     _expect(path, "format_version '7' is not supported")
 
 
 def test_missing_topic_for_mode(tmp_path):
     path = tmp_path / "kt.mcap"
-    write_recording(path, Setup(mode="known_trajectory"), {READS: _reads()})
+    write_recording(path, Setup(mode="known_trajectory"), {READS: sample_reads()})
     with pytest.raises(RecordingError, match="needs the topic.*/device/pose"):
         open_recording(path).require_mode("known_trajectory")
     with pytest.raises(RecordingError, match="is a known_trajectory recording"):
@@ -178,7 +112,7 @@ def test_missing_topic_for_mode(tmp_path):
     ],
 )
 def test_bad_read_values(tmp_path, field, value, match):
-    reads = _reads()
+    reads = sample_reads()
     reads[7][field] = value
     path = tmp_path / "bad.mcap"
     # Write bypassing nothing: the writer writes what it is given; the reader must catch it.
@@ -199,7 +133,7 @@ def _write_raw(path, reads):
 
 
 def test_missing_field_and_not_json(tmp_path):
-    reads = _reads()
+    reads = sample_reads()
     del reads[3]["phase_rad"]
     p = tmp_path / "a.mcap"
     _write_raw(p, reads)
@@ -217,7 +151,7 @@ def test_missing_field_and_not_json(tmp_path):
 
 
 def test_timestamps_out_of_order(tmp_path):
-    reads = _reads()
+    reads = sample_reads()
     reads[10]["t_ns"], reads[11]["t_ns"] = reads[11]["t_ns"], reads[10]["t_ns"]
     p = tmp_path / "u.mcap"
     _write_raw(p, reads)
@@ -225,7 +159,7 @@ def test_timestamps_out_of_order(tmp_path):
 
 
 def test_unknown_epc(tmp_path):
-    path = _handheld(tmp_path)
+    path = handheld(tmp_path)
     rec = open_recording(path)
     with pytest.raises(RecordingError, match="EPC ffff is never read.*e200aa"):
         rec.reads("ffff")
@@ -234,7 +168,7 @@ def test_unknown_epc(tmp_path):
 
 
 def test_several_epcs_need_a_choice(tmp_path):
-    reads = sorted(_reads(epc="aa") + _reads(epc="bb", t0=2_000), key=lambda m: m["t_ns"])
+    reads = sorted(sample_reads(epc="aa") + sample_reads(epc="bb", t0=2_000), key=lambda m: m["t_ns"])
     path = tmp_path / "two.mcap"
     write_recording(path, Setup(mode="fixed"), {READS: reads})
     with pytest.raises(RecordingError, match="choose one with --epc"):
@@ -242,21 +176,8 @@ def test_several_epcs_need_a_choice(tmp_path):
     assert open_recording(path).resolve_epc("BB") == "bb"
 
 
-def test_bad_setup_values():
-    with pytest.raises(RecordingError, match="mode"):
-        Setup(mode="drone")
-    with pytest.raises(RecordingError, match="phase_wrap_rad"):
-        Setup(mode="fixed", phase_wrap_rad=4095)
-    with pytest.raises(RecordingError, match="area"):
-        Setup(mode="fixed", area={"x_min": 1, "x_max": 0, "y_min": 0, "y_max": 1})
-    with pytest.raises(RecordingError, match="not valid JSON"):
-        Setup.from_metadata({"format_version": "1", "mode": "fixed", "antennas": "[{"})
-    with pytest.raises(RecordingError, match="no mode"):
-        Setup.from_metadata({"format_version": "1"})
-
-
 def test_reads_stream_in_chunks(tmp_path):
-    path = _handheld(tmp_path, reads=_reads(n=1000))
+    path = handheld(tmp_path, reads=sample_reads(n=1000))
     chunks = list(open_recording(path).read_chunks(chunk_size=300))
     assert [len(c) for c in chunks] == [300, 300, 300, 100]
 
@@ -264,7 +185,7 @@ def test_reads_stream_in_chunks(tmp_path):
 def test_device_pose_interpolation(tmp_path):
     path = tmp_path / "kt.mcap"
     poses = [{"t_ns": 0, "x": 0.0, "y": 0.0, "z": 0.0}, {"t_ns": 1_000_000_000, "x": 1.0, "y": 0.0, "z": 0.0}]
-    write_recording(path, Setup(mode="known_trajectory"), {READS: _reads(n=5), DEVICE_POSE: poses})
+    write_recording(path, Setup(mode="known_trajectory"), {READS: sample_reads(n=5), DEVICE_POSE: poses})
     rec = open_recording(path)
     rec.require_mode("known_trajectory")
     pos = rec.device_poses().position_at(np.array([500_000_000]))
