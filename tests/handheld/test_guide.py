@@ -9,6 +9,7 @@ import pytest
 from fg_rfid.errors import EstimationError
 from fg_rfid.handheld.guide import guide, guide_summary
 from fg_rfid.plots import plot_guide
+from tests.cli_helpers import run_cli
 
 
 def test_guide_reaches_the_tag_and_draws_the_walk(tmp_path) -> None:
@@ -39,3 +40,12 @@ def test_guide_rejects_unknown_method_and_option() -> None:
         guide("random", 0, "kalman")
     with pytest.raises(EstimationError, match="unknown guide option"):
         guide("random", 0, "fg", warp_speed=9)
+
+
+def test_the_guide_command_draws_the_walk_it_prints(tmp_path) -> None:
+    png = tmp_path / "out" / "walk.png"
+    proc = run_cli("guide", "--scenario", "exp2a", "--seed", "1", "--method", "pf", "--plot", png, "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["method"] == "pf" and doc["png"] == str(png) and doc["iterations"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
