@@ -119,12 +119,12 @@ def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict
     nn_err = _errors(detail.t_ns, detail.xy, truth)
     kf_err = _errors(t_kf, xy_kf, truth)
     rts_err = _errors(rts.kf_t_ns, rts.kf_xy, truth)
-    # the rejection was right in a segment when it kept the candidate nearest the truth
+    # the rejection was right in a trust interval when it kept the candidate nearest the truth
     right = []
-    for seg in detail.segments:
-        true_xy = truth.position_at(seg.t_ns)[:, :2]
-        miss = [np.nanmean(np.linalg.norm(c.xy - true_xy, axis=1)) for c in seg.candidates]
-        right.append(int(np.argmin(miss)) == seg.chosen)
+    for interval in detail.trust_intervals:
+        true_xy = truth.position_at(interval.t_ns)[:, :2]
+        miss = [np.nanmean(np.linalg.norm(c.xy - true_xy, axis=1)) for c in interval.candidates]
+        right.append(int(np.argmin(miss)) == interval.chosen)
     duration_s = (int(reads.t_ns[-1]) - int(reads.t_ns[0])) * 1e-9
     plot_t = np.linspace(reads.t_ns[0], reads.t_ns[-1], 400).astype(np.int64)
     plot = {
@@ -142,7 +142,7 @@ def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict
         "reads": len(reads),
         "nn_points": int(len(detail.t_ns)),
         "kf_points": int(len(t_kf)),
-        "segments": len(detail.segments),
+        "segments": len(detail.trust_intervals),
         "candidate_right": float(np.mean(right)) if right else None,
         "nn_mean_m": float(np.mean(nn_err)),
         "nn_std_m": float(np.std(nn_err)),

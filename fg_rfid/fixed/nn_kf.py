@@ -11,9 +11,10 @@ Networks", sections II-A, III-B, IV-A and IV-B, implemented as published (a base
 3. pass every combination of candidate sequences (four for two narrow pairs) through the
    trained network, eq. (11): ``F_NN(dphi_12, dphi_34) = A_tag``;
 4. reject the trajectories that leave the area, take steps no person could take (II-A3,
-   Fig. 3 and 13e) or hold "non-logical" positions (II-C), keeping one;
+   Fig. 3 and 13e) or hold "non-logical" positions (II-C), keeping one
+   (``fg_rfid.fixed.rejection``);
 5. refine it with a constant-velocity Kalman filter (IV-B), optionally followed by a
-   Rauch-Tung-Striebel smoother (not in the paper; off by default).
+   Rauch-Tung-Striebel smoother (not in the paper; off by default) (``fg_rfid.fixed.kalman``).
 
 Choices where the paper is silent (each documented where it is made):
 
@@ -44,7 +45,7 @@ Choices where the paper is silent (each documented where it is made):
   it came from, ``max_k |dd_k(position) - dd_k| > consistency_tolerance_m`` (5 mm; the true
   trajectories measure 0.1-2 mm on average, the wrong ones 5-240 mm). When more than one
   candidate survives, or none does, the one with the fewest violations is kept, ties going
-  to the smallest mean mismatch. Each trust interval (segment) chooses on its own.
+  to the smallest mean mismatch. Each trust interval chooses on its own.
 - The Kalman filter's noises are not given in the paper; the defaults below are stated
   with their reasons. Positions are reported at every filtered estimate and, where those
   are sparser (5 s averages, gaps), at extra prediction times so that every second in which
@@ -68,10 +69,12 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint, TrackResult
 from fg_rfid.fixed import pairs as pairs_mod
 from fg_rfid.fixed.inputs import FixedRecording, HyperbolaMap
+from fg_rfid.fixed.kalman import kalman_track
+from fg_rfid.fixed.rejection import CandidateTrajectory, hyperbola_mismatch, score_trajectory, select_trajectory
 from fg_rfid.options import with_overrides
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI
-from nn_init.geometry import Area, Geometry
+from nn_init.geometry import Geometry
 
 Smoothing = Literal["savgol", "average"]
 SMOOTHING_METHODS = ("savgol", "average")
@@ -97,8 +100,8 @@ class NnKfOptions:
         kf_accel_sigma_m_s2: white-noise acceleration of the constant-velocity model.
         kf_initial_speed_sigma_m_s: prior on the speed when the filter starts.
         rts: follow the filter with a Rauch-Tung-Striebel smoother (not in the paper).
-        dt_s, window_s, min_reads_per_window, max_gap_s, segment_gap_s, phase_interpolation,
-            burst_gap_s, jump_reference_samples, bound_margin_m: alignment, jump-correction and
+        dt_s, window_s, min_reads_per_window, max_gap_s, trust_gap_s, phase_interpolation,
+            dwell_gap_s, jump_reference_samples, bound_margin_m: alignment, jump-correction and
             candidate settings, see ``fg_rfid.fixed.pairs``.
     """
 
@@ -120,9 +123,9 @@ class NnKfOptions:
     window_s: float = pairs_mod.DEFAULT_WINDOW_S
     min_reads_per_window: int = pairs_mod.DEFAULT_MIN_READS_PER_WINDOW
     max_gap_s: float = pairs_mod.DEFAULT_MAX_GAP_S
-    segment_gap_s: float = pairs_mod.DEFAULT_SEGMENT_GAP_S
+    trust_gap_s: float = pairs_mod.DEFAULT_TRUST_GAP_S
     phase_interpolation: str = "rate"
-    burst_gap_s: float = pairs_mod.DEFAULT_BURST_GAP_S
+    dwell_gap_s: float = pairs_mod.DEFAULT_DWELL_GAP_S
     jump_reference_samples: int = pairs_mod.DEFAULT_JUMP_REFERENCE_SAMPLES
     bound_margin_m: float = pairs_mod.DEFAULT_BOUND_MARGIN_M
 
@@ -173,230 +176,11 @@ def block_average(
     return t_out, v_out
 
 
-# -- step 4: rejection of candidate trajectories ------------------------------------------
-
-
-@dataclass
-class CandidateTrajectory:
-    """One combination of candidate sequences passed through the network.
-
-    Attributes:
-        shifts: the whole-step shift of every pair's sequence (``pairs.PairDifference``).
-        xy: the network's positions, shape (n, 2).
-        outside: points outside the area (grown by the margin).
-        impossible_steps: steps faster than the maximum speed.
-        non_logical: positions that do not produce their distance differences.
-        path_length_m: total length of the steps.
-        mismatch_m: mean over the points of the largest ``|dd_k(position) - dd_k|``: how
-            badly the positions reproduce the distance differences they came from.
-    """
-
-    shifts: tuple[int, ...]
-    xy: NDArray[np.float64]
-    outside: int
-    impossible_steps: int
-    path_length_m: float
-    non_logical: int = 0
-    mismatch_m: float = 0.0
-
-    @property
-    def violations(self) -> int:
-        return self.outside + self.impossible_steps + self.non_logical
-
-    @property
-    def rejected(self) -> bool:
-        """Section II-A3 (and II-C): points outside the area, abnormal steps or non-logical
-        positions reject a trajectory."""
-        return self.violations > 0
-
-
-def score_trajectory(
-    t_ns: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    area: Area,
-    max_speed_m_s: float,
-    area_margin_m: float,
-    shifts: tuple[int, ...] = (),
-    step_tolerance_m: float = 0.0,
-    mismatch_m: NDArray[np.float64] | None = None,
-    consistency_tolerance_m: float = np.inf,
-) -> CandidateTrajectory:
-    """Counts a trajectory's points outside the area, impossible steps and non-logical points.
-
-    Args:
-        t_ns, xy: the trajectory's times (n,) and positions (n, 2).
-        area: where the tag can be.
-        max_speed_m_s, step_tolerance_m: a step longer than ``max_speed * dt + tolerance``
-            is impossible.
-        area_margin_m: tolerance on the area's walls.
-        shifts: the candidate's whole-step shifts, kept for reference.
-        mismatch_m: per point, ``max_k |dd_k(xy) - dd_k|`` (:func:`hyperbola_mismatch`).
-        consistency_tolerance_m: a larger mismatch makes a point non-logical.
-    """
-    finite = np.all(np.isfinite(xy), axis=1)
-    inside = finite & area.contains(xy[:, 0], xy[:, 1], margin_m=area_margin_m)
-    step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    dt = np.diff(t_ns).astype(float) * 1e-9
-    impossible = ~(step <= max_speed_m_s * dt + step_tolerance_m)
-    mismatch = np.zeros(xy.shape[0]) if mismatch_m is None else np.asarray(mismatch_m, dtype=float)
-    return CandidateTrajectory(
-        shifts=tuple(shifts),
-        xy=xy,
-        outside=int(np.sum(~inside)),
-        impossible_steps=int(np.sum(impossible)),
-        path_length_m=float(np.sum(np.where(np.isfinite(step), step, 0.0))),
-        non_logical=int(np.sum(~(mismatch <= consistency_tolerance_m))),
-        mismatch_m=float(np.mean(mismatch)) if mismatch.size else 0.0,
-    )
-
-
-def hyperbola_mismatch(geometry: Geometry, xy: NDArray[np.float64], dd: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Per point, ``max_k |dd_k(xy) - dd_k|``: eqs. (9)-(10) evaluated at the network's output
-    (infinite for non-finite positions)."""
-    finite = np.all(np.isfinite(xy), axis=1)
-    out = np.full(xy.shape[0], np.inf)
-    if np.any(finite):
-        back = geometry.distance_differences(xy[finite, 0], xy[finite, 1])
-        out[finite] = np.max(np.abs(back - dd[finite]), axis=1)
-    return out
-
-
-def select_trajectory(candidates: Sequence[CandidateTrajectory]) -> int:
-    """Index of the trajectory kept: fewest violations, then smallest mismatch (see above)."""
-    if not candidates:
-        raise EstimationError("no candidate trajectory to choose from")
-    return min(range(len(candidates)), key=lambda i: (candidates[i].violations, candidates[i].mismatch_m))
-
-
-# -- step 5: constant-velocity Kalman filter and RTS smoother -----------------------------
-
-
-class ConstantVelocityKalman:
-    """A 2-D constant-velocity Kalman filter, state ``x = [x, y, vx, vy]``.
-
-    The process is white-noise acceleration with spectral density ``q = accel_sigma^2``
-    (Bar-Shalom, "Estimation with Applications to Tracking and Navigation", 6.2.2); the
-    measurement is the position, ``z = H x + v``, ``v ~ N(0, R)``.
-    """
-
-    H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-
-    def __init__(self, position_sigma_m: float, accel_sigma_m_s2: float, initial_speed_sigma_m_s: float):
-        self.R = np.eye(2) * position_sigma_m**2
-        self.q = accel_sigma_m_s2**2
-        self.initial_speed_sigma = initial_speed_sigma_m_s
-        self.x = np.zeros(4)
-        self.P = np.eye(4)
-
-    def initialize(self, z: NDArray[np.float64]) -> None:
-        """Starts at the first measured position, at rest, with a speed prior."""
-        self.x = np.array([z[0], z[1], 0.0, 0.0])
-        self.P = np.diag([self.R[0, 0], self.R[1, 1], self.initial_speed_sigma**2, self.initial_speed_sigma**2])
-
-    @staticmethod
-    def transition(dt: float) -> NDArray[np.float64]:
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = dt
-        return F
-
-    def process_noise(self, dt: float) -> NDArray[np.float64]:
-        block = self.q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-        Q = np.zeros((4, 4))
-        Q[np.ix_([0, 2], [0, 2])] = block
-        Q[np.ix_([1, 3], [1, 3])] = block
-        return Q
-
-    def predict(self, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Propagates by ``dt`` seconds; returns the ``(F, Q)`` used."""
-        F, Q = self.transition(dt), self.process_noise(dt)
-        self.x = F @ self.x  # x = F x
-        self.P = F @ self.P @ F.T + Q  # P = F P F' + Q
-        return F, Q
-
-    def update(self, z: NDArray[np.float64]) -> None:
-        H, R = self.H, self.R
-        y = z - H @ self.x  # y = z - H x
-        S = H @ self.P @ H.T + R  # S = H P H' + R
-        K = self.P @ H.T @ np.linalg.inv(S)  # K = P H' S^-1
-        self.x = self.x + K @ y  # x = x + K y
-        I_KH = np.eye(4) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # P = (I-KH) P (I-KH)' + K R K' (Joseph form)
-
-
-def rts_smooth(
-    xs: NDArray[np.float64], Ps: NDArray[np.float64], Fs: NDArray[np.float64], Qs: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Rauch-Tung-Striebel smoother over filtered states.
-
-    Args:
-        xs, Ps: filtered states (n, 4) and covariances (n, 4, 4).
-        Fs, Qs: ``Fs[k], Qs[k]`` took state ``k - 1`` to ``k`` (``Fs[0]`` is unused).
-
-    Returns:
-        Smoothed states and covariances.
-    """
-    xs_s, Ps_s = xs.copy(), Ps.copy()
-    for k in range(xs.shape[0] - 2, -1, -1):
-        F, Q = Fs[k + 1], Qs[k + 1]
-        x_pred = F @ xs[k]  # x- = F x
-        P_pred = F @ Ps[k] @ F.T + Q  # P- = F P F' + Q
-        C = Ps[k] @ F.T @ np.linalg.inv(P_pred)  # C = P F' (P-)^-1
-        xs_s[k] = xs[k] + C @ (xs_s[k + 1] - x_pred)  # xs = x + C (xs+ - x-)
-        Ps_s[k] = Ps[k] + C @ (Ps_s[k + 1] - P_pred) @ C.T  # Ps = P + C (Ps+ - P-) C'
-    return xs_s, Ps_s
-
-
-def kalman_track(
-    t_ns: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    output_t_ns: NDArray[np.int64] | None = None,
-    *,
-    position_sigma_m: float = 0.15,
-    accel_sigma_m_s2: float = 1.0,
-    initial_speed_sigma_m_s: float = 1.0,
-    rts: bool = False,
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-    """Filters positions with the constant-velocity model, reporting at measurement and extra times.
-
-    Args:
-        t_ns: measurement times (increasing), shape (n,).
-        xy: measured positions, shape (n, 2).
-        output_t_ns: extra times to report (predictions between measurements).
-        position_sigma_m, accel_sigma_m_s2, initial_speed_sigma_m_s: see
-            :class:`ConstantVelocityKalman`.
-        rts: smooth the filtered states backwards.
-
-    Returns:
-        ``(t_ns, xy, cov)``: report times (sorted union), positions (k, 2), position
-        covariances (k, 2, 2). Times before the first measurement get the initial state.
-    """
-    extra = np.asarray(output_t_ns if output_t_ns is not None else [], dtype=np.int64)
-    times = np.union1d(np.asarray(t_ns, dtype=np.int64), extra)
-    measured = {int(t): z for t, z in zip(np.asarray(t_ns, dtype=np.int64), np.asarray(xy, dtype=float))}
-    kf = ConstantVelocityKalman(position_sigma_m, accel_sigma_m_s2, initial_speed_sigma_m_s)
-    first = int(np.searchsorted(times, int(np.min(t_ns))))
-    n = times.size
-    xs, Ps = np.zeros((n, 4)), np.zeros((n, 4, 4))
-    Fs, Qs = np.tile(np.eye(4), (n, 1, 1)), np.zeros((n, 4, 4))
-    kf.initialize(measured[int(times[first])])
-    xs[first], Ps[first] = kf.x, kf.P
-    for k in range(first + 1, n):
-        Fs[k], Qs[k] = kf.predict((times[k] - times[k - 1]) * 1e-9)
-        z = measured.get(int(times[k]))
-        if z is not None:
-            kf.update(z)
-        xs[k], Ps[k] = kf.x, kf.P
-    if rts:
-        xs[first:], Ps[first:] = rts_smooth(xs[first:], Ps[first:], Fs[first:], Qs[first:])
-    xs[:first], Ps[:first] = xs[first], Ps[first]
-    return times, xs[:, :2], Ps[:, :2, :2]
-
-
 # -- the pipeline ---------------------------------------------------------------------------
 
 
 @dataclass
-class SegmentEstimate:
+class TrustIntervalEstimate:
     """One trust interval: its estimation times, the candidates and the one kept."""
 
     t_ns: NDArray[np.int64]
@@ -414,14 +198,14 @@ class NnKfTrack:
 
     Attributes:
         smoothing: the filter used on the phase differences.
-        segments: per trust interval, the candidate trajectories and the kept one.
-        t_ns, xy: the kept network positions of all segments in time order ("initial
+        trust_intervals: per trust interval, the candidate trajectories and the kept one.
+        t_ns, xy: the kept network positions of all trust intervals in time order ("initial
             estimations", paper Table III).
         kf_t_ns, kf_xy, kf_cov: the Kalman (or RTS) output: times, positions, covariances.
     """
 
     smoothing: str
-    segments: list[SegmentEstimate] = field(default_factory=list)
+    trust_intervals: list[TrustIntervalEstimate] = field(default_factory=list)
     t_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     xy: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
     kf_t_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -447,28 +231,28 @@ def seconds_to_cover(read_t_ns: NDArray[np.int64], report_t_ns: NDArray[np.int64
     return np.unique(extra)
 
 
-def estimate_segments(
+def estimate_trust_intervals(
     t_ns: NDArray[np.int64],
-    segment: NDArray[np.int64],
+    trust_interval: NDArray[np.int64],
     differences: Sequence[pairs_mod.PairDifference],
     geometry: Geometry,
     model: HyperbolaMap,
     config: NnKfOptions,
     smoothing: str,
     origin_ns: int,
-) -> list[SegmentEstimate]:
+) -> list[TrustIntervalEstimate]:
     """Steps 2-4 for every trust interval: filter, candidates, network, rejection."""
     out = []
-    for s in np.unique(segment):
-        idx = np.flatnonzero(segment == s)
+    for s in np.unique(trust_interval):
+        idx = np.flatnonzero(trust_interval == s)
         # the filters are linear, so filtering dd and its step gives every candidate filtered
         columns = np.stack([c for d in differences for c in (d.dd_m[idx], d.step_m[idx])], axis=1)
-        t_seg = t_ns[idx]
+        t_interval = t_ns[idx]
         if smoothing == "savgol":
             window = int(round(config.savgol_window_s / config.dt_s)) + 1
             filtered = savgol_smooth(columns, window)
         else:
-            t_seg, filtered = block_average(t_seg, columns, config.average_window_s, origin_ns)
+            t_interval, filtered = block_average(t_interval, columns, config.average_window_s, origin_ns)
         base, step = filtered[:, 0::2], filtered[:, 1::2]
         shift_lists = [
             pairs_mod.candidate_shifts(base[:, k], step[:, k], d.bound_m, config.bound_margin_m)
@@ -481,7 +265,7 @@ def estimate_segments(
             xy = np.asarray(model.predict_distance_differences(dd), dtype=float)
             candidates.append(
                 score_trajectory(
-                    t_seg,
+                    t_interval,
                     xy,
                     geometry.area,
                     config.max_speed_m_s,
@@ -492,7 +276,7 @@ def estimate_segments(
                     config.consistency_tolerance_m,
                 )
             )
-        out.append(SegmentEstimate(t_ns=t_seg, candidates=candidates, chosen=select_trajectory(candidates)))
+        out.append(TrustIntervalEstimate(t_ns=t_interval, candidates=candidates, chosen=select_trajectory(candidates)))
     return out
 
 
@@ -537,19 +321,19 @@ def run_nn_kf(
         window_s=config.window_s,
         min_reads_per_window=config.min_reads_per_window,
         max_gap_s=config.max_gap_s,
-        segment_gap_s=config.segment_gap_s,
+        trust_gap_s=config.trust_gap_s,
         phase_interpolation=config.phase_interpolation,
-        burst_gap_s=config.burst_gap_s,
+        dwell_gap_s=config.dwell_gap_s,
     )
     differences = pairs_mod.pair_differences(
         aligned, geometry.pairs, geometry.antennas, offsets_rad, config.jump_reference_samples
     )
     origin = int(np.min(reads.t_ns))
-    segments = estimate_segments(
-        aligned.t_ns, aligned.segment, differences, geometry, model, config, smoothing, origin
+    estimates = estimate_trust_intervals(
+        aligned.t_ns, aligned.trust_interval, differences, geometry, model, config, smoothing, origin
     )
-    t = np.concatenate([s.t_ns for s in segments])
-    xy = np.concatenate([s.xy for s in segments])
+    t = np.concatenate([s.t_ns for s in estimates])
+    xy = np.concatenate([s.xy for s in estimates])
     usable = np.all(np.isfinite(xy), axis=1)
     if not np.any(usable):
         raise EstimationError("the network returned no finite position for any candidate")
@@ -564,7 +348,7 @@ def run_nn_kf(
         initial_speed_sigma_m_s=config.kf_initial_speed_sigma_m_s,
         rts=config.rts,
     )
-    return NnKfTrack(smoothing=smoothing, segments=segments, t_ns=t, xy=xy, kf_t_ns=kf_t, kf_xy=kf_xy, kf_cov=kf_cov)
+    return NnKfTrack(smoothing=smoothing, trust_intervals=estimates, t_ns=t, xy=xy, kf_t_ns=kf_t, kf_xy=kf_xy, kf_cov=kf_cov)
 
 
 def default_smoothing(setup: Any) -> str:

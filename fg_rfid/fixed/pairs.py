@@ -19,7 +19,7 @@ Networks"), written out for arrays:
    bound ``|dphi| <= 4 pi d_ab / lambda`` of II-A1); sequences that leave the bound are
    rejected before any trajectory is computed.
 
-Choices where the paper is silent or ambiguous (each is tested in ``tests/test_pairs.py``):
+Choices where the paper is silent or ambiguous (each is tested in ``tests/fixed/test_pairs.py``):
 
 - *Interpolating wrapped phase.* Linear interpolation needs to know how many wraps the phase
   made between two reads. Taking the shorter way round the circle (``phase_interpolation=
@@ -28,13 +28,13 @@ Choices where the paper is silent or ambiguous (each is tested in ``tests/test_p
   100-150 ms between an antenna's dwells, in which a tag walking at 1 m/s moves the phase by
   up to 5 rad, so the shorter way is often the wrong one (measured on the simulator's
   straight path: p90 phase error 1.7 rad at the common times). The default, ``'rate'``,
-  takes the shorter way only within a burst of reads (gaps up to ``burst_gap_s``); across a
+  takes the shorter way only within a dwell (reads with gaps up to ``dwell_gap_s``); across a
   longer gap it takes the wrap count that the phase rate predicts, measured within the
-  bursts on both sides and within the pair partner's bursts in the gap (the partner is a
+  dwells on both sides and within the pair partner's dwells in the gap (the partner is a
   fraction of a wavelength away and sees nearly the same rate). A gap where the prediction
   misses by more than ``WRAP_TOLERANCE`` of a wrap counts as a failed interpolation, and the
   times it covers are dropped. On the simulator's four paths this leaves about 0.1 % of the
-  bridged gaps with a wrong count (2.1 % with the bursts' own rates alone), and the whole
+  bridged gaps with a wrong count (2.1 % with the dwells' own rates alone), and the whole
   pipeline's mean error on them (twin-free geometry of ``comparisons/fixed_nn_kf.py``,
   seeds 0-1) is 0.07 m, against 1.07 m with ``'shortest'``. Either way the
   interpolated phase is wrapped back into ``[0, wrap)``, so the differences keep the wrapped
@@ -60,8 +60,8 @@ Choices where the paper is silent or ambiguous (each is tested in ``tests/test_p
   ``wrap * lambda_f / (4 pi)`` (lambda / 2 for a 2 pi wrap); a network trained at another
   frequency gets ``4 pi dd / lambda_model``, i.e. the difference scaled to its frequency.
 - *Gaps.* Jump correction cannot bridge a long gap (the tag may move by more than a quarter
-  wavelength of distance difference meanwhile), so the kept times are split into *segments* at
-  gaps longer than ``segment_gap_s``; each segment is an independent "trust interval"
+  wavelength of distance difference meanwhile), so the kept times are split into *trust
+  intervals* at gaps longer than ``trust_gap_s``; each one is independent
   (section IV-C) with its own candidates.
 - *Offsets.* The paper assumes calibrated phase. ``reference_offsets`` estimates per-antenna,
   per-frequency offsets from static reference tags at known places (the circular mean of
@@ -88,18 +88,18 @@ DEFAULT_WINDOW_S = 0.5
 DEFAULT_MIN_READS_PER_WINDOW = 2
 #: Longest interval between two reads of an antenna that linear interpolation may bridge.
 DEFAULT_MAX_GAP_S = 0.25
-#: Gap between kept times beyond which the jump correction starts a new segment.
-DEFAULT_SEGMENT_GAP_S = 0.5
+#: Gap between kept times beyond which the jump correction starts a new trust interval.
+DEFAULT_TRUST_GAP_S = 0.5
 #: The 2 pi jump correction compares each value with the median of this many corrected values.
 DEFAULT_JUMP_REFERENCE_SAMPLES = 5
 #: Tolerance on the bound |dd| <= d_ab of section II-A1 for noisy sequences, in metres.
 DEFAULT_BOUND_MARGIN_M = 0.01
-#: Reads of one antenna closer than this are one burst (one dwell of a cycling reader); within
-#: a burst the phase moves less than half a wrap (2.2 rad in 60 ms at 1 m/s).
-DEFAULT_BURST_GAP_S = 0.05
+#: Reads of one antenna closer than this are one dwell of the cycling reader on it; within
+#: a dwell the phase moves less than half a wrap (2.2 rad in 60 ms at 1 m/s).
+DEFAULT_DWELL_GAP_S = 0.05
 #: How the wrap count between two reads of one antenna is chosen: "rate" or "shortest".
 PHASE_INTERPOLATIONS = ("rate", "shortest")
-#: Across a gap between bursts, the first read after it must lie within this fraction of a
+#: Across a gap between dwells, the first read after it must lie within this fraction of a
 #: wrap of the predicted phase (1.5 rad for a 2 pi wrap) for the gap to count as bridged.
 WRAP_TOLERANCE = 0.24
 
@@ -115,14 +115,15 @@ class AlignedPhases:
         t_ns: kept times of the common base, increasing, shape (m,).
         phase_rad: port -> interpolated phase in ``[0, wrap)`` at ``t_ns``, shape (m,).
         frequency_hz: carrier frequency at each kept time, shape (m,).
-        segment: index of the contiguous segment (trust interval) of each kept time, shape (m,).
+        trust_interval: index of the trust interval (contiguous kept times) of each kept time,
+            shape (m,).
         wrap_rad: the reader's phase wrap.
     """
 
     t_ns: NDArray[np.int64]
     phase_rad: dict[int, NDArray[np.float64]]
     frequency_hz: NDArray[np.float64]
-    segment: NDArray[np.int64]
+    trust_interval: NDArray[np.int64]
     wrap_rad: float
 
     def __len__(self) -> int:
@@ -137,7 +138,7 @@ class PairDifference:
         pair: ``(a, b)``: the difference is ``d_a - d_b``.
         wrapped_rad: eq. (5), ``phi_a - phi_b`` in ``(-wrap, wrap)``, shape (m,).
         dd_m: jump-corrected distance difference (one reading of it, median in ``[0, step)``
-            per segment), shape (m,).
+            per trust interval), shape (m,).
         step_m: the ambiguity of ``dd_m``: ``wrap * lambda / (4 pi)`` at each time, shape (m,).
         bound_m: the largest possible ``|d_a - d_b|``, the antennas' distance (section II-A1).
     """
@@ -161,8 +162,8 @@ def _frequency_runs(t_ns: NDArray[np.int64], frequency_hz: NDArray[np.float64]) 
 
 
 @dataclass(frozen=True)
-class _Bursts:
-    """One antenna's reads of one frequency cut into bursts, each unwrapped and line-fitted."""
+class _Dwells:
+    """One antenna's reads of one frequency cut into dwells, each unwrapped and line-fitted."""
 
     t_s: NDArray[np.float64]
     unwrapped: NDArray[np.float64]
@@ -173,8 +174,8 @@ class _Bursts:
     mid_s: NDArray[np.float64]
 
 
-def _bursts(t_s: NDArray[np.float64], phase_rad: NDArray[np.float64], wrap_rad: float, burst_gap_s: float) -> _Bursts:
-    starts = np.flatnonzero(np.r_[True, np.diff(t_s) > burst_gap_s])
+def _dwells(t_s: NDArray[np.float64], phase_rad: NDArray[np.float64], wrap_rad: float, dwell_gap_s: float) -> _Dwells:
+    starts = np.flatnonzero(np.r_[True, np.diff(t_s) > dwell_gap_s])
     ends = np.r_[starts[1:], t_s.size]
     out = np.asarray(phase_rad, dtype=float).copy()
     slope, information, mid = np.zeros(starts.size), np.zeros(starts.size), np.zeros(starts.size)
@@ -184,25 +185,25 @@ def _bursts(t_s: NDArray[np.float64], phase_rad: NDArray[np.float64], wrap_rad: 
         tc = t_s[s:e] - mid[j]
         information[j] = float(tc @ tc)
         if information[j] > 0:
-            # least-squares phase rate of the burst
+            # least-squares phase rate of the dwell
             slope[j] = float(tc @ (out[s:e] - np.mean(out[s:e]))) / information[j]
-    return _Bursts(t_s, out, starts, ends, slope, information, mid)
+    return _Dwells(t_s, out, starts, ends, slope, information, mid)
 
 
-def unwrap_bursts(
+def unwrap_dwells(
     t_ns: NDArray[np.int64],
     phase_rad: NDArray[np.float64],
     wrap_rad: float,
-    burst_gap_s: float = DEFAULT_BURST_GAP_S,
+    dwell_gap_s: float = DEFAULT_DWELL_GAP_S,
     partner: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Unwraps one antenna's reads of one carrier frequency, bridging the gaps between bursts.
+    """Unwraps one antenna's reads of one carrier frequency, bridging the gaps between dwells.
 
-    Within a burst (reads less than ``burst_gap_s`` apart) consecutive reads are taken to be
+    Within a dwell (reads less than ``dwell_gap_s`` apart) consecutive reads are taken to be
     less than half a wrap apart. Across a longer gap the wrap count is the one that brings
     the first read after the gap nearest to ``phase_before + rate * gap``. ``rate`` is the
-    least-squares phase rate of the bursts on both sides of the gap and of the partner
-    antenna's bursts inside it (the other antenna of the pair, a fraction of a wavelength
+    least-squares phase rate of the dwells on both sides of the gap and of the partner
+    antenna's dwells inside it (the other antenna of the pair, a fraction of a wavelength
     away, sees nearly the same phase rate, and a cycling reader reads it in the middle of
     the gap), weighted by their information (sum of squared time deviations). A gap is
     *unreliable* when the first read after it misses the prediction by more than
@@ -213,7 +214,7 @@ def unwrap_bursts(
         t_ns: read times, increasing.
         phase_rad: wrapped phases.
         wrap_rad: the phase wrap.
-        burst_gap_s: longest gap within a burst.
+        dwell_gap_s: longest gap within a dwell.
         partner: ``(t_ns, phase_rad)`` of the partner antenna's reads of the same frequency.
 
     Returns:
@@ -221,10 +222,10 @@ def unwrap_bursts(
         the gap before it could not be bridged reliably.
     """
     t0 = int(t_ns[0])
-    own = _bursts((np.asarray(t_ns, dtype=np.int64) - t0) * 1e-9, phase_rad, wrap_rad, burst_gap_s)
+    own = _dwells((np.asarray(t_ns, dtype=np.int64) - t0) * 1e-9, phase_rad, wrap_rad, dwell_gap_s)
     other = None
     if partner is not None and len(partner[0]):
-        other = _bursts((np.asarray(partner[0], dtype=np.int64) - t0) * 1e-9, partner[1], wrap_rad, burst_gap_s)
+        other = _dwells((np.asarray(partner[0], dtype=np.int64) - t0) * 1e-9, partner[1], wrap_rad, dwell_gap_s)
     out, t = own.unwrapped, own.t_s
     unreliable = np.zeros(t.size, dtype=bool)
     for j in range(1, own.starts.size):
@@ -254,9 +255,9 @@ def align_reads(
     window_s: float = DEFAULT_WINDOW_S,
     min_reads_per_window: int = DEFAULT_MIN_READS_PER_WINDOW,
     max_gap_s: float = DEFAULT_MAX_GAP_S,
-    segment_gap_s: float = DEFAULT_SEGMENT_GAP_S,
+    trust_gap_s: float = DEFAULT_TRUST_GAP_S,
     phase_interpolation: str = "rate",
-    burst_gap_s: float = DEFAULT_BURST_GAP_S,
+    dwell_gap_s: float = DEFAULT_DWELL_GAP_S,
 ) -> AlignedPhases:
     """Interpolates every antenna's phase onto a common time base (paper IV-A, Fig. 13a).
 
@@ -268,10 +269,10 @@ def align_reads(
         window_s: length of the windows the read-rate test works on.
         min_reads_per_window: reads every antenna needs in a window for it to be kept.
         max_gap_s: longest gap between two reads of an antenna that interpolation bridges.
-        segment_gap_s: a gap longer than this between kept times starts a new segment.
+        trust_gap_s: a gap longer than this between kept times starts a new trust interval.
         phase_interpolation: ``rate`` (wrap counts from the phase rate, see
-            :func:`unwrap_bursts`) or ``shortest`` (the shorter way round between two reads).
-        burst_gap_s: longest gap within a burst of reads (``rate`` only).
+            :func:`unwrap_dwells`) or ``shortest`` (the shorter way round between two reads).
+        dwell_gap_s: longest gap within a dwell of reads (``rate`` only).
 
     Returns:
         The aligned phases on the kept times.
@@ -329,8 +330,8 @@ def align_reads(
             for r in np.unique(runp):
                 here = np.flatnonzero(runp == r)
                 mate = mates & (run_all == r)
-                unwrapped[here], unreliable[here] = unwrap_bursts(
-                    tp[here], php[here], wrap_rad, burst_gap_s, (t_all[mate], phase_all[mate])
+                unwrapped[here], unreliable[here] = unwrap_dwells(
+                    tp[here], php[here], wrap_rad, dwell_gap_s, (t_all[mate], phase_all[mate])
                 )
             step = unwrapped[i1c] - unwrapped[i0c]
             ok &= ~(unreliable[i1c] & (i1c != i0c))
@@ -350,13 +351,13 @@ def align_reads(
         )
     t_kept = grid[valid]
     run_freq = np.array([freq_all[run_all == r][0] for r in range(int(run_all[-1]) + 1)])
-    new_segment = np.ones(t_kept.size, dtype=bool)
-    new_segment[1:] = np.diff(t_kept) > segment_gap_s * 1e9
+    new_interval = np.ones(t_kept.size, dtype=bool)
+    new_interval[1:] = np.diff(t_kept) > trust_gap_s * 1e9
     return AlignedPhases(
         t_ns=t_kept,
         phase_rad={p: ph[valid] for p, ph in phases.items()},
         frequency_hz=run_freq[grid_run[valid]],
-        segment=np.cumsum(new_segment) - 1,
+        trust_interval=np.cumsum(new_interval) - 1,
         wrap_rad=float(wrap_rad),
     )
 
@@ -369,7 +370,7 @@ def wrapped_difference(phase_a: NDArray[np.float64], phase_b: NDArray[np.float64
 def correct_jumps(
     wrapped_rad: NDArray[np.float64],
     frequency_hz: NDArray[np.float64],
-    segment: NDArray[np.int64],
+    trust_interval: NDArray[np.int64],
     wrap_rad: float = TWO_PI,
     reference_samples: int = DEFAULT_JUMP_REFERENCE_SAMPLES,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -381,14 +382,14 @@ def correct_jumps(
     ``reference_samples`` corrected values. With ``reference_samples=1`` and one frequency
     this is exactly ``np.unwrap(wrapped, period=wrap)``; the median (our choice, the paper
     gives no algorithm) keeps a glitch of a few samples, where interpolation took a wrong
-    wrap count, from shifting the rest of the sequence by a whole wrap. Every segment is
+    wrap count, from shifting the rest of the sequence by a whole wrap. Every trust interval is
     then shifted by whole steps so that its median lies in ``[0, step)``, the reading the
     candidates are counted from.
 
     Args:
         wrapped_rad: eq. (5) differences in ``(-wrap, wrap)``.
         frequency_hz: carrier frequency of each difference.
-        segment: segment index of each difference; segments are corrected independently.
+        trust_interval: trust interval of each difference; each is corrected on its own.
         wrap_rad: the reader's phase wrap.
         reference_samples: how many previous corrected values the reference is the median of.
 
@@ -402,8 +403,8 @@ def correct_jumps(
     raw = wrapped * scale
     out = np.empty_like(raw)
     m = max(int(reference_samples), 1)
-    for s in np.unique(segment):
-        idx = np.flatnonzero(segment == s)
+    for s in np.unique(trust_interval):
+        idx = np.flatnonzero(trust_interval == s)
         seq, st = raw[idx], step[idx]
         corrected = np.empty_like(seq)
         corrected[0] = seq[0]
@@ -484,7 +485,7 @@ def pair_differences(
     for a, b in pairs:
         wrapped = wrapped_difference(calibrated[a], calibrated[b])
         dd, step = correct_jumps(
-            wrapped, aligned.frequency_hz, aligned.segment, aligned.wrap_rad, reference_samples
+            wrapped, aligned.frequency_hz, aligned.trust_interval, aligned.wrap_rad, reference_samples
         )
         bound = float(np.linalg.norm(np.asarray(antenna_positions[a], float) - np.asarray(antenna_positions[b], float)))
         out.append(PairDifference(pair=(int(a), int(b)), wrapped_rad=wrapped, dd_m=dd, step_m=step, bound_m=bound))

@@ -76,14 +76,16 @@ constants), :mod:`.intervals` (time base, intervals, dwells), :mod:`.runs` (chan
 pair links), :mod:`.calibration` (reference-tag offsets), :mod:`.track_factors` (keys and
 factors), :mod:`.windows` (batch windows and their solver), :mod:`.seeding` (hyperbola and
 dwell seeds), :mod:`.acquisition`, :mod:`.turns`, :mod:`.smoother` (iSAM2 and its
-bookkeeping) and :mod:`.tracker` (the streaming tracker and the offline solution). Where the
+bookkeeping), :mod:`.tracker` (the streaming tracker) and :mod:`.offline` (a recording's
+smoothed track). Where the
 time goes: ``comparisons/results/fixed_fg/README.md``.
 """
 
 from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
-from fg_rfid.fixed.factor_graph.options import TrackerOptions
+from fg_rfid.fixed.factor_graph.offline import METHOD, track_factor_graph
+from fg_rfid.fixed.factor_graph.options import TrackerOptions, tracker_options
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver
-from fg_rfid.fixed.factor_graph.tracker import METHOD, FactorGraphTracker, track_factor_graph, tracker_options
+from fg_rfid.fixed.factor_graph.tracker import FactorGraphTracker
 
 __all__ = [
     "METHOD",

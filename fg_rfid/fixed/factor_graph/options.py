@@ -4,8 +4,10 @@ the reader and the physics, each with the reason for its value)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from fg_rfid.errors import EstimationError
+from fg_rfid.options import with_overrides
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,15 @@ class TrackerOptions:
                 f"lag_s ({self.lag_s:g} s) must be at least twice max_run_s ({self.max_run_s:g} s), "
                 "so that runs leave the window after the states they link"
             )
+
+
+def tracker_options(options: TrackerOptions | None = None, **overrides: Any) -> TrackerOptions:
+    """``options`` (default: the defaults) with fields replaced by keyword.
+
+    Raises:
+        EstimationError: an unknown name or a value out of range.
+    """
+    return with_overrides(TrackerOptions, options, overrides, "factor-graph", EstimationError)
 
 
 # Constants of the method (not options: they follow from the reader and the physics).

@@ -109,7 +109,7 @@ def hypothesis_centres(
         return []
     offsets = calibration.offsets() if calibration.enabled else None
     diffs = pair_differences(aligned, geometry.pairs, geometry.antennas, offsets)
-    last = aligned.segment == aligned.segment[-1]
+    last = aligned.trust_interval == aligned.trust_interval[-1]
     if np.count_nonzero(last) < MIN_ALIGNED:
         return []
     area = geometry.area

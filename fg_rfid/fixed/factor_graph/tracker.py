@@ -1,4 +1,4 @@
-"""The streaming tracker (push reads, read the estimate) and the offline solution of a recording."""
+"""The streaming tracker: push reads, read the estimate."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError
-from fg_rfid.estimate import TrackPoint, TrackResult
+from fg_rfid.estimate import TrackPoint
 from fg_rfid.factors import IntervalFactor
 from fg_rfid.fixed.factor_graph.acquisition import Acquisition
 from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
@@ -25,6 +25,7 @@ from fg_rfid.fixed.factor_graph.options import (
     UPDATE_TIMES_KEPT,
     WITHDRAW_STATES,
     TrackerOptions,
+    tracker_options,
 )
 from fg_rfid.fixed.factor_graph.runs import ChannelRuns
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
@@ -38,23 +39,10 @@ from fg_rfid.fixed.factor_graph.track_factors import (
 )
 from fg_rfid.fixed.factor_graph.turns import TurnWatcher
 from fg_rfid.fixed.factor_graph.windows import Batch, Windows, optimize
-from fg_rfid.fixed.inputs import FixedRecording, HyperbolaMap
-from fg_rfid.options import with_overrides
+from fg_rfid.fixed.inputs import HyperbolaMap
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
 from nn_init.geometry import geometry_from_setup
-
-METHOD = "fg"
-
-
-def tracker_options(options: TrackerOptions | None = None, **overrides: Any) -> TrackerOptions:
-    """``options`` (default: the defaults) with fields replaced by keyword.
-
-    Raises:
-        EstimationError: an unknown name or a value out of range.
-    """
-    return with_overrides(TrackerOptions, options, overrides, "factor-graph", EstimationError)
-
 
 class FactorGraphTracker:
     """Streaming tracker of one tag from fixed antennas: push reads, read the estimate.
@@ -397,40 +385,3 @@ class FactorGraphTracker:
             return [point]
         turn_ns = self.turns.watch(track, self._k)
         return [point] + ([] if turn_ns is None else self._check_turn(turn_ns))
-
-
-def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult:
-    """Tracks the tag of an opened fixed-mode recording with the factor graph: the offline solution.
-
-    The reads are streamed through :class:`FactorGraphTracker`; the result is every state's
-    smoothed estimate (with ``lag_s``, as it left the fixed-lag window, i.e. smoothed with
-    ``lag_s`` of later reads; with ``lag_s=None``, given all reads).
-
-    Args:
-        recording: the recording, its tag and the hyperbola map for the acquisition seeds
-            (``fg_rfid.fixed.inputs.open_fixed``).
-        **options: fields of :class:`TrackerOptions`.
-
-    Returns:
-        One position per state (``state_rate_hz``) of every track, in the antennas' world frame,
-        with 1-sigma uncertainties; ``runtime_s`` is the tracking time without file reading.
-
-    Raises:
-        EstimationError: a bad option, or reads that never support a track.
-    """
-    opts = tracker_options(**options)
-    rec = recording.recording
-    chunks = list(rec.read_chunks())
-    tic = time.perf_counter()
-    tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
-    for chunk in chunks:
-        tracker.push(chunk)
-    tracker.flush()
-    positions = tracker.smoothed()
-    runtime = time.perf_counter() - tic
-    if not positions:
-        raise EstimationError(
-            f"{rec.path}: the reads of EPC {recording.epc} never supported a track: too few reads per antenna, "
-            "or no position in the area explains their phase differences"
-        )
-    return TrackResult(method=METHOD, epc=recording.epc, runtime_s=runtime, positions=positions)

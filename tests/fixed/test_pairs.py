@@ -5,51 +5,10 @@ import pytest
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.fixed import pairs
-from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_phase
-from nn_init.geometry import arrangement
+from tests.fixed.synthetic import F0, GEOM, cycling_reads, tag_reads
 
-F0 = 866.9e6
 LAM = float(wavelength_m(F0))
-GEOM = arrangement("D")
-
-
-def _reads(t_s, antenna, phase, freq):
-    n = len(t_s)
-    return TagReads(
-        t_ns=np.round(np.asarray(t_s) * 1e9).astype(np.int64),
-        epc=np.full(n, "e1"),
-        antenna=np.asarray(antenna, dtype=np.int64),
-        phase_rad=np.asarray(phase, dtype=float),
-        frequency_hz=np.broadcast_to(np.asarray(freq, dtype=float), (n,)).copy(),
-        rssi_dbm=np.full(n, np.nan),
-        doppler_hz=np.full(n, np.nan),
-    )
-
-
-def _cycling_reads(
-    path, duration_s, rate_hz=100.0, freq=F0, noise=0.0, seed=0, wrap=TWO_PI, offsets=None, dwell_s=None
-):
-    """A reader cycling antennas 1..4 of a tag at ``path(t)``.
-
-    Without ``dwell_s`` one read every ``1 / rate_hz`` goes to the next antenna; with it the
-    reader dwells ``dwell_s`` on each antenna, reading at ``rate_hz`` while there.
-    """
-    rng = np.random.default_rng(seed)
-    t = np.arange(0.0, duration_s, 1.0 / rate_hz)
-    if dwell_s is None:
-        ant = 1 + (np.arange(t.size) % 4)
-    else:
-        t = t + rng.uniform(0, 0.5 / rate_hz, t.size)
-        ant = 1 + ((t // dwell_s).astype(int) % 4)
-    xy = path(t)
-    pos = np.stack([xy[:, 0], xy[:, 1], np.full(t.size, GEOM.tag_height_m)], axis=1)
-    ant_xyz = np.array([GEOM.antennas[a] for a in ant])
-    d = np.linalg.norm(pos - ant_xyz, axis=1)
-    f = np.broadcast_to(np.asarray(freq, dtype=float), t.shape)
-    off = np.zeros(t.size) if offsets is None else np.array([offsets[(a, fi)] for a, fi in zip(ant, f)])
-    phase = 4 * np.pi * d / wavelength_m(f) + off + noise * rng.standard_normal(t.size)
-    return _reads(t, ant, wrap_phase(phase, wrap), f)
 
 
 def _walk(t):
@@ -126,7 +85,7 @@ def test_pi_wrap_gives_more_candidates_including_truth():
 
 
 def test_alignment_interpolates_non_simultaneous_reads():
-    reads = _cycling_reads(_walk, 4.0, rate_hz=100.0)
+    reads = cycling_reads(_walk, 4.0, rate_hz=100.0)
     aligned = pairs.align_reads(reads, GEOM.pairs, dt_s=0.05)
     assert len(aligned) > 60
     assert np.all(np.diff(aligned.t_ns) > 0)
@@ -150,8 +109,8 @@ def test_alignment_interpolates_non_simultaneous_reads():
         np.testing.assert_allclose(diff.candidate(int(shift[0])), true_dd[:, k], atol=2e-3)
 
 
-def test_alignment_drops_windows_with_too_few_reads_and_splits_segments():
-    reads = _cycling_reads(_walk, 6.0, rate_hz=100.0)
+def test_alignment_drops_windows_with_too_few_reads_and_splits_trust_intervals():
+    reads = cycling_reads(_walk, 6.0, rate_hz=100.0)
     # antenna 3 is silent between 2 s and 3.5 s
     silent = (reads.antenna == 3) & (reads.t_s > 2.0) & (reads.t_s < 3.5)
     reads = reads.select(~silent)
@@ -159,12 +118,12 @@ def test_alignment_drops_windows_with_too_few_reads_and_splits_segments():
     t = aligned.t_ns * 1e-9
     assert not np.any((t > 2.0) & (t < 3.5))
     assert np.any(t < 2.0) and np.any(t > 3.5)
-    assert set(np.unique(aligned.segment)) == {0, 1}
-    assert np.all(aligned.segment[t < 2.0] == 0) and np.all(aligned.segment[t > 3.5] == 1)
+    assert set(np.unique(aligned.trust_interval)) == {0, 1}
+    assert np.all(aligned.trust_interval[t < 2.0] == 0) and np.all(aligned.trust_interval[t > 3.5] == 1)
 
 
 def test_alignment_needs_every_antenna():
-    reads = _cycling_reads(_walk, 2.0)
+    reads = cycling_reads(_walk, 2.0)
     with pytest.raises(EstimationError, match="antenna"):
         pairs.align_reads(reads.select(reads.antenna != 4), GEOM.pairs)
     sparse = reads.select(np.arange(len(reads)) % 37 == 0)
@@ -177,12 +136,12 @@ def test_hopping_differences_within_one_frequency_and_continuous():
     t = np.arange(0.0, 8.0, 0.01)
     f = freqs[(t // 1.0).astype(int) % 4]  # 1 s dwells
     offsets = {(a, fi): 0.0 for a in (1, 2, 3, 4) for fi in freqs}
-    reads = _cycling_reads(_walk, 8.0, rate_hz=100.0, freq=f, offsets=offsets)
+    reads = cycling_reads(_walk, 8.0, rate_hz=100.0, freq=f, offsets=offsets)
     aligned = pairs.align_reads(reads, GEOM.pairs, dt_s=0.05)
     # no kept time interpolates across a hop: every kept time's frequency is its dwell's
     kept_f = freqs[((aligned.t_ns * 1e-9) // 1.0).astype(int) % 4]
     np.testing.assert_array_equal(aligned.frequency_hz, kept_f)
-    assert len(np.unique(aligned.segment)) == 1
+    assert len(np.unique(aligned.trust_interval)) == 1
     diffs = pairs.pair_differences(aligned, GEOM.pairs, GEOM.antennas)
     xy = _walk(aligned.t_ns * 1e-9)
     true_dd = GEOM.distance_differences(xy[:, 0], xy[:, 1])
@@ -201,14 +160,14 @@ def test_reference_offsets_calibrate_the_phases():
     d = np.linalg.norm(np.array(ref_xyz) - np.array([GEOM.antennas[a] for a in ant]), axis=1)
     offset = np.array([offsets[(a, F0)] for a in ant])
     phase = wrap_phase(4 * np.pi * d / LAM + offset + 0.05 * rng.standard_normal(t.size))
-    ref = _reads(t, ant, phase, F0)
+    ref = tag_reads(t, ant, phase, F0)
     tags = [{"epc": "E1", "x": ref_xyz[0], "y": ref_xyz[1], "z": ref_xyz[2]}]
     est = pairs.reference_offsets(ref, tags, GEOM.antennas)
     assert set(est) == set(offsets)
     for key, value in offsets.items():
         assert abs(np.angle(np.exp(1j * (est[key] - value)))) < 0.02
     # calibrated differences of a moving tag then match the truth
-    tag = _cycling_reads(_walk, 4.0, offsets=offsets)
+    tag = cycling_reads(_walk, 4.0, offsets=offsets)
     aligned = pairs.align_reads(tag, GEOM.pairs)
     diffs = pairs.pair_differences(aligned, GEOM.pairs, GEOM.antennas, offsets_rad=est)
     xy = _walk(aligned.t_ns * 1e-9)
@@ -253,7 +212,7 @@ def test_rate_interpolation_bridges_dwell_gaps_where_shortest_way_fails():
     def fast(t):
         return np.stack([1.5 + 0.0 * t, 5.5 - 1.0 * t], axis=1)
 
-    reads = _cycling_reads(fast, 4.0, rate_hz=150.0, noise=0.05, dwell_s=0.035, seed=2)
+    reads = cycling_reads(fast, 4.0, rate_hz=150.0, noise=0.05, dwell_s=0.035, seed=2)
     errors = {}
     for method in ("rate", "shortest"):
         aligned = pairs.align_reads(reads, GEOM.pairs, phase_interpolation=method)
@@ -271,14 +230,14 @@ def test_rate_interpolation_bridges_dwell_gaps_where_shortest_way_fails():
         pairs.align_reads(reads, GEOM.pairs, phase_interpolation="cubic")
 
 
-def test_unwrap_bursts_flags_gaps_it_cannot_bridge():
-    # two bursts whose phase rate says nothing about the jump between them
+def test_unwrap_dwells_flags_gaps_it_cannot_bridge():
+    # two dwells whose phase rate says nothing about the jump between them
     t = np.array([0.0, 0.01, 0.02, 0.2, 0.21, 0.22])
     phase = np.array([0.0, 0.0, 0.0, 3.0, 3.0, 3.0])
-    unwrapped, unreliable = pairs.unwrap_bursts((t * 1e9).astype(np.int64), phase, TWO_PI)
+    unwrapped, unreliable = pairs.unwrap_dwells((t * 1e9).astype(np.int64), phase, TWO_PI)
     assert unreliable.tolist() == [False, False, False, True, False, False]
     steady = np.array([0.0, 0.1, 0.2, 2.0, 2.1, 2.2])  # 10 rad/s throughout
     t2 = np.array([0.0, 0.01, 0.02, 0.2, 0.21, 0.22])
-    unwrapped, unreliable = pairs.unwrap_bursts((t2 * 1e9).astype(np.int64), wrap_phase(steady), TWO_PI)
+    unwrapped, unreliable = pairs.unwrap_dwells((t2 * 1e9).astype(np.int64), wrap_phase(steady), TWO_PI)
     assert not unreliable.any()
     np.testing.assert_allclose(unwrapped - unwrapped[0], steady - steady[0], atol=1e-12)

@@ -1,4 +1,5 @@
-"""``fg-rfid track --live``: the streaming tracker's positions, one line each, as they come (and ``--3d``)."""
+"""track_live, and ``fg-rfid track --live``: the streaming tracker's positions, one line each, as
+they come (and ``--3d``)."""
 
 import json
 import re
@@ -10,6 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from fg_rfid.errors import EstimationError
+from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
+from fg_rfid.fixed.inputs import open_fixed
 from fg_rfid.fixed.streaming import track_live
 from fg_rfid.recording import open_recording
 from fg_rfid.sim.fixed import simulate_fixed
@@ -27,9 +31,41 @@ def recording(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """15 s of the straight path (seed 2): ``(path, simulation)``."""
+    path = tmp_path_factory.mktemp("live") / "straight-15s.mcap"
+    return path, simulate_fixed("straight", 2, out=path, duration_s=15.0)
+
+
+@pytest.fixture(scope="module")
 def streamed(recording):
     """What the streaming API yields for the recording, with the CLI's default network."""
-    return list(track_live(recording))
+    return list(track_live(open_fixed(recording)))
+
+
+def test_live_replay_keeps_time_order_and_pace(straight):
+    path, sim = straight
+    clock = [0.0]
+    waits = []
+
+    def sleep(seconds):
+        waits.append(seconds)
+        clock[0] += seconds
+
+    points = list(track_live(open_fixed(path, model=ExactHyperbolaSolver(sim.truth.geometry)), realtime=True,
+                             speed=4.0, clock=lambda: clock[0], sleep=sleep))
+    t = np.array([p.t_ns for p in points])
+    assert np.all(np.diff(t) > 0) and len(points) > 100
+    assert waits and min(waits) > 0
+    # the replay took the recording's duration over the speed factor (the tracker's own time is
+    # not on this fake clock)
+    assert clock[0] == pytest.approx((t[-1] - t[0]) * 1e-9 / 4.0, rel=0.1)
+    assert points[-1].sigma_x is not None
+
+
+def test_a_replay_speed_must_be_positive(recording):
+    with pytest.raises(EstimationError, match="speed"):
+        next(track_live(open_fixed(recording), realtime=True, speed=0.0))
 
 
 def _first_read_ns(path):
