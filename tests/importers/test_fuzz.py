@@ -59,8 +59,6 @@ cells = st.one_of(
     st.sampled_from(["", "NaN", "inf", "-1", "0", "1", "866.9", "902.75", "3.14", "E280", "1716200000000000", '"', ";"]),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
 )
-
-
 def import_or_refuse(fmt: str, files: dict[str, bytes], **kwargs) -> None:
     """Writes ``files`` into a temporary folder and imports them (reader log first)."""
     with tempfile.TemporaryDirectory() as tmp:
