@@ -20,8 +20,8 @@ from fg_rfid.errors import ImportFormatError, RecordingError
 from fg_rfid.importers import import_logs, parse_mapping
 from fg_rfid.recording import READS, Setup, open_recording, summarize, write_recording
 from fg_rfid.recording.schemas import SETUP_METADATA_NAME, TOPICS, schema_bytes
+from tests.importers.logs import DATA
 
-DATA = Path(__file__).parents[1] / "data" / "import"
 SETUP = {
     "mode": "fixed",
     "antennas": [{"port": 1, "x": 0.0, "y": 0.0, "z": 1.0}],
