@@ -44,3 +44,14 @@ class SimulationError(FgRfidError):
 class CheckoutError(FgRfidError):
     """A command needs a checkout of the fg_rfid repository (``fg-rfid bench`` runs its
     comparisons) and none holds the current directory or the installed package."""
+
+
+class RowRejected(Exception):
+    """One row of an imported log cannot become a message: ``reason`` groups such rows in the
+    import report, ``detail`` is this row's value. Never reaches a user as an error: every
+    importer catches it and reports the row (``fg_rfid.importers.report.Rejection``)."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(reason)
+        self.reason = reason
+        self.detail = detail

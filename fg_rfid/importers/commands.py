@@ -15,6 +15,7 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
+from fg_rfid.errors import RowRejected
 import fg_rfid.importers.rows as R
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, find_column
@@ -56,11 +57,11 @@ def read_commands(path: str | os.PathLike[str]) -> R.ParsedInput:
             command = cells[command_index].upper()  # type: ignore[index]
             event = cells[event_index].lower()  # type: ignore[index]
             if command not in COMMANDS:
-                raise R.RowRejected(f"command not one of {', '.join(COMMANDS)}", command[:40])
+                raise RowRejected(f"command not one of {', '.join(COMMANDS)}", command[:40])
             if event not in EVENTS:
-                raise R.RowRejected(f"event not one of {', '.join(EVENTS)}", event[:40])
+                raise RowRejected(f"event not one of {', '.join(EVENTS)}", event[:40])
             parsed.rows.append(CommandMarker(line, t_ns, command, event))
-        except R.RowRejected as exc:
+        except RowRejected as exc:
             parsed.reject(line, exc)
     parsed.skipped = table.skipped
     return parsed
@@ -77,10 +78,10 @@ def command_messages(parsed: R.ParsedInput) -> list[dict[str, Any]]:
     for marker in sorted(parsed.rows, key=lambda m: m.t_ns):
         if marker.event == "start" and marker.command in running:
             detail = f"{marker.command} since line {running[marker.command].line}"
-            parsed.reject(marker.line, R.RowRejected("start while the command is running", detail))
+            parsed.reject(marker.line, RowRejected("start while the command is running", detail))
             continue
         if marker.event == "end" and marker.command not in running:
-            parsed.reject(marker.line, R.RowRejected("end without a start", marker.command))
+            parsed.reject(marker.line, RowRejected("end without a start", marker.command))
             continue
         if marker.event == "start":
             running[marker.command] = marker

@@ -30,7 +30,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from fg_rfid.errors import ImportFormatError
+from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, header_key
@@ -150,7 +150,7 @@ def read_mapped_csv(
         try:
             cells = R.row_cells(table, cells)
             parsed.rows.append(_row_to_read(line, cells, index, mapping, hop_table_hz))
-        except R.RowRejected as exc:
+        except RowRejected as exc:
             parsed.reject(line, exc)
     parsed.skipped = table.skipped
     if "antenna" not in mapping:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from fg_rfid.errors import ImportFormatError
+from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, find_column
@@ -139,7 +139,7 @@ def read_imu(path: str | os.PathLike[str]) -> ImuLog:
             t_ns = parse_time_ns(cells[time_index], time_unit)
             values = tuple(_value(cells[i], unit) for i, unit in columns)
             parsed.rows.append(ImuSample(line, t_ns, values))
-        except R.RowRejected as exc:
+        except RowRejected as exc:
             parsed.reject(line, exc)
     parsed.skipped = table.skipped
     return ImuLog(parsed, kind)
@@ -147,7 +147,7 @@ def read_imu(path: str | os.PathLike[str]) -> ImuLog:
 
 def _value(cell: str, unit: str) -> float:
     if R.is_missing(cell):
-        raise R.RowRejected("IMU value missing")
+        raise RowRejected("IMU value missing")
     number = R.as_number(cell, "IMU value")
     return math.radians(number) if unit == "deg" else number
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 
-from fg_rfid.errors import ImportFormatError
+from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
 from fg_rfid.importers.text_files import CsvTable, find_column
 from fg_rfid.importers.timebase import parse_time_ns
@@ -74,7 +74,7 @@ def read_octane_csv(path: str | os.PathLike[str]) -> R.ParsedInput:
         try:
             cells = R.row_cells(table, cells)
             parsed.rows.append(_row_to_read(line, cells, index))
-        except R.RowRejected as exc:
+        except RowRejected as exc:
             parsed.reject(line, exc)
     parsed.skipped = table.skipped
     return parsed

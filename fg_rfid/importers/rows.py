@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from fg_rfid.errors import RowRejected
 from fg_rfid.importers.report import Flag, Rejection
 from fg_rfid.signal import (
     FREQUENCY_RANGE_HZ,
@@ -28,15 +29,6 @@ DOPPLER_UNITS = ("hz", "impinj")
 MAX_UINT16 = 65535
 #: Slack for phase written as rounded text (6.2832 for 2 pi).
 PHASE_TEXT_TOLERANCE_RAD = 1e-3
-
-
-class RowRejected(Exception):
-    """A row that cannot become a message; ``reason`` groups rows, ``detail`` is this row's value."""
-
-    def __init__(self, reason: str, detail: str = ""):
-        super().__init__(reason)
-        self.reason = reason
-        self.detail = detail
 
 
 def row_cells(table: Any, cells: list[str] | None) -> list[str]:

@@ -33,7 +33,7 @@ import json
 import os
 from typing import Any
 
-from fg_rfid.errors import ImportFormatError
+from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
 from fg_rfid.importers.text_files import header_key, open_text
 from fg_rfid.importers.timebase import parse_time_ns
@@ -72,21 +72,21 @@ def read_sllurp(path: str | os.PathLike[str], hop_table_hz: list[float] | None) 
         reports, used = _parse_block(lines, i, start)
         if reports is None:
             parsed.rows_in += 1
-            parsed.reject(i + 1, R.RowRejected("not a tag report (unparsable dict)", lines[i].strip()[:40]))
+            parsed.reject(i + 1, RowRejected("not a tag report (unparsable dict)", lines[i].strip()[:40]))
             i += 1
             continue
         for report in reports:
             parsed.rows_in += 1
             try:
                 if not isinstance(report, dict):
-                    raise R.RowRejected("not a tag report (not a dict)", type(report).__name__)
+                    raise RowRejected("not a tag report (not a dict)", type(report).__name__)
                 fields = {header_key(str(k)): _unwrap(v) for k, v in report.items()}
                 found_report |= any(header_key(k) in fields for k in _EPC_KEYS)
                 parsed.rows.append(_report_to_read(fields, i + 1, hop_table_hz, parsed.name))
-            except R.RowRejected as exc:
+            except RowRejected as exc:
                 parsed.reject(i + 1, exc)
             except RecursionError:
-                parsed.reject(i + 1, R.RowRejected("not a tag report (nested too deeply)"))
+                parsed.reject(i + 1, RowRejected("not a tag report (nested too deeply)"))
         i += used
     if not found_report:
         raise ImportFormatError(
@@ -163,15 +163,15 @@ def _report_to_read(fields: dict[str, Any], line: int, hop_table_hz: list[float]
     antenna = R.antenna_port(_first(fields, "AntennaID", "antenna")[1])
     key, t = _first(fields, *_TIME_KEYS, "t_ns")
     if key is None:
-        raise R.RowRejected("no timestamp (enable FirstSeenTimestamp or LastSeenTimestamp on the reader)")
+        raise RowRejected("no timestamp (enable FirstSeenTimestamp or LastSeenTimestamp on the reader)")
     t_ns = parse_time_ns(t, "ns" if key == "t_ns" else "us")
     key, phase = _first(fields, "ImpinjRFPhaseAngle", "phase_rad")
     if key is None:
-        raise R.RowRejected("no phase (enable ImpinjEnableRFPhaseAngle on the reader)")
+        raise RowRejected("no phase (enable ImpinjEnableRFPhaseAngle on the reader)")
     phase_rad = R.phase_rad(phase, "impinj" if key == "ImpinjRFPhaseAngle" else "rad")
     key, freq = _first(fields, "frequency_hz", "ChannelInMhz", "frequency_mhz", "ChannelIndex")
     if key is None:
-        raise R.RowRejected("no frequency or ChannelIndex")
+        raise RowRejected("no frequency or ChannelIndex")
     if key == "ChannelIndex":
         if not hop_table_hz:
             raise ImportFormatError(

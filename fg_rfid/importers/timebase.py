@@ -27,9 +27,9 @@ from datetime import datetime, timezone
 from decimal import Decimal
 from typing import Any
 
-from fg_rfid.errors import ImportFormatError
+from fg_rfid.errors import ImportFormatError, RowRejected
 from fg_rfid.importers.report import Flag
-from fg_rfid.importers.rows import ParsedInput, RowRejected
+from fg_rfid.importers.rows import ParsedInput
 from fg_rfid.importers.text_files import header_key
 
 CLOCK_SET_AFTER_NS = 1_262_304_000 * 10**9
