@@ -44,21 +44,15 @@ def run_one(task: tuple[str, int, str, int]) -> dict[str, Any]:
     from fg_rfid.errors import SessionError
     from fg_rfid.handheld.factor_graph import HandheldGraph
     from fg_rfid.handheld.particle_filter import run_particle_filter
-    from fg_rfid.handheld.session import build_session
-    from fg_rfid.recording import COMMAND, READS, YAW
-    from fg_rfid.recording.types import Commands, TagReads, YawSamples
+    from fg_rfid.handheld.session import session_from_messages
     from fg_rfid.signal import wrap_deg
     from fg_rfid.sim.handheld import simulate_handheld
 
     scenario, seed, plan, scatterers = task
     sim = simulate_handheld(scenario, seed, channel_plan=plan, scatterers=scatterers)
-    m = sim.messages
     out: dict[str, Any] = {"scenario": scenario, "seed": seed, "fg": [], "pf": [], "update_s": [], "segment_s": []}
     try:
-        session = build_session(
-            TagReads.from_messages(m[READS]), YawSamples.from_messages(m[YAW]), Commands.from_messages(m[COMMAND]),
-            phase_wrap_rad=sim.setup.phase_wrap_rad, epc=sim.setup.target_epc,
-        )
+        session = session_from_messages(sim.messages, sim.setup.phase_wrap_rad, epc=sim.setup.target_epc)
     except SessionError as exc:
         # Neither method can run on this session (a SCAN without reads of the tag): it is
         # reported, and left out of both methods' figures alike.

@@ -40,19 +40,13 @@ FACING_DEG = 15.0
 def run_one(task: tuple[str, int, str]) -> list[dict]:
     """Rows (one per SCAN) of one simulated session run through the PF."""
     from fg_rfid.handheld.particle_filter import ParticleFilterOptions, run_particle_filter
-    from fg_rfid.handheld.session import build_session
-    from fg_rfid.recording import COMMAND, READS, YAW
-    from fg_rfid.recording.types import Commands, TagReads, YawSamples
+    from fg_rfid.handheld.session import session_from_messages
     from fg_rfid.signal import wrap_deg
     from fg_rfid.sim.handheld import simulate_handheld
 
     scenario, seed, prior = task
     sim = simulate_handheld(scenario, seed)
-    m = sim.messages
-    session = build_session(
-        TagReads.from_messages(m[READS]), YawSamples.from_messages(m[YAW]), Commands.from_messages(m[COMMAND]),
-        phase_wrap_rad=sim.setup.phase_wrap_rad, epc=sim.setup.target_epc,
-    )
+    session = session_from_messages(sim.messages, sim.setup.phase_wrap_rad, epc=sim.setup.target_epc)
     start = time.perf_counter()
     estimates, _ = run_particle_filter(session, ParticleFilterOptions(prior=prior), seed=seed)
     runtime = time.perf_counter() - start

@@ -25,9 +25,7 @@ from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.estimate import ScanEstimate
 from fg_rfid.handheld.factor_graph import HandheldGraph, HandheldGraphOptions, graph_options
 from fg_rfid.handheld.particle_filter import ParticleFilter, ParticleFilterOptions
-from fg_rfid.handheld.session import Session, build_session
-from fg_rfid.recording import COMMAND, READS, YAW
-from fg_rfid.recording.types import Commands, TagReads, YawSamples
+from fg_rfid.handheld.session import Session, session_from_messages
 from fg_rfid.signal import wrap_deg
 from fg_rfid.sim.handheld import HandheldOptions, HandheldWorld, handheld_world
 
@@ -194,11 +192,7 @@ class _Estimator:
 
 def _session(world: HandheldWorld) -> Session:
     # Every SCAN is split, however few reads it holds: the estimator decides what it can use.
-    m = world.messages
-    return build_session(
-        TagReads.from_messages(m[READS]), YawSamples.from_messages(m[YAW]), Commands.from_messages(m[COMMAND]),
-        world.options.phase_wrap_rad, epc=world.target_epc, min_scan_reads=0,
-    )
+    return session_from_messages(world.messages, world.options.phase_wrap_rad, epc=world.target_epc, min_scan_reads=0)
 
 
 def guide(scenario: str, seed: int, method: str = "fg", **options: Any) -> GuideResult:

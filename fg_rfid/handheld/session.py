@@ -25,15 +25,16 @@ faster than plain unwrapping can follow at common read rates.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import SessionError
 from fg_rfid.handheld.unwrap import unwrap_rate_predicted
-from fg_rfid.recording.schemas import COMMANDS, EVENTS
+from fg_rfid.recording.schemas import COMMAND, COMMANDS, EVENTS, READS, YAW
 from fg_rfid.recording.types import Commands, TagReads, YawSamples
 from fg_rfid.signal import TWO_PI, unwrap_per_channel, wavelength_m
 
@@ -341,6 +342,20 @@ def build_session(
     return Session(
         epc=target_epc, phase_wrap_rad=float(phase_wrap_rad), reads=reads, yaw=yaw,
         segments=segments, iterations=_group(segments),
+    )
+
+
+def session_from_messages(messages: Mapping[str, list[dict[str, Any]]], phase_wrap_rad: float = TWO_PI,
+                          epc: str | None = None, **options: Any) -> Session:
+    """The :class:`Session` of in-memory recording messages (a simulator's ``messages``: topic
+    to message dicts); see :func:`build_session` for ``options``.
+
+    Raises:
+        SessionError: see :func:`build_session`.
+    """
+    return build_session(
+        TagReads.from_messages(messages[READS]), YawSamples.from_messages(messages[YAW]),
+        Commands.from_messages(messages[COMMAND]), phase_wrap_rad=phase_wrap_rad, epc=epc, **options,
     )
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fg_rfid.recording.schemas import COMMAND, READS, YAW
 from fg_rfid.recording.types import Commands, TagReads, YawSamples
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_phase
 
@@ -117,15 +118,19 @@ def synthetic_handheld(
     return Synthetic(reads, yaw, commands, users, headings, target)
 
 
+def synthetic_messages(syn: Synthetic) -> dict[str, list[dict]]:
+    """The synthetic session as a recording's messages, topic by topic."""
+    return {
+        READS: syn.reads.to_messages(),
+        YAW: [{"t_ns": int(t), "yaw_rad": float(y)} for t, y in zip(syn.yaw.t_ns, syn.yaw.yaw_rad)],
+        COMMAND: [{"t_ns": int(t), "command": str(c), "event": str(e)}
+                  for t, c, e in zip(syn.commands.t_ns, syn.commands.command, syn.commands.event)],
+    }
+
+
 def write_synthetic(path, syn: Synthetic, wrap=TWO_PI):
     """Writes a synthetic session as a handheld recording."""
     from fg_rfid.recording import Setup, write_recording
 
-    topics = {
-        "/rfid/reads": syn.reads.to_messages(),
-        "/imu/yaw": [{"t_ns": int(t), "yaw_rad": float(y)} for t, y in zip(syn.yaw.t_ns, syn.yaw.yaw_rad)],
-        "/handheld/command": [{"t_ns": int(t), "command": str(c), "event": str(e)}
-                              for t, c, e in zip(syn.commands.t_ns, syn.commands.command, syn.commands.event)],
-    }
-    write_recording(path, Setup(mode="handheld", phase_wrap_rad=wrap, target_epc=EPC), topics)
+    write_recording(path, Setup(mode="handheld", phase_wrap_rad=wrap, target_epc=EPC), synthetic_messages(syn))
     return path

@@ -6,10 +6,18 @@ import numpy as np
 import pytest
 
 from fg_rfid.errors import RecordingError, SessionError
-from fg_rfid.handheld.session import MIN_SCAN_READS, Move, Scan, Turn, build_session, session_from_recording
+from fg_rfid.handheld.session import (
+    MIN_SCAN_READS,
+    Move,
+    Scan,
+    Turn,
+    build_session,
+    session_from_messages,
+    session_from_recording,
+)
 from fg_rfid.recording.types import Commands
 from fg_rfid.signal import TWO_PI
-from tests.handheld.synthetic import EPC, LAM, Synthetic, synthetic_handheld, write_synthetic
+from tests.handheld.synthetic import EPC, LAM, Synthetic, synthetic_handheld, synthetic_messages, write_synthetic
 
 
 def _session(syn: Synthetic, wrap=TWO_PI, **kw):
@@ -149,3 +157,13 @@ def test_from_recording_and_unknown_epc(tmp_path):
     assert s.epc == EPC and len(s.scans) == 2 and isinstance(s.scans[0], Scan)
     with pytest.raises(RecordingError, match="never read"):
         session_from_recording(rec, epc="abcdef")
+
+
+def test_from_messages_is_the_session_of_the_arrays():
+    syn = synthetic_handheld(turns_deg=(10.0,), steps_m=(0.5,))
+    s = session_from_messages(synthetic_messages(syn), TWO_PI, epc=EPC)
+    expected = _session(syn)
+    assert [type(seg) for seg in s.segments] == [type(seg) for seg in expected.segments]
+    for got, want in zip(s.segments, expected.segments):
+        np.testing.assert_array_equal(got.phase_rad, want.phase_rad)
+        np.testing.assert_array_equal(got.run, want.run)

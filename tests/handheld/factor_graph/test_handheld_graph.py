@@ -13,22 +13,15 @@ import pytest
 from fg_rfid.errors import EstimationError, SessionError
 from fg_rfid.handheld.factor_graph import HandheldGraph, HandheldGraphOptions, locate_factor_graph, run_session
 from fg_rfid.handheld.locate import locate_session
-from fg_rfid.handheld.session import Iteration, Session, build_session
-from fg_rfid.recording import COMMAND, READS, YAW
-from fg_rfid.recording.types import Commands, TagReads, YawSamples
+from fg_rfid.handheld.session import Iteration, session_from_messages
 from fg_rfid.sim.handheld import HandheldWorld, simulate_handheld
-
-
-def _session(messages, wrap: float, epc: str) -> Session:
-    return build_session(TagReads.from_messages(messages[READS]), YawSamples.from_messages(messages[YAW]),
-                         Commands.from_messages(messages[COMMAND]), phase_wrap_rad=wrap, epc=epc)
 
 
 @lru_cache(maxsize=4)
 def _walk(scenario: str = "exp2c", seed: int = 2):
     """A simulated walk with multipath and frequency hopping, and its session."""
     sim = simulate_handheld(scenario, seed, channel_plan="fcc", scatterers=6)
-    return sim, _session(sim.messages, sim.setup.phase_wrap_rad, sim.setup.target_epc)
+    return sim, session_from_messages(sim.messages, sim.setup.phase_wrap_rad, sim.setup.target_epc)
 
 
 @lru_cache(maxsize=2)
@@ -71,7 +64,7 @@ def test_target_to_the_left_has_a_positive_bearing() -> None:
         world = HandheldWorld(5, tag_xy=(tag_x, 2.6), options=None, name="sign")
         world.wait(0.5)
         world.scan(45.0)
-        session = _session(world.messages, world.options.phase_wrap_rad, world.target_epc)
+        session = session_from_messages(world.messages, world.options.phase_wrap_rad, world.target_epc)
         estimate = HandheldGraph().add_scan(session.scans[0], session.yaw)
         true_bearing = world.commands[-1].bearing_deg
         assert math.copysign(1.0, true_bearing) == sign
