@@ -3,7 +3,7 @@
 Accuracy: every (path, seed) is simulated by ``fg_rfid.sim.fixed`` in arrangement D, written to
 a recording and tracked by both ``fg_rfid.fixed.track.track(path, method='fg')`` (the factor
 graph, ``fg_rfid.fixed.factor_graph``) and ``method='nn-kf'`` (the published pipeline), with
-the cached hyperbola network for the geometry: the same runs for both. The error is paper 2's
+the cached hyperbola network for the geometry: the same runs for both. The error is [P2]
 eq. (13), the mean distance of a run's positions to the truth at their times, then averaged
 over runs. Rows:
 

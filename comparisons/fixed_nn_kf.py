@@ -1,12 +1,11 @@
 """Monte Carlo of the published fixed-antenna pipeline (NN + Kalman) on the simulated paths.
 
-Paper: Megalou et al., "Passive UHF-RFID Hyperbolic Positioning of Moving Tags by Exploiting
-Neural Networks". Every (path, seed) is simulated by ``fg_rfid.sim.fixed`` (a 3 x 6 m area,
-two antenna pairs 0.15 m apart, a calibrated reader at 866.9 MHz with 0.1 rad phase noise,
-cycling its antennas), written to a recording, and tracked with
+Paper: [P2] (``docs/references.md``). Every (path, seed) is simulated by ``fg_rfid.sim.fixed``
+(a 3 x 6 m area, two antenna pairs 0.15 m apart, a calibrated reader at 866.9 MHz with 0.1 rad
+phase noise, cycling its antennas), written to a recording, and tracked with
 ``fg_rfid.fixed.nn_kf.track_nn_kf`` (what ``fg_rfid.fixed.track.track(path, method='nn-kf')``
-runs) and the cached hyperbola network for the
-geometry (``nn_init.cache.model_for``, trained on first use). Two geometries:
+runs) and the cached hyperbola network for the geometry (``nn_init.cache.model_for``, trained
+on first use). Two geometries:
 
 - ``D``: ``nn_init.geometry.arrangement('D')``, the pairs' axes at 150 and 30 degrees,
   pointing out of the area, so only one branch of each hyperbola lies in it and no point has a
@@ -255,7 +254,7 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
             ax.set_xlabel("x (m)")
         axes_row[0].set_ylabel("y (m)")
     axes[0][0].legend(fontsize=7, loc="upper right")
-    fig.suptitle("NN + Kalman (paper 2) on the simulated paths: estimates against the truth", fontsize=10)
+    fig.suptitle("NN + Kalman ([P2]) on the simulated paths: estimates against the truth", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "tracks.png", dpi=100)
     plt.close(fig)

@@ -1,7 +1,7 @@
 """The published fixed-antenna tracker: hyperbola network + candidate rejection + Kalman filter.
 
-Megalou et al., "Passive UHF-RFID Hyperbolic Positioning of Moving Tags by Exploiting Neural
-Networks", sections II-A, III-B, IV-A and IV-B, implemented as published (a baseline):
+[P2] (``docs/references.md``), sections II-A, III-B, IV-A and IV-B, implemented as published (a
+baseline); "the paper" below is [P2]:
 
 1. align the antennas' phases on a common time base, difference them per pair, correct the
    2 pi jumps, form the candidate sequences (``fg_rfid.fixed.pairs``);
@@ -23,7 +23,7 @@ Choices where the paper is silent (each documented where it is made):
 - The Savitzky-Golay window is 1.5 s (the paper gives none). Chosen on simulator seeds
   100-102 of the four paths in a twin-free geometry, which the comparison does not report:
   windows of 0.5, 1, 1.5 and 2 s gave mean errors of 9.9, 7.8, 7.0 and 6.9 cm; longer
-  windows start to cut corners. The averaging window is 5 s (paper IV-A), block averages
+  windows start to cut corners. The averaging window is 5 s ([P2] IV-A), block averages
   over windows aligned at the first read.
 - A person is taken to move at most ``max_speed_m_s = 2 m/s`` (a brisk walk is 1.5 m/s);
   a step is impossible when it is longer than ``max_speed_m_s * dt + step_tolerance_m``.
@@ -49,7 +49,7 @@ Choices where the paper is silent (each documented where it is made):
 - The Kalman filter's noises are not given in the paper; the defaults below are stated
   with their reasons. Positions are reported at every filtered estimate and, where those
   are sparser (5 s averages, gaps), at extra prediction times so that every second in which
-  the tag was read holds at least one position (CONTRACT.md, ``track``). Times before the
+  the tag was read holds at least one position (``docs/contract.md``, ``track --json``). Times before the
   first estimate get the filter's initial state.
 """
 
@@ -87,10 +87,10 @@ class NnKfOptions:
     """Every knob of the pipeline; the defaults are the paper's where it gives one.
 
     Attributes:
-        smoothing: ``savgol`` (paper III-B, simulations) or ``average`` (paper IV-A, real
+        smoothing: ``savgol`` ([P2] III-B, simulations) or ``average`` ([P2] IV-A, real
             data); ``None`` chooses by the recording (simulated -> ``savgol``).
         savgol_window_s: Savitzky-Golay window (the paper's filter is second order).
-        average_window_s: averaging window for real data (5 s, paper IV-A).
+        average_window_s: averaging window for real data (5 s, [P2] IV-A).
         max_speed_m_s: fastest a tagged person moves; longer steps reject a trajectory.
         step_tolerance_m: allowance for position noise on top of ``max_speed_m_s * dt``.
         consistency_tolerance_m: a network position whose distance differences miss the
@@ -113,7 +113,7 @@ class NnKfOptions:
     consistency_tolerance_m: float = 0.005
     area_margin_m: float = 0.1
     # a network position is good to a few cm near the antennas and a few dm at the far
-    # wall (paper Fig. 10); 0.15 m is a middle value
+    # wall ([P2] Fig. 10); 0.15 m is a middle value
     kf_position_sigma_m: float = 0.15
     # a walking person starts, stops and turns with accelerations of about 1 m/s^2
     kf_accel_sigma_m_s2: float = 1.0
@@ -148,7 +148,7 @@ class NnKfOptions:
 
 
 def savgol_smooth(values: NDArray[np.float64], window: int) -> NDArray[np.float64]:
-    """Second-order Savitzky-Golay filter along axis 0 (paper II-A4, Fig. 4).
+    """Second-order Savitzky-Golay filter along axis 0 ([P2] II-A4, Fig. 4).
 
     The window is shortened (kept odd) for sequences shorter than it; sequences of fewer than
     three samples are returned as they are.
@@ -163,7 +163,7 @@ def savgol_smooth(values: NDArray[np.float64], window: int) -> NDArray[np.float6
 def block_average(
     t_ns: NDArray[np.int64], values: NDArray[np.float64], window_s: float, origin_ns: int
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Averages of consecutive values in windows of ``window_s`` (paper IV-A, Fig. 13d).
+    """Averages of consecutive values in windows of ``window_s`` ([P2] IV-A, Fig. 13d).
 
     Windows start at ``origin_ns + k * window_s``; each non-empty window gives one value at
     the mean time of its samples.

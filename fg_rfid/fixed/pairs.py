@@ -1,8 +1,7 @@
 """Antenna pairs of a fixed installation: time alignment, phase differences, candidate sequences.
 
-This is section II-A and the first steps of section IV-A of the fixed-antenna paper
-(Megalou et al., "Passive UHF-RFID Hyperbolic Positioning of Moving Tags by Exploiting Neural
-Networks"), written out for arrays:
+This is section II-A and the first steps of section IV-A of [P2] (``docs/references.md``; "the
+paper" below), written out for arrays:
 
 1. **Alignment** (IV-A). The reader cycles its antennas, so no two antennas are read at the same
    instant. Every antenna's phase is linearly interpolated onto a common, uniform time base.
@@ -78,7 +77,7 @@ from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.recording.types import TagReads
-from fg_rfid.signal import TWO_PI, wavelength_m, wrap_phase
+from fg_rfid.signal import TWO_PI, wavelength_m, wrap_centred, wrap_phase
 
 #: Spacing of the common time base (20 Hz); the paper does not give one.
 DEFAULT_DT_S = 0.05
@@ -259,7 +258,7 @@ def align_reads(
     phase_interpolation: str = "rate",
     dwell_gap_s: float = DEFAULT_DWELL_GAP_S,
 ) -> AlignedPhases:
-    """Interpolates every antenna's phase onto a common time base (paper IV-A, Fig. 13a).
+    """Interpolates every antenna's phase onto a common time base ([P2] IV-A, Fig. 13a).
 
     Args:
         reads: one tag's reads (any antennas; those in no pair are ignored).
@@ -336,7 +335,7 @@ def align_reads(
             step = unwrapped[i1c] - unwrapped[i0c]
             ok &= ~(unreliable[i1c] & (i1c != i0c))
         else:
-            step = np.mod(php[i1c] - php[i0c] + wrap_rad / 2.0, wrap_rad) - wrap_rad / 2.0
+            step = wrap_centred(php[i1c] - php[i0c], wrap_rad)
         # all antennas must interpolate within the same run of one carrier frequency
         ok &= (grid_run < 0) | (grid_run == runp[i0c])
         grid_run = np.where(ok, runp[i0c], grid_run)
@@ -374,7 +373,7 @@ def correct_jumps(
     wrap_rad: float = TWO_PI,
     reference_samples: int = DEFAULT_JUMP_REFERENCE_SAMPLES,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Removes the whole-wrap jumps of a phase-difference sequence (paper II-A2, Fig. 2).
+    """Removes the whole-wrap jumps of a phase-difference sequence ([P2] II-A2, Fig. 2).
 
     Works on distance differences (eq. 8), so a sequence that hops between carrier
     frequencies is corrected too: every value is moved by the whole number of steps

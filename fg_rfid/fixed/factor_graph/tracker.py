@@ -38,7 +38,7 @@ from fg_rfid.fixed.factor_graph.track_factors import (
     velocity_key,
 )
 from fg_rfid.fixed.factor_graph.turns import TurnWatcher
-from fg_rfid.fixed.factor_graph.windows import Batch, Windows, optimize
+from fg_rfid.fixed.factor_graph.windows import Batch, StartPrior, Windows, optimize
 from fg_rfid.fixed.inputs import HyperbolaMap
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
@@ -288,7 +288,8 @@ class FactorGraphTracker:
             return []
         return self._reseed(reseed.intervals, reseed.positions, reseed.velocities, reseed.start)
 
-    def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start) -> list[TrackPoint]:
+    def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start: StartPrior
+                ) -> list[TrackPoint]:
         """Starts a new track over ``window`` from the given trajectory, tied to the old track at
         the window's first state; its estimates replace the old track's from there on."""
         self.runs.reset()

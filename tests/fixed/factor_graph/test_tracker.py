@@ -26,7 +26,7 @@ def test_straight_path_is_tracked_to_centimetres(straight):
     assert result.method == "fg" and result.epc == sim.truth.target_epc
     t, _ = result.as_arrays()
     assert np.all(np.diff(t) > 0)
-    # at least one position per second of reads (CONTRACT.md, track --json)
+    # at least one position per second of reads (docs/contract.md, track --json)
     assert np.all(np.diff(t) <= 1e9)
     errors = _errors(result, sim.truth)
     assert errors.mean() < 0.03
