@@ -63,7 +63,7 @@ def handheld_scan_bound(
     sigma_rot_rad: float,
     radius_known: bool = False,
 ) -> dict[str, float]:
-    """CRB of one SCAN in the user's frame (user at the origin facing +y, CONTRACT.md).
+    """CRB of one SCAN in the user's frame (user at the origin facing +y, docs/contract.md).
 
     The device is at ``P_i = a [-sin rot_i, cos rot_i]`` ([P1] eq. 9). Parameters: target
     (x, y), then the radius ``a`` (unless known) and one offset per channel.

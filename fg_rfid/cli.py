@@ -1,4 +1,4 @@
-"""The ``fg-rfid`` command line (CONTRACT.md section 3).
+"""The ``fg-rfid`` command line (docs/contract.md section 3).
 
 Argument parsing and printing only: each subcommand calls one library function that a user can
 call from Python too. Errors a user can cause print one line on stderr and exit with status 2;
@@ -329,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("format", choices=READER_FORMATS, help="the reader log's format")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="reader log file(s)")
     p.add_argument("--out", required=True, help="the .mcap file to write")
-    p.add_argument("--setup", default=None, help="JSON file of setup keys (CONTRACT.md): mode, antennas, hop_table_hz, ...")
+    p.add_argument("--setup", default=None, help="JSON file of setup keys (docs/contract.md section 2): mode, antennas, hop_table_hz, ...")
     p.add_argument("--imu", default=None, help="IMU log CSV: t and yaw, or gyroscope, accelerometer and magnetometer samples (Madgwick)")
     p.add_argument("--commands", default=None, help="CSV of handheld command markers: time, command, event")
     p.add_argument("--map", default=None, metavar="FIELD=COLUMN[:UNIT],...", help="column mapping of the csv format, e.g. t=time_s:s,epc=tag,phase=phase_deg:deg,frequency=freq_mhz:mhz,antenna=ant")

@@ -11,7 +11,7 @@ class FgRfidError(Exception):
 
 
 class RecordingError(FgRfidError):
-    """A recording cannot be read or does not satisfy the contract (CONTRACT.md section 2)."""
+    """A recording cannot be read or does not satisfy the contract (docs/contract.md section 2)."""
 
 
 class GeometryError(FgRfidError):

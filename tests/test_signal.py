@@ -17,7 +17,7 @@ def test_phase_model_closed_form():
     lam = signal.wavelength_m(900e6)
     # A quarter wavelength away: the round trip is half a wavelength, i.e. pi.
     assert signal.phase_model(lam / 4, 900e6) == pytest.approx(np.pi)
-    # Phase grows with distance (CONTRACT.md): one wavelength further adds 4 pi.
+    # Phase grows with distance (docs/contract.md): one wavelength further adds 4 pi.
     d = np.array([1.0, 1.0 + lam])
     p = signal.phase_model(d, 900e6, offset_rad=0.3)
     assert p[1] - p[0] == pytest.approx(4 * np.pi)

@@ -1,5 +1,5 @@
 """Real reader logs into recordings: sllurp, Octane CSV, any CSV with a column mapping, plus IMU
-logs and handheld command markers (CONTRACT.md section 3, ``fg-rfid import``).
+logs and handheld command markers (docs/contract.md section 3, ``fg-rfid import``).
 
 Nothing is dropped silently: every data row becomes a message or a rejection with its line and
 reason (:class:`ImportReport`). Modules: :mod:`.sllurp`, :mod:`.octane_csv`, :mod:`.csv_reads`

@@ -54,7 +54,7 @@ def import_logs(
         format: the reader log format: ``sllurp``, ``octane-csv`` or ``csv``.
         inputs: reader logs, all of ``format``; their reads are merged.
         out: the recording to write (overwritten).
-        setup: a JSON file (or a dict) of setup keys (CONTRACT.md section 2); values may be
+        setup: a JSON file (or a dict) of setup keys (docs/contract.md section 2); values may be
             JSON values or the contract's strings. Without ``mode`` the mode is ``handheld``
             when ``imu`` or ``commands`` is given, else ``fixed`` when the setup lists
             ``antennas``; otherwise the mode must be given.
@@ -187,7 +187,7 @@ def _load_setup(setup: PathLike | Mapping[str, Any] | None) -> tuple[dict[str, A
     except json.JSONDecodeError as exc:
         raise ImportFormatError(f"{name} is not valid JSON ({exc})") from None
     if not isinstance(data, dict):
-        raise ImportFormatError(f"{name} must hold a JSON object of setup keys (CONTRACT.md section 2)")
+        raise ImportFormatError(f"{name} must hold a JSON object of setup keys (docs/contract.md section 2)")
     return data, name
 
 

@@ -1,4 +1,4 @@
-"""The recording format (CONTRACT.md section 2): schemas, writer, streaming reader, validation."""
+"""The recording format (docs/contract.md section 2): schemas, writer, streaming reader, validation."""
 
 from fg_rfid.errors import RecordingError
 from fg_rfid.recording.reader import Recording, RecordingSummary, open_recording, summarize

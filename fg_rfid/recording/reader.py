@@ -1,4 +1,4 @@
-"""Streaming, validating reader of fg_rfid recordings (MCAP, CONTRACT.md section 2).
+"""Streaming, validating reader of fg_rfid recordings (MCAP, docs/contract.md section 2).
 
 The reader never loads a whole recording: messages are decoded one by one in file order, and
 typed arrays are built only for what is asked (one EPC's reads, the IMU yaw, ...). Every
@@ -121,7 +121,7 @@ class Recording:
                 return dict(record.metadata)
         raise RecordingError(
             f"{self.path} has no '{SETUP_METADATA_NAME}' metadata record: it was not written for fg_rfid "
-            "(see CONTRACT.md section 2; `fg-rfid import` turns reader logs into recordings)"
+            "(see docs/contract.md section 2; `fg-rfid import` turns reader logs into recordings)"
         )
 
     def _records(self) -> Iterator[Any]:

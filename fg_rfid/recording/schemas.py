@@ -1,4 +1,4 @@
-"""Topics, schemas and the setup record of the recording format (CONTRACT.md section 2).
+"""Topics, schemas and the setup record of the recording format (docs/contract.md section 2).
 
 Each topic has one ``jsonschema`` schema with ``json`` messages. Extra fields in messages are
 allowed (``additionalProperties`` is not restricted) and ignored by the reader.

@@ -10,7 +10,7 @@ user, so the device is at
 where ``rot`` is the sweep of a SCAN (0 outside SCANs). That is [P1] eq. 9, written in
 the world frame: a SCAN starts with ``rot = 0`` (device straight ahead), the user's facing
 during a SCAN is the device yaw at its start, and the user's position is the centre of the
-circle the device sweeps (CONTRACT.md, handheld semantics). ``a`` is the user's and unknown to
+circle the device sweeps (docs/contract.md, handheld semantics). ``a`` is the user's and unknown to
 estimators; it wanders slowly from scan to scan and jitters by a few centimetres within a scan,
 as does the centre of the circle, because the user is human.
 
@@ -184,7 +184,7 @@ class CommandTruth:
         radius_m: the sweep radius at the command's start.
         distance_m: horizontal distance user -> target at the start.
         bearing_deg: target bearing relative to the user's facing at the start, CCW positive,
-            in (-180, 180] (CONTRACT.md).
+            in (-180, 180] (docs/contract.md).
     """
 
     command: str
@@ -238,7 +238,7 @@ class HandheldTruth:
 
     def target_in_first_scan_frame(self) -> tuple[float, float]:
         """The target in the frame of the user at the first SCAN (user at the origin facing +y),
-        the frame of ``locate``'s ``target`` (CONTRACT.md section 3)."""
+        the frame of ``locate``'s ``target`` (docs/contract.md section 3)."""
         first = self.scans[0]
         beta = math.radians(first.bearing_deg)
         return (-first.distance_m * math.sin(beta), first.distance_m * math.cos(beta))
