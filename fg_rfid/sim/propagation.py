@@ -7,8 +7,9 @@ The reader measures the phase of the round-trip (backscatter) channel. With a on
 (the direct path plus one bounce off each point scatterer ``s``, ``r1`` antenna-scatterer,
 ``r2`` scatterer-tag), the backscattered signal is ``h**2`` and the reported phase is
 ``-angle(h**2) + offset``: ``4 pi d / lambda + offset`` when there is no scatterer, as in the
-phase model of the contract (docs/contract.md section 1). Scatterers bend that phase by an amount that depends on position
-and frequency, which is what multipath does to real phase measurements.
+phase model of the contract (docs/contract.md section 1). Scatterers bend that phase by an
+amount that depends on position and frequency, which is what multipath does to real phase
+measurements.
 """
 
 from __future__ import annotations
