@@ -47,7 +47,8 @@ def user_frame_jacobian(target_xy: NDArray[np.float64], pose: gtsam.Pose2) -> tu
     p = rot @ v
     jac = np.zeros((2, 5))
     jac[:, :2] = rot
-    jac[:, 2:4] = -rot @ np.array([[math.cos(pose.theta()), -math.sin(pose.theta())], [math.sin(pose.theta()), math.cos(pose.theta())]])
+    facing = np.array([[math.cos(pose.theta()), -math.sin(pose.theta())], [math.sin(pose.theta()), math.cos(pose.theta())]])
+    jac[:, 2:4] = -rot @ facing
     jac[:, 4] = -np.array([-p[1], p[0]])
     return p, jac
 
@@ -106,7 +107,8 @@ class Readout:
             sigma_x=math.sqrt(cov[0, 0]), sigma_y=math.sqrt(cov[1, 1]), frame="first_scan", covariance=cov[:2, :2],
         )
 
-    def _hypothesis_estimate(self, h: Hypothesis, record: ScanRecord) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def _hypothesis_estimate(self, h: Hypothesis, record: ScanRecord
+                             ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(distance, bearing, cov (distance, bearing), target in the user frame, its cov)``
         of one hypothesis relative to the user at ``record``'s SCAN."""
         pose = h.values.atPose2(record.pose.key)
