@@ -28,8 +28,9 @@ with |T - P_i| in 3-D for a Point3 target (its height relative to the device's p
 offset of the read's unwrapped run (one channel, no gap that unwrapping cannot bridge) and
 B(t_i) w a smooth perturbation of the range (the hand's wobble, a walk that is not the assumed
 smooth start and stop), a spline under a zero-mean prior. Unlike ``make_phase_factor``'s block
-reweighting, these factors apply the robust loss to every read (``fg_rfid.factors.robust.robust_whiten``): one factor
-holds a whole SCAN, whose reads must be accepted or rejected one by one.
+reweighting, these factors apply the robust loss to every read (:func:`robust_whiten` of
+:mod:`fg_rfid.factors.robust`): one factor holds a whole SCAN, whose reads must be accepted or
+rejected one by one.
 """
 
 from __future__ import annotations

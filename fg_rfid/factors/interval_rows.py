@@ -1,4 +1,9 @@
-"""Every row of one interval of the fixed-antenna tracker at once: the factor and its stacking."""
+"""Every row of one interval of the fixed-antenna tracker at once: the factor and its stacking.
+
+The rows are the residuals of :mod:`fg_rfid.factors.interval` (phase, radial velocity, pair
+link), computed by one compiled loop; the robust losses are those of
+:mod:`fg_rfid.factors.robust`.
+"""
 
 from __future__ import annotations
 
@@ -16,7 +21,6 @@ from fg_rfid.factors.robust import loss_code
 from fg_rfid.factors.static_phase import MIN_RANGE_M
 
 FloatArray = NDArray[np.float64]
-
 
 _ROW_KINDS = np.array([_kernels.READ, _kernels.DWELL, _kernels.LINK], dtype=np.int64)
 
