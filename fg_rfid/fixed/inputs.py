@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from fg_rfid.errors import GeometryError
 from fg_rfid.recording import Recording, open_recording
-from nn_init.geometry import Geometry, geometry_from_setup
+from fg_rfid.geometry import Geometry, geometry_from_setup
 
 
 class HyperbolaMap(Protocol):

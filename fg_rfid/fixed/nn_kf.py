@@ -34,7 +34,7 @@ Choices where the paper is silent (each documented where it is made):
   paper counts on the overfitted network to send wrong inputs to non-logical positions
   (II-C: the network "is used as an outliers' finder") and on the area test to catch them;
   that holds for a network that fits its area closely (the twin-free arrangement D of
-  ``nn_init.geometry``, 1.4 cm: there the area and step tests alone always keep
+  ``fg_rfid.geometry``, 1.4 cm: there the area and step tests alone always keep
   the true trajectory, and the test below changes nothing). A network that cannot fit its
   area, as where the geometry has twin points (``nn_init.ambiguity``; the ``D-inward``
   layout of ``comparisons/fixed_nn_kf.py``, 15 cm), sends wrong inputs to a small blob inside the
@@ -74,7 +74,7 @@ from fg_rfid.fixed.rejection import CandidateTrajectory, hyperbola_mismatch, sco
 from fg_rfid.options import with_overrides
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI
-from nn_init.geometry import Geometry
+from fg_rfid.geometry import Geometry
 
 Smoothing = Literal["savgol", "average"]
 SMOOTHING_METHODS = ("savgol", "average")
@@ -348,7 +348,8 @@ def run_nn_kf(
         initial_speed_sigma_m_s=config.kf_initial_speed_sigma_m_s,
         rts=config.rts,
     )
-    return NnKfTrack(smoothing=smoothing, trust_intervals=estimates, t_ns=t, xy=xy, kf_t_ns=kf_t, kf_xy=kf_xy, kf_cov=kf_cov)
+    return NnKfTrack(smoothing=smoothing, trust_intervals=estimates, t_ns=t, xy=xy, kf_t_ns=kf_t, kf_xy=kf_xy,
+                     kf_cov=kf_cov)
 
 
 def default_smoothing(setup: Any) -> str:

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError
-from nn_init.geometry import Area, Geometry
+from fg_rfid.geometry import Area, Geometry
 
 
 @dataclass

@@ -5,7 +5,7 @@ import numpy as np
 from fg_rfid.recording import READS, RecordingWriter, Setup
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_phase
-from nn_init.geometry import arrangement
+from fg_rfid.geometry import arrangement
 
 F0 = 866.9e6
 GEOM = arrangement("D")

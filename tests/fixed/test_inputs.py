@@ -4,7 +4,7 @@ import pytest
 
 from fg_rfid.errors import GeometryError, RecordingError
 from fg_rfid.fixed.inputs import check_model_geometry, open_fixed
-from nn_init.geometry import arrangement
+from fg_rfid.geometry import arrangement
 from tests.fixed.synthetic import GEOM, ExactSolver
 
 

@@ -11,8 +11,15 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.fixed import nn_kf
 from fg_rfid.fixed.track import track
 from fg_rfid.recording import Setup
-from tests.fixed.synthetic import GEOM, NS, T0_NS, ExactSolver, cycling_reads, far_walk, write_recording
-
+from tests.fixed.synthetic import (
+    GEOM,
+    NS,
+    T0_NS,
+    ExactSolver,
+    cycling_reads,
+    far_walk,
+    write_recording,
+)
 
 # -- the pipeline on synthetic reads --------------------------------------------------------
 

@@ -5,7 +5,7 @@ import pytest
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.fixed.rejection import hyperbola_mismatch, score_trajectory, select_trajectory
-from nn_init.geometry import Area
+from fg_rfid.geometry import Area
 from tests.fixed.synthetic import GEOM, NS
 
 AREA = Area(0.0, 3.0, 0.0, 6.0)

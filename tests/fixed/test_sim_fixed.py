@@ -10,7 +10,7 @@ import pytest
 from fg_rfid.recording import READS, TRUTH_TAG_POSITION, open_recording, summarize
 from fg_rfid.signal import phase_model, wrap_to_pi
 from fg_rfid.sim import PATHS, SimulationError, simulate_fixed
-from nn_init.geometry import arrangement, geometry_from_setup
+from fg_rfid.geometry import arrangement, geometry_from_setup
 
 
 def _columns(sim, epc=None):

@@ -5,7 +5,7 @@ import pytest
 from fg_rfid.errors import EstimationError, GeometryError
 from fg_rfid.fixed import inputs
 from fg_rfid.fixed.track import METHODS, track
-from nn_init.geometry import arrangement
+from fg_rfid.geometry import arrangement
 from tests.fixed.synthetic import GEOM, ExactSolver
 
 

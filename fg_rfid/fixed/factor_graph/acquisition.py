@@ -16,7 +16,7 @@ from fg_rfid.fixed.factor_graph.seeding import dwell_velocity, hypothesis_centre
 from fg_rfid.fixed.factor_graph.track_factors import StatePlane
 from fg_rfid.fixed.factor_graph.windows import Batch, Windows, optimize
 from fg_rfid.fixed.inputs import HyperbolaMap
-from nn_init.geometry import Geometry
+from fg_rfid.geometry import Geometry
 
 
 @dataclass(frozen=True)

@@ -64,7 +64,8 @@ class ChannelRuns:
         """Fills the interval's ``run``, ``new_runs`` and ``links``."""
         runs = np.empty(interval.n_reads, dtype=np.int64)
         new: list[int] = []
-        for i, (t, port, f) in enumerate(zip(interval.t_ns.tolist(), interval.port.tolist(), interval.freq_key.tolist())):
+        reads = zip(interval.t_ns.tolist(), interval.port.tolist(), interval.freq_key.tolist())
+        for i, (t, port, f) in enumerate(reads):
             r = self._active.get((port, f))
             if r is None or t - r.last_ns > self._gap_ns or t - r.start_ns > self._max_ns:
                 r = Run(self._next_id, t, t)
@@ -74,8 +75,10 @@ class ChannelRuns:
                 for partner, first in self._partner.get(port, []):
                     other = self._active.get((partner, f))
                     if other is not None and t - other.last_ns <= self._gap_ns:
-                        link = (r.run_id, other.run_id, port, partner) if first else (other.run_id, r.run_id, partner, port)
-                        self._waiting.append((*link, f))
+                        if first:
+                            self._waiting.append((r.run_id, other.run_id, port, partner, f))
+                        else:
+                            self._waiting.append((other.run_id, r.run_id, partner, port, f))
             r.last_ns = t
             runs[i] = r.run_id
         interval.run = runs

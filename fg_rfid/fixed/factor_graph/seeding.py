@@ -25,7 +25,7 @@ from fg_rfid.fixed.factor_graph.track_factors import StatePlane
 from fg_rfid.fixed.inputs import HyperbolaMap
 from fg_rfid.fixed.pairs import align_reads, candidate_shifts, pair_differences
 from fg_rfid.recording.types import TagReads
-from nn_init.geometry import Geometry
+from fg_rfid.geometry import Geometry
 
 
 class ExactHyperbolaSolver:

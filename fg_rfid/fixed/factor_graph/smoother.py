@@ -17,7 +17,7 @@ from fg_rfid.estimate import TrackPoint
 from fg_rfid.fixed.factor_graph.intervals import StateClock
 from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
 from fg_rfid.fixed.factor_graph.track_factors import position_key
-from nn_init.geometry import Area
+from fg_rfid.geometry import Area
 
 
 class Smoother:

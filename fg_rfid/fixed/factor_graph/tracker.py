@@ -42,7 +42,8 @@ from fg_rfid.fixed.factor_graph.windows import Batch, StartPrior, Windows, optim
 from fg_rfid.fixed.inputs import HyperbolaMap
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
-from nn_init.geometry import geometry_from_setup
+from fg_rfid.geometry import geometry_from_setup
+
 
 class FactorGraphTracker:
     """Streaming tracker of one tag from fixed antennas: push reads, read the estimate.
