@@ -293,7 +293,7 @@ def criteria(summary: list[dict[str, Any]], speed: dict[str, Any], memory: dict[
 def write(doc: dict[str, Any], out: Path) -> None:
     """README.md, results.json and the figures."""
     from fg_rfid.plots import plot_track_comparison
-    from nn_init.geometry import arrangement
+    from fg_rfid.geometry import arrangement
 
     out.mkdir(parents=True, exist_ok=True)
     g = arrangement("D")

@@ -7,7 +7,7 @@ phase noise, cycling its antennas), written to a recording, and tracked with
 runs) and the cached hyperbola network for the geometry (``nn_init.cache.model_for``, trained
 on first use). Two geometries:
 
-- ``D``: ``nn_init.geometry.arrangement('D')``, the pairs' axes at 150 and 30 degrees,
+- ``D``: ``fg_rfid.geometry.arrangement('D')``, the pairs' axes at 150 and 30 degrees,
   pointing out of the area, so only one branch of each hyperbola lies in it and no point has a
   twin: the condition of the paper's section II-B ("a unique 1-to-1 mapping"); its network
   reaches 1.4 cm;
@@ -73,9 +73,9 @@ GEOMETRIES = ("D", "D-inward")
 
 
 def geometry(name: str) -> Any:
-    """``D`` as ``nn_init.geometry`` builds it, or ``D-inward``: the same pair centres with
+    """``D`` as ``fg_rfid.geometry`` builds it, or ``D-inward``: the same pair centres with
     the axes at 30 and 150 degrees instead of 150 and 30."""
-    from nn_init.geometry import PAIR_SPACING_M, Geometry, arrangement
+    from fg_rfid.geometry import PAIR_SPACING_M, Geometry, arrangement
 
     d = arrangement("D")
     if name == "D":
@@ -298,7 +298,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "*candidate right*: share of trust intervals where the rejection kept the candidate "
         "trajectory nearest the truth.",
         "",
-        "Geometries: *D* is `nn_init.geometry.arrangement('D')`; each pair's axis points out of the area "
+        "Geometries: *D* is `fg_rfid.geometry.arrangement('D')`; each pair's axis points out of the area "
         "(no twins), the condition of the paper's section II-B. *D-inward* turns the axes into the room: "
         "about half of the area then has twin points with identical phase differences and the network "
         "cannot be unique there.",

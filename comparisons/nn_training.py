@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from comparisons.machine import cpu_name  # noqa: E402
-from nn_init.geometry import Area, Geometry, arrangement  # noqa: E402
+from fg_rfid.geometry import Area, Geometry, arrangement  # noqa: E402
 from nn_init.model import HyperbolaModel, area_grid  # noqa: E402
 from nn_init.train import BATCH_SIZE, DEFAULT_GRID_STEP_M, fit  # noqa: E402
 
@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 MODELS_DIR = REPO / "data" / "models"
 MAP_STEP_M = 0.01
 SHIPPED_COMMAND = (
-    "python -c \"from nn_init.geometry import arrangement; from nn_init.model import geometry_fingerprint; "
+    "python -c \"from fg_rfid.geometry import arrangement; from nn_init.model import geometry_fingerprint; "
     "from nn_init.train import train_model; g = arrangement('D'); "
     "print(train_model(g, f'data/models/{geometry_fingerprint(g)}.npz', max_epochs=500))\""
 )

@@ -268,10 +268,10 @@ def _plot_track(path: str, result: Any, png: str) -> None:
 
 
 def _cmd_train_nn(args: argparse.Namespace) -> None:
-    from nn_init.geometry import arrangement, load_geometry
+    from fg_rfid.geometry import geometry_named
     from nn_init.train import train_model
 
-    geometry = arrangement(args.geometry) if args.geometry.upper() in ("A", "B", "C", "D") else load_geometry(args.geometry)
+    geometry = geometry_named(args.geometry)
     kwargs = {"seed": args.seed, "target_mean_error_m": args.target_error, "max_epochs": args.max_epochs}
     if args.grid_step is not None:
         kwargs["grid_step_m"] = args.grid_step

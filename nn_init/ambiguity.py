@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from nn_init.geometry import Geometry
+from fg_rfid.geometry import Geometry
 from nn_init.model import area_grid
 
 #: A twin must reproduce the phase differences to this level (radians), far below any noise.

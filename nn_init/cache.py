@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from fg_rfid.errors import GeometryError
-from nn_init.geometry import Geometry
+from fg_rfid.geometry import Geometry
 from nn_init.model import HyperbolaModel, geometry_fingerprint
 
 SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "data" / "models"

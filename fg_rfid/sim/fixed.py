@@ -1,6 +1,6 @@
 """Fixed-antenna simulator: a tag moves in a room watched by antenna pairs ([P2]).
 
-The antennas stand where ``nn_init.geometry`` puts them (arrangements A-D of [P2] Fig. 8,
+The antennas stand where ``fg_rfid.geometry`` puts them (arrangements A-D of [P2] Fig. 8,
 in a 3 x 6 m area); the tag moves in the plane ``z = tag_height_m`` along one of the paths:
 
 - ``straight``: back and forth along a line 3-5 m long across the area ([P2] Fig. 9);
@@ -50,7 +50,7 @@ from fg_rfid.sim.propagation import (
     rssi_dbm,
     seeded_rng,
 )
-from nn_init.geometry import Geometry, arrangement as antenna_arrangement
+from fg_rfid.geometry import Geometry, arrangement as antenna_arrangement
 
 #: Named tag paths of ``simulate_fixed``.
 PATHS = ("straight", "triangle", "random", "human")

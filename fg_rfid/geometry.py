@@ -1,7 +1,9 @@
 """Antenna geometry of a fixed installation: where the antennas are, which form pairs, the area.
 
-A geometry is what a hyperbola network is trained for, so it carries a fingerprint: a model
-saved with one geometry refuses to be applied to another (``GeometryError``).
+Shared by the simulator, the fixed-antenna estimators and the hyperbola network (``nn_init``),
+so it lives in the library. A geometry is what a hyperbola network is trained for, so it
+carries a fingerprint: a model saved with one geometry refuses to be applied to another
+(``GeometryError``).
 
 TOML layout::
 
@@ -175,7 +177,7 @@ def load_geometry(path: str | Path) -> Geometry:
 
 
 def geometry_from_setup(setup: dict[str, str], frequency_hz: float | None = None) -> Geometry:
-    """The geometry of a fixed-mode recording's ``fg_rfid.setup`` metadata (CONTRACT.md)."""
+    """The geometry of a fixed-mode recording's ``fg_rfid.setup`` metadata (docs/contract.md section 2)."""
     try:
         data = {
             "antennas": json.loads(setup["antennas"]),
@@ -199,6 +201,20 @@ def _pair(center: tuple[float, float], axis_deg: float, z: float) -> list[tuple[
     h = PAIR_SPACING_M / 2.0
     cx, cy = center
     return [(cx - h * ux, cy - h * uy, z), (cx + h * ux, cy + h * uy, z)]
+
+
+#: The built-in arrangements of [P2] Fig. 8 (:func:`arrangement`).
+ARRANGEMENTS = ("A", "B", "C", "D")
+
+
+def geometry_named(name_or_path: str | Path) -> Geometry:
+    """An installation by name: one of :data:`ARRANGEMENTS` (any case), else a geometry file.
+
+    Raises:
+        GeometryError: the file cannot be read or is not a geometry.
+    """
+    text = str(name_or_path)
+    return arrangement(text) if text.upper() in ARRANGEMENTS else load_geometry(text)
 
 
 def arrangement(name: str, antenna_height_m: float = 1.0, tag_height_m: float = 1.0) -> Geometry:
