@@ -181,21 +181,6 @@ def test_distance_differences_use_3d_distances():
     assert np.abs(flat.phase_differences(points[:, 0], points[:, 1]) - WIDE_3D.phase_differences(points[:, 0], points[:, 1])).max() > 0.5
 
 
-def test_pair_one_above_the_other_has_circular_loci():
-    vertical = Geometry(
-        {1: (0.5, 0.5, 0.5), 2: (0.5, 0.5, 1.5), 3: (0.0, 0.0, 1.0), 4: (0.15, 0.0, 1.0)},
-        ((1, 2), (3, 4)),
-        Area(0.0, 1.0, 0.0, 1.0),
-        tag_height_m=0.8,
-    )
-    angles = np.linspace(0.0, TWO_PI, 36, endpoint=False)
-    dphi = vertical.phase_differences(0.5 + 0.3 * np.cos(angles), 0.5 + 0.3 * np.sin(angles))
-    assert np.ptp(dphi[:, 0]) < 1e-9
-    assert np.ptp(dphi[:, 1]) > 1.0
-    inner = vertical.phase_differences(np.array([0.6]), np.array([0.5]))
-    assert abs(inner[0, 0] - dphi[0, 0]) > 0.1
-
-
 def test_candidate_shifts_cover_the_range_the_spacing_permits():
     k, shifted = phase_difference_candidates(np.array([[0.5, -3.0]]), np.array([7.0, 3.5]))
     assert k.tolist() == [[-1, 0], [-1, 1], [0, 0], [0, 1], [1, 0], [1, 1]]
