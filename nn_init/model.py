@@ -38,8 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fg_rfid.errors import GeometryError, ModelFileError
-from fg_rfid.signal import TWO_PI
 from fg_rfid.geometry import Area, Geometry
+from fg_rfid.signal import TWO_PI
 
 #: Hidden layer widths of [P2] Fig. 6.
 HIDDEN_LAYER_WIDTHS = (12, 24, 48, 64, 128, 256)

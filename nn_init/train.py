@@ -43,8 +43,8 @@ import numpy as np
 import torch
 
 from fg_rfid.errors import GeometryError
-from nn_init.ambiguity import find_twins
 from fg_rfid.geometry import Geometry
+from nn_init.ambiguity import find_twins
 from nn_init.model import HIDDEN_LAYER_WIDTHS, ErrorStats, HyperbolaModel, TrainingReport, area_grid
 
 DEFAULT_GRID_STEP_M = 0.02

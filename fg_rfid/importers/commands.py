@@ -15,8 +15,8 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from fg_rfid.errors import RowRejected
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import RowRejected
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, find_column
 from fg_rfid.importers.timebase import find_time_column, parse_time_ns

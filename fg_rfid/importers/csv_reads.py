@@ -30,8 +30,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import ImportFormatError, RowRejected
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, header_key
 from fg_rfid.importers.timebase import TIME_UNITS_NS, parse_time_ns

@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import ImportFormatError, RowRejected
 from fg_rfid.importers.report import Flag
 from fg_rfid.importers.text_files import CsvTable, find_column
 from fg_rfid.importers.timebase import find_time_column, parse_time_ns

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import os
 
-from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import ImportFormatError, RowRejected
 from fg_rfid.importers.text_files import CsvTable, find_column
 from fg_rfid.importers.timebase import parse_time_ns
 

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from fg_rfid.errors import ImportFormatError, RecordingError
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import ImportFormatError, RecordingError
 from fg_rfid.importers.commands import command_messages, read_commands
 from fg_rfid.importers.csv_reads import MappedColumn, checked_mapping, parse_mapping, read_mapped_csv
 from fg_rfid.importers.imu import read_imu

@@ -33,8 +33,8 @@ import json
 import os
 from typing import Any
 
-from fg_rfid.errors import ImportFormatError, RowRejected
 import fg_rfid.importers.rows as R
+from fg_rfid.errors import ImportFormatError, RowRejected
 from fg_rfid.importers.text_files import header_key, open_text
 from fg_rfid.importers.timebase import parse_time_ns
 

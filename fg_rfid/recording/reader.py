@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import os
+import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass

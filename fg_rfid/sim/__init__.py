@@ -8,6 +8,7 @@ Both return the setup, the messages per topic and the ground truth, and write MC
 The same seed gives byte-identical messages.
 """
 
+from fg_rfid.errors import SimulationError
 from fg_rfid.sim.fixed import PATHS, FixedOptions, FixedSimulation, FixedTruth, simulate_fixed
 from fg_rfid.sim.handheld import (
     SCENARIOS,
@@ -19,7 +20,6 @@ from fg_rfid.sim.handheld import (
     handheld_world,
     simulate_handheld,
 )
-from fg_rfid.errors import SimulationError
 
 __all__ = [
     "PATHS",

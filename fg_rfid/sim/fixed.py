@@ -33,10 +33,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fg_rfid.errors import SimulationError
+from fg_rfid.geometry import Geometry
+from fg_rfid.geometry import arrangement as antenna_arrangement
+from fg_rfid.options import with_overrides
 from fg_rfid.recording import READS, TRUTH_TAG_POSITION, RecordingWriter, Setup
 from fg_rfid.signal import TWO_PI, channel_plan
-from fg_rfid.errors import SimulationError
-from fg_rfid.options import with_overrides
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
@@ -50,7 +52,6 @@ from fg_rfid.sim.propagation import (
     rssi_dbm,
     seeded_rng,
 )
-from fg_rfid.geometry import Geometry, arrangement as antenna_arrangement
 
 #: Named tag paths of ``simulate_fixed``.
 PATHS = ("straight", "triangle", "random", "human")

@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fg_rfid.recording import COMMAND, READS, TRUTH_TAG_POSITION, TRUTH_USER_POSE, YAW, Setup, write_recording
-from fg_rfid.signal import TWO_PI, channel_plan, wrap_phase, wrap_to_pi
 from fg_rfid.errors import SimulationError
 from fg_rfid.options import with_overrides
+from fg_rfid.recording import COMMAND, READS, TRUTH_TAG_POSITION, TRUTH_USER_POSE, YAW, Setup, write_recording
+from fg_rfid.signal import TWO_PI, channel_plan, wrap_phase, wrap_to_pi
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
