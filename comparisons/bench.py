@@ -82,9 +82,9 @@ FULL = BenchPlan(
 
 def machine_info() -> dict[str, Any]:
     """Where the figures came from."""
-    import scipy
-
     from importlib.metadata import PackageNotFoundError, version
+
+    import scipy
 
     versions = {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__}
     for name in ("gtsam", "casadi", "torch", "mcap"):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from fg_rfid.importers import import_logs
 from fg_rfid.recording import READS
 from tests.importers.logs import DATA, FIXED

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from fg_rfid.errors import GeometryError
+from fg_rfid.geometry import Area, Geometry, arrangement, load_geometry
 from fg_rfid.signal import TWO_PI, wrap_to_pi
 from nn_init import cache
 from nn_init import model as model_module
 from nn_init.ambiguity import find_twins
-from fg_rfid.geometry import Area, Geometry, arrangement, load_geometry
 from nn_init.model import (
     HyperbolaModel,
     ModelFileError,
