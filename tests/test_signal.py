@@ -66,14 +66,14 @@ def test_unwrap_per_channel_with_hopping_never_mixes_channels():
     off = np.array([offsets[(a, fr)] for a, fr in zip(ant, f)])
     true = signal.phase_model(d, f, off)
     for wrap in (np.pi, 2 * np.pi):
-        unwrapped, seg = signal.unwrap_per_channel(t, signal.wrap_phase(true, wrap), ant, f, wrap, max_gap_s=0.05)
-        for s in np.unique(seg):
-            m = seg == s
-            # One segment is one channel, and inside it the unwrapped phase equals the truth + const.
+        unwrapped, run = signal.unwrap_per_channel(t, signal.wrap_phase(true, wrap), ant, f, wrap, max_gap_s=0.05)
+        for s in np.unique(run):
+            m = run == s
+            # One run is one channel, and inside it the unwrapped phase equals the truth + const.
             assert np.unique(ant[m]).size == 1 and np.unique(f[m]).size == 1
             assert np.ptp(unwrapped[m] - true[m]) < 1e-6
-        # Segments numbered by first appearance in time.
-        first = [t[seg == s].min() for s in range(seg.max() + 1)]
+        # Runs numbered by first appearance in time.
+        first = [t[run == s].min() for s in range(run.max() + 1)]
         assert first == sorted(first)
 
 
