@@ -81,10 +81,10 @@ def test_unwrap_per_channel_splits_at_gaps():
     t = np.array([0, 1, 2, 10_000_000_000, 10_000_000_001], dtype=np.int64)
     phase = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
     ones = np.ones(5, dtype=int)
-    _, seg = signal.unwrap_per_channel(t, phase, ones, ones * 866e6, max_gap_s=1.0)
-    assert list(seg) == [0, 0, 0, 1, 1]
-    _, seg = signal.unwrap_per_channel(t, phase, ones, ones * 866e6)
-    assert list(seg) == [0] * 5
+    _, run = signal.unwrap_per_channel(t, phase, ones, ones * 866e6, max_gap_s=1.0)
+    assert list(run) == [0, 0, 0, 1, 1]
+    _, run = signal.unwrap_per_channel(t, phase, ones, ones * 866e6)
+    assert list(run) == [0] * 5
 
 
 def test_channel_plans():
