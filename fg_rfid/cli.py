@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_train_nn)
 
-    p = sub.add_parser("bench", help="run the comparisons", description="Monte Carlo comparisons of every method; writes tables, JSON and plots.")
+    p = sub.add_parser("bench", help="run the comparisons", description="Monte Carlo comparisons of every method; writes tables, JSON and plots. Runs the comparisons of the repository checkout it is started in (or that an editable install points at).")
     p.add_argument("--quick", action="store_true", help="a small run (under two minutes)")
     p.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
