@@ -8,6 +8,7 @@ import pytest
 from fg_rfid.errors import GeometryError
 from fg_rfid.geometry import ARRANGEMENTS, Area, Geometry, arrangement, geometry_named, load_geometry
 from fg_rfid.signal import TWO_PI
+from tests.geometries import WIDE_3D, random_points
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "data" / "geometries" / "arrangement_D.toml"
 
@@ -33,3 +34,19 @@ def test_pair_one_above_the_other_has_circular_loci():
     assert np.ptp(dphi[:, 1]) > 1.0
     inner = vertical.phase_differences(np.array([0.6]), np.array([0.5]))
     assert abs(inner[0, 0] - dphi[0, 0]) > 0.1
+
+
+def test_distance_differences_use_3d_distances():
+    points = random_points(WIDE_3D, 50, seed=5)
+    tag = np.column_stack([points, np.full(len(points), WIDE_3D.tag_height_m)])
+    expected = np.stack(
+        [
+            np.linalg.norm(tag - WIDE_3D.antennas[a], axis=1) - np.linalg.norm(tag - WIDE_3D.antennas[b], axis=1)
+            for a, b in WIDE_3D.pairs
+        ],
+        axis=1,
+    )
+    assert np.allclose(WIDE_3D.distance_differences(points[:, 0], points[:, 1]), expected, atol=1e-12)
+    flat = Geometry({p: (x, y, 1.0) for p, (x, y, _) in WIDE_3D.antennas.items()}, WIDE_3D.pairs, WIDE_3D.area, 1.0)
+    # The heights matter: projecting the antennas onto the tag plane changes the inputs a lot.
+    assert np.abs(flat.phase_differences(points[:, 0], points[:, 1]) - WIDE_3D.phase_differences(points[:, 0], points[:, 1])).max() > 0.5
