@@ -221,7 +221,7 @@ READ, DWELL, LINK = 0, 1, 2
 def interval_rows(
     x: np.ndarray, kind: np.ndarray, alpha: np.ndarray, antenna: np.ndarray, plane_sq: np.ndarray,
     kappa: np.ndarray, measured: np.ndarray, sigma: np.ndarray, state_cols: np.ndarray, offset_cols: np.ndarray,
-    wrap: float, min_range: float, loss: int, width: float,
+    wrap: float, min_range: float, loss: int, threshold: float,
     jac: np.ndarray, hessian: np.ndarray, gradient: np.ndarray,
 ) -> np.ndarray:
     """Whitened rows of fixed-antenna intervals (``fg_rfid.factors.IntervalRows``) at ``x``.
@@ -284,9 +284,9 @@ def interval_rows(
             s = 1.0 / sigma_i
         else:
             if loss == HUBER:
-                w = min(1.0, width / max(abs(e), 1e-300))
+                w = min(1.0, threshold / max(abs(e), 1e-300))
             else:
-                w = 1.0 / (1.0 + (e / width) ** 2)
+                w = 1.0 / (1.0 + (e / threshold) ** 2)
             root = math.sqrt(w)
             out[i] = root * e
             s = root / sigma_i
@@ -521,7 +521,7 @@ def turned_velocity(
 def _window_error(x: np.ndarray, a: np.ndarray, c: np.ndarray, h_linear: np.ndarray, kind: np.ndarray,
                   alpha: np.ndarray, antenna: np.ndarray, plane_sq: np.ndarray, kappa: np.ndarray,
                   measured: np.ndarray, sigma: np.ndarray, states: np.ndarray, offsets: np.ndarray, wrap: float,
-                  min_range: float, loss: int, width: float, hessian: np.ndarray, gradient: np.ndarray) -> float:
+                  min_range: float, loss: int, threshold: float, hessian: np.ndarray, gradient: np.ndarray) -> float:
     """Half the squared whitened residuals of a window at ``x`` (see ``window_lm``); with
     ``hessian`` and ``gradient`` of the right sizes, its ``J'J`` and ``-J'r`` written into them
     (``h_linear = A'A``)."""
@@ -531,7 +531,7 @@ def _window_error(x: np.ndarray, a: np.ndarray, c: np.ndarray, h_linear: np.ndar
         hessian[:] = h_linear
         gradient[:] = -(a.T @ linear)
     r = interval_rows(x, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states, offsets, wrap, min_range,
-                      loss, width, np.zeros((0, 0)), hessian, gradient)
+                      loss, threshold, np.zeros((0, 0)), hessian, gradient)
     return 0.5 * (total + r @ r)
 
 
@@ -539,7 +539,7 @@ def _window_error(x: np.ndarray, a: np.ndarray, c: np.ndarray, h_linear: np.ndar
 def window_lm(
     x0: np.ndarray, a: np.ndarray, c: np.ndarray, kind: np.ndarray, alpha: np.ndarray, antenna: np.ndarray,
     plane_sq: np.ndarray, kappa: np.ndarray, measured: np.ndarray, sigma: np.ndarray, states: np.ndarray,
-    offsets: np.ndarray, wrap: float, min_range: float, loss: int, width: float, max_iterations: int,
+    offsets: np.ndarray, wrap: float, min_range: float, loss: int, threshold: float, max_iterations: int,
     relative_tol: float, absolute_tol: float, lambda_initial: float, lambda_factor: float, lambda_max: float,
     min_fidelity: float,
 ) -> tuple[np.ndarray, float]:
@@ -553,13 +553,13 @@ def window_lm(
     x = x0.copy()
     h_linear = a.T @ a
     error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states, offsets, wrap,
-                          min_range, loss, width, none2, none1)
+                          min_range, loss, threshold, none2, none1)
     lam = lambda_initial
     iterations = 0
     while error > 0.0:
         before = error
         linear_error = _window_error(x, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured, sigma, states,
-                                     offsets, wrap, min_range, loss, width, hessian, gradient)
+                                     offsets, wrap, min_range, loss, threshold, hessian, gradient)
         iterations += 1
         accepted = False
         predicted = 0.0
@@ -579,7 +579,7 @@ def window_lm(
                 if verdict == lm.TRY:
                     trial = x + step
                     trial_error = _window_error(trial, a, c, h_linear, kind, alpha, antenna, plane_sq, kappa, measured,
-                                                sigma, states, offsets, wrap, min_range, loss, width, none2, none1)
+                                                sigma, states, offsets, wrap, min_range, loss, threshold, none2, none1)
                     verdict = lm.judge(lm.GTSAM, error, trial_error, predicted, linear_error, relative_tol, min_fidelity)
                     if verdict == lm.ACCEPT:
                         x, error, accepted = trial, trial_error, True

@@ -34,7 +34,7 @@ class IntervalRows:
     (``fg_rfid._kernels.interval_rows``): a linearisation costs a few microseconds, not the
     fifty array operations of numpy's per-call overhead. The reads' and dwells' rows do not
     depend on the runs (:meth:`of_reads`): made once per interval, they serve every
-    factor of it (:meth:`with_segments`).
+    factor of it (:meth:`with_runs`).
 
     Attributes:
         kind: ``READ``, ``DWELL`` or ``LINK`` (``fg_rfid._kernels``) of each row.
@@ -81,7 +81,7 @@ class IntervalRows:
     ) -> IntervalRows:
         """The arguments of the three residuals (see them), for states of dimension ``dim``."""
         return cls.of_reads(dim, alpha, antenna_xyz, plane_z_m, kappa, phase_rad, dwell_alpha, dwell_xyz, rate_m_s,
-                            wrap_rad).with_segments(offset_index, n_offsets, link_a, link_b, link_target_rad)
+                            wrap_rad).with_runs(offset_index, n_offsets, link_a, link_b, link_target_rad)
 
     @classmethod
     def of_reads(
@@ -98,7 +98,7 @@ class IntervalRows:
         wrap_rad: float = 2.0 * np.pi,
     ) -> IntervalRows:
         """The rows of an interval's reads and dwells, without their offsets (see
-        :meth:`with_segments`)."""
+        :meth:`with_runs`)."""
         n, b = alpha.size, dwell_alpha.size
         xyz = np.concatenate([antenna_xyz, dwell_xyz]).reshape(-1, 3)
         return cls(
@@ -109,13 +109,13 @@ class IntervalRows:
             offsets=np.full((n + b, 2), -1, dtype=np.int64), wrap_rad=float(wrap_rad),
         )
 
-    def with_segments(self, offset_index: NDArray[np.int64], n_offsets: int, link_a: NDArray[np.int64],
-                      link_b: NDArray[np.int64], link_target_rad: FloatArray) -> IntervalRows:
+    def with_runs(self, offset_index: NDArray[np.int64], n_offsets: int, link_a: NDArray[np.int64],
+                  link_b: NDArray[np.int64], link_target_rad: FloatArray) -> IntervalRows:
         """These reads' and dwells' rows with the reads' offsets (``offset_index`` among
         ``n_offsets``) and pair links after them."""
         ends, n_links = self.n_reads + self.n_dwells, link_a.size
         if self.size != ends:
-            raise ValueError("with_segments needs the rows of reads and dwells alone (IntervalRows.of_reads)")
+            raise ValueError("with_runs needs the rows of reads and dwells alone (IntervalRows.of_reads)")
         offsets = np.full((ends + n_links, 2), -1, dtype=np.int64)
         offsets[: self.n_reads, 0] = offset_index
         kind, alpha, antenna, plane_sq, kappa, measured = (
@@ -221,13 +221,13 @@ class IntervalFactor:
     """
 
     def __init__(self, rows: IntervalRows, keys: Sequence[int], sigma: FloatArray, loss: str = "huber",
-                 width: float = 2.5):
+                 threshold: float = 2.5):
         if len(keys) != (4 if rows.n_dwells else 2) + rows.n_offsets:
             raise ValueError("an interval factor needs keys p_a, p_b, (v_a, v_b,) and one per offset")
         self.rows = rows
         self.keys = list(keys)
         self.sigma = np.ascontiguousarray(sigma, dtype=np.float64)
-        self.loss, self.width = loss_code(loss), float(width)
+        self.loss, self.threshold = loss_code(loss), float(threshold)
 
     def evaluate(self, x: FloatArray, jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
         """``(r, J)``: the whitened rows at ``x``, the variables stacked in the keys' order, and,
@@ -236,7 +236,7 @@ class IntervalFactor:
         jac = np.zeros((rows.size, x.size)) if jacobian else _NO_ROWS
         states, offsets = rows.local_columns
         r = _kernels.interval_rows(x, rows.kind, rows.alpha, rows.antenna, rows.plane_sq, rows.kappa, rows.measured,
-                                   self.sigma, states, offsets, rows.wrap_rad, MIN_RANGE_M, self.loss, self.width,
+                                   self.sigma, states, offsets, rows.wrap_rad, MIN_RANGE_M, self.loss, self.threshold,
                                    jac, _NO_ROWS, _NOTHING)
         return r, jac if jacobian else None
 
@@ -323,8 +323,8 @@ class StackedIntervals:
         first = factors[0] if factors else None
         self.dim = dim
         self.wrap_rad = first.rows.wrap_rad if first else 2.0 * np.pi
-        self.loss, self.width = (first.loss, first.width) if first else (_kernels.GAUSSIAN, 1.0)
-        if any((f.rows.wrap_rad, f.loss, f.width) != (self.wrap_rad, self.loss, self.width) for f in factors):
+        self.loss, self.threshold = (first.loss, first.threshold) if first else (_kernels.GAUSSIAN, 1.0)
+        if any((f.rows.wrap_rad, f.loss, f.threshold) != (self.wrap_rad, self.loss, self.threshold) for f in factors):
             raise ValueError("stacked interval factors need one wrap and one robust kernel")
         self.kind = np.concatenate(kinds)
         self.alpha = np.concatenate(alpha)
@@ -343,6 +343,6 @@ class StackedIntervals:
         sigma, loss = (_NOTHING, _kernels.GAUSSIAN) if raw else (self.sigma, self.loss)
         return _kernels.interval_rows(x, self.kind, self.alpha, self.antenna, self.plane_sq, self.kappa,
                                       self.measured, sigma, self.states, self.offsets, self.wrap_rad,
-                                      MIN_RANGE_M, loss, self.width, _NO_ROWS,
+                                      MIN_RANGE_M, loss, self.threshold, _NO_ROWS,
                                       _NO_ROWS if hessian is None else hessian,
                                       _NOTHING if gradient is None else gradient)

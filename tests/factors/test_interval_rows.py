@@ -66,7 +66,7 @@ def test_interval_rows_stack_the_three_residuals(reads, dim, seed, wrap):
     assert j_va is None and j_vb is None and np.allclose(value, np.r_[phase, link], atol=1e-12)
     # the reads' rows made once serve any cutting into runs
     again = IntervalRows.of_reads(dim, r["alpha"], r["antenna_xyz"], 1.0, r["kappa"], r["phase"], b_alpha, b_xyz,
-                                  rate, wrap).with_segments(r["index"], m, link_a, link_b, target)
+                                  rate, wrap).with_runs(r["index"], m, link_a, link_b, target)
     assert np.array_equal(interval_rows_residual(again, p_a, p_b, offsets, v_a, v_b)[0], alone)
 
 

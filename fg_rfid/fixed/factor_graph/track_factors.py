@@ -88,7 +88,7 @@ class TrackFactors:
                 interval.phase_rad, interval.dwell_alpha, interval.dwell_xyz, interval.dwell_rate, self.wrap_rad,
             )
             interval.rows_sigma = np.concatenate([np.full(n, o.phase_sigma_rad), interval.dwell_sigma])
-        rows = interval.rows.with_segments(
+        rows = interval.rows.with_runs(
             np.array([column[run] for run in interval.run.tolist()], dtype=np.int64), len(run_ids),
             np.array([column[a] for a, _, _ in links], dtype=np.int64),
             np.array([column[b] for _, b, _ in links], dtype=np.int64),

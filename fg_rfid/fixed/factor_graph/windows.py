@@ -258,7 +258,7 @@ def optimize(batch: Batch, iterations: int = 0) -> tuple[NDArray[np.float64], fl
     with single_threaded_blas():
         return _kernels.window_lm(
             batch.x0, a, c, rows.kind, rows.alpha, rows.antenna, rows.plane_sq, rows.kappa, rows.measured,
-            rows.sigma, rows.states, rows.offsets, rows.wrap_rad, MIN_RANGE_M, rows.loss, rows.width,
+            rows.sigma, rows.states, rows.offsets, rows.wrap_rad, MIN_RANGE_M, rows.loss, rows.threshold,
             iterations or WINDOW_ITERATIONS, WINDOW_RELATIVE_TOL, LM_ABSOLUTE_TOL, LM_LAMBDA_INITIAL,
             LM_LAMBDA_FACTOR, LM_LAMBDA_MAX, LM_MIN_FIDELITY,
         )
