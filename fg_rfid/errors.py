@@ -39,3 +39,12 @@ class ModelFileError(GeometryError):
 
 class SimulationError(FgRfidError):
     """A simulator was asked for something it cannot simulate (unknown scenario, bad option)."""
+
+
+class ExportError(FgRfidError):
+    """Estimates cannot be written out (an output file or folder that cannot be written, a
+    server port that cannot be opened)."""
+
+
+class TrainingUnavailableError(FgRfidError):
+    """Training a hyperbola network needs torch, which is an optional extra (``fg-rfid[train]``)."""

@@ -6,7 +6,9 @@ message is checked as it passes; anything that breaks the contract raises ``Reco
 with the topic, the message's position and what to fix.
 
 Files from other writers are read too: extra fields are ignored, schemas are not required to
-be fg_rfid's own, and a file without a summary section is read by streaming alone.
+be fg_rfid's own, and a file without a summary section is read by streaming alone. Topics
+outside the format (a robot's camera, protobuf or CDR messages, fg_rfid's own estimates) are
+skipped without decoding (CONTRACT.md section 4); :meth:`Recording.foreign_topics` lists them.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from zstandard import ZstdError
 
@@ -133,16 +135,29 @@ class Recording:
         except _CORRUPT_MCAP as exc:
             raise RecordingError(f"{self.path} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
 
+    def raw_records(self) -> Iterator[Any]:
+        """Every MCAP record of the file in file order, undecoded (``mcap.records`` types), for
+        tools that copy a recording.
+
+        Raises:
+            RecordingError: the file is corrupt or truncated.
+        """
+        return self._records()
+
     # -- messages ------------------------------------------------------------------------
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
-        """Yields ``(topic, message)`` in file order, each message checked against the contract.
+        """Yields ``(topic, message)`` of the format's topics in file order, each message checked
+        against the contract; messages of other topics are skipped without being decoded.
+
+        Args:
+            topics: the format's topics to read (default: all of them).
 
         Raises:
             RecordingError: a message is not JSON, lacks a field, has a value out of range, or
                 comes earlier than the one before it on its topic.
         """
-        wanted = None if topics is None else set(topics)
+        wanted = set(TOPICS) if topics is None else set(topics) & set(TOPICS)
         channels: dict[int, str] = {}
         last_t: dict[str, int] = {}
         index: Counter[str] = Counter()
@@ -155,7 +170,7 @@ class Recording:
             topic = channels.get(record.channel_id)
             if topic is None:
                 raise RecordingError(f"{self.path}: a message refers to channel {record.channel_id}, which is never defined")
-            if wanted is not None and topic not in wanted:
+            if topic not in wanted:
                 continue
             i = index[topic]
             index[topic] += 1
@@ -163,15 +178,14 @@ class Recording:
                 message = json.loads(record.data)
             except (json.JSONDecodeError, UnicodeDecodeError):
                 raise RecordingError(f"{self.path}: message {i} on {topic} is not JSON") from None
-            if topic in TOPICS:
-                self._check_message(topic, i, message)
-                t = message["t_ns"]
-                if t < last_t.get(topic, t):
-                    raise RecordingError(
-                        f"{self.path}: timestamps out of order on {topic}: message {i} has t_ns={t}, "
-                        f"earlier than the message before it (t_ns={last_t[topic]}); sort the recording by time"
-                    )
-                last_t[topic] = t
+            self._check_message(topic, i, message)
+            t = message["t_ns"]
+            if t < last_t.get(topic, t):
+                raise RecordingError(
+                    f"{self.path}: timestamps out of order on {topic}: message {i} has t_ns={t}, "
+                    f"earlier than the message before it (t_ns={last_t[topic]}); sort the recording by time"
+                )
+            last_t[topic] = t
             yield topic, message
 
     def _check_message(self, topic: str, i: int, m: Any) -> None:
@@ -286,6 +300,40 @@ class Recording:
                 counts[channels.get(record.channel_id, "?")] += 1
         return dict(counts)
 
+    def foreign_topics(self) -> dict[str, ForeignTopic]:
+        """The topics outside the recording format, which readers skip: topic -> what it holds.
+
+        Read from the summary's schema and channel records when the file has them, else by
+        streaming the records; no message is decoded either way.
+        """
+        schemas: dict[int, Schema] = {}
+        channels: list[Channel] = []
+        try:
+            with open(self.path, "rb") as f:
+                summary = SeekingReader(f).get_summary()
+        except (*_CORRUPT_MCAP, OSError):
+            summary = None
+        if summary is not None and summary.channels:
+            schemas, channels = dict(summary.schemas), list(summary.channels.values())
+        else:
+            for record in self._records():
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels.append(record)
+        counts = self.topic_counts()
+        foreign: dict[str, ForeignTopic] = {}
+        for channel in channels:
+            if channel.topic in TOPICS or channel.topic in foreign:
+                continue
+            schema = schemas.get(channel.schema_id)
+            foreign[channel.topic] = ForeignTopic(
+                message_encoding=channel.message_encoding,
+                schema=None if schema is None else schema.name,
+                messages=counts.get(channel.topic, 0),
+            )
+        return dict(sorted(foreign.items()))
+
     def require_mode(self, *modes: str) -> None:
         """Checks that the recording is of one of ``modes`` and has the topics that mode needs.
 
@@ -333,6 +381,18 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
     return Recording(path)
 
 
+@dataclass(frozen=True)
+class ForeignTopic:
+    """A topic outside the recording format (skipped by readers), as ``fg-rfid info`` lists it."""
+
+    message_encoding: str
+    schema: str | None
+    messages: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"message_encoding": self.message_encoding, "schema": self.schema, "messages": self.messages}
+
+
 @dataclass
 class RecordingSummary:
     """What ``fg-rfid info`` shows."""
@@ -348,6 +408,7 @@ class RecordingSummary:
     frequencies_hz: list[float]
     antennas: list[int]
     target_epc: str | None
+    foreign_topics: dict[str, ForeignTopic]
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -362,11 +423,13 @@ class RecordingSummary:
             "frequencies_hz": self.frequencies_hz,
             "antennas": self.antennas,
             "target_epc": self.target_epc,
+            "foreign_topics": {topic: f.to_json() for topic, f in self.foreign_topics.items()},
         }
 
 
 def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
-    """Summarises a recording in one streaming pass, validating every message on the way."""
+    """Summarises a recording in one streaming pass, validating every message of the format's
+    topics on the way; the other topics are listed as ``foreign_topics``, undecoded."""
     rec = Recording(path)
     topics: Counter[str] = Counter()
     epcs: Counter[str] = Counter()
@@ -384,6 +447,8 @@ def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
             freqs.add(float(m["frequency_hz"]))
             antennas.add(int(m["antenna"]))
     duration = 0.0 if t_min is None else (t_max - t_min) * 1e-9
+    foreign = rec.foreign_topics()
+    topics.update({topic: f.messages for topic, f in foreign.items()})
     return RecordingSummary(
         path=str(rec.path),
         mode=rec.setup.mode,
@@ -396,6 +461,7 @@ def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
         frequencies_hz=sorted(freqs),
         antennas=sorted(antennas),
         target_epc=rec.setup.target_epc,
+        foreign_topics=foreign,
     )
 
 

@@ -1,0 +1,1 @@
+"""Estimates out of fg_rfid in the formats other tools read: MCAP for Foxglove, TUM trajectories."""
