@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import crb
+from comparisons import RESULTS_DIR, crb
 from comparisons.machine import cpu_name
 from fg_rfid.signal import wrap_deg
 
@@ -431,10 +431,10 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m comparisons", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small run (CI): under two minutes")
-    parser.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
+    parser.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick] under the current directory)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores)")
     args = parser.parse_args(argv)
-    out = args.out or str(Path(__file__).parent / "results" / ("bench-quick" if args.quick else "bench"))
+    out = args.out or str(RESULTS_DIR / ("bench-quick" if args.quick else "bench"))
     doc = run(QUICK if args.quick else FULL, out, workers=args.workers)
     print(f"bench: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)
     return 0

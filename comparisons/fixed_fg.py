@@ -48,7 +48,9 @@ from typing import Any
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "results" / "fixed_fg"
+from comparisons import RESULTS_DIR
+
+OUT = RESULTS_DIR / "fixed_fg"
 TABLE_PATHS = ("straight", "triangle", "random")
 HUMAN_SCATTERERS = 3
 HUMAN_HARD = {"scatterers": HUMAN_SCATTERERS, "channel_plan": "etsi", "random_offsets": True, "reference_tags": 1}

@@ -54,7 +54,9 @@ from typing import Any
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "results" / "fixed_nn_kf"
+from comparisons import RESULTS_DIR
+
+OUT = RESULTS_DIR / "fixed_nn_kf"
 PATHS = ("straight", "triangle", "random", "human")
 #: Paper Table I (simulation, arrangement D): mean error and standard deviation in metres.
 PAPER_TABLE_I = {"straight": (0.05, 0.03), "triangle": (0.07, 0.05), "random": (0.06, 0.05)}

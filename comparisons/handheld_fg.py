@@ -32,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "results" / "handheld_fg"
+from comparisons import RESULTS_DIR
+
+OUT = RESULTS_DIR / "handheld_fg"
 SCENARIOS = ("exp2a", "exp2c", "random")
 #: Criteria of the issue.
 CRITERIA = {"median_final_distance_m": 0.10, "p90_final_distance_m": 0.5, "median_bearing_deg": 2.0,

@@ -35,6 +35,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from comparisons import RESULTS_DIR
 from comparisons.machine import cpu_name
 from fg_rfid.handheld.known_trajectory import (
     KnownTrajectoryOptions,
@@ -48,7 +49,7 @@ from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import unwrap_per_channel, wavelength_m
 
 DEFAULT_DATA = Path("/work/shared/data/adarf-d1-train")
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "known_trajectory"
+DEFAULT_OUT = RESULTS_DIR / "known_trajectory"
 NAME = "adarf_d1_train"
 
 #: Variants of the factor graph for the ablation, each differing from the default in one part.

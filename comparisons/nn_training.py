@@ -38,12 +38,12 @@ from nn_init.model import HyperbolaModel, area_grid  # noqa: E402
 from nn_init.train import BATCH_SIZE, DEFAULT_GRID_STEP_M, fit  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS_DIR = REPO / "data" / "models"
+MODELS_DIR = REPO / "fg_rfid" / "data" / "models"
 MAP_STEP_M = 0.01
 SHIPPED_COMMAND = (
     "python -c \"from nn_init.geometry import arrangement; from nn_init.model import geometry_fingerprint; "
     "from nn_init.train import train_model; g = arrangement('D'); "
-    "print(train_model(g, f'data/models/{geometry_fingerprint(g)}.npz', max_epochs=500))\""
+    "print(train_model(g, f'fg_rfid/data/models/{geometry_fingerprint(g)}.npz', max_epochs=500))\""
 )
 
 
@@ -198,7 +198,7 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         "(the machine is shared by several jobs: the same training can take 3 times longer in one run",
         "than in another; the shipped model's time is from its own run)",
         "",
-        "## Shipped models (`data/models/`)",
+        "## Shipped models (`fg_rfid/data/models/`)",
         "",
         STATS_HEADER,
     ]

@@ -24,11 +24,12 @@ import os
 import platform
 import time
 from multiprocessing import Pool
-from pathlib import Path
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "results" / "pf"
+from comparisons import RESULTS_DIR
+
+OUT = RESULTS_DIR / "pf"
 SCENARIOS = ("exp1a", "exp1b", "exp1c", "exp2a", "exp2c")
 #: The experiments where the user walks towards the target (the paper's Figs. 17-18 use these).
 APPROACHING = ("exp1c", "exp2a", "exp2c")

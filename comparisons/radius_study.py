@@ -20,15 +20,15 @@ import argparse
 import platform
 import time
 from multiprocessing import Pool
-from pathlib import Path
 
 import numpy as np
 
+from comparisons import RESULTS_DIR
 from fg_rfid.handheld.scan_ls import SEARCH_BOX, device_positions, fit_scan
 from fg_rfid.signal import wrap_deg
 from fg_rfid.signal import wavelength_m
 
-OUT = Path(__file__).resolve().parent / "results" / "radius_study"
+OUT = RESULTS_DIR / "radius_study"
 TRUE_RADIUS_M = 0.5
 RADII_M = (0.45, 0.475, 0.5, 0.525, 0.55)
 DISTANCES_M = tuple(float(d) for d in range(1, 11))

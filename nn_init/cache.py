@@ -1,23 +1,44 @@
 """Finding, or else training and keeping, the hyperbola model of a geometry.
 
 Models are files named ``<fingerprint>.npz`` (``nn_init.model.geometry_fingerprint``). They
-are looked up, in this order, in the models shipped with the repository (``data/models/``)
-and in the user's cache directory, ``$FG_RFID_CACHE`` or else ``~/.cache/fg_rfid/models``.
-A geometry with no model gets one trained (``nn_init.train``, which needs torch) and written
-to the user's cache, so the next run finds it.
+are looked up, in this order, in the models shipped inside the package (``fg_rfid/data/models/``,
+package data of the wheel) and in the user's cache directory, ``$FG_RFID_CACHE`` or else
+``~/.cache/fg_rfid/models``. A geometry with no model gets one trained (``nn_init.train``,
+which needs torch, the ``train`` extra) and written to the user's cache, so the next run finds it.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from fg_rfid.errors import GeometryError
+import fg_rfid
+from fg_rfid.errors import GeometryError, TrainingUnavailableError
 from nn_init.geometry import Geometry
 from nn_init.model import HyperbolaModel, geometry_fingerprint
 
-SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "data" / "models"
+SHIPPED_MODELS_DIR = Path(fg_rfid.__file__).resolve().parent / "data" / "models"
+TRAIN_EXTRA_HINT = "pip install 'fg-rfid[train]'"
+
+
+def trainer() -> Callable[..., Any]:
+    """``nn_init.train.train_model``, which needs torch.
+
+    Raises:
+        TrainingUnavailableError: torch is not installed (it comes with the ``train`` extra).
+    """
+    try:
+        from nn_init.train import train_model
+    except ModuleNotFoundError as exc:
+        if exc.name != "torch":
+            raise
+        raise TrainingUnavailableError(
+            f"training a hyperbola network needs torch, which is not installed: {TRAIN_EXTRA_HINT}"
+        ) from None
+    return train_model
 
 
 def user_cache_dir() -> Path:
@@ -44,6 +65,10 @@ def model_for(geometry: Geometry, progress: bool = True) -> HyperbolaModel:
     Args:
         geometry: the installation.
         progress: show training progress on stderr.
+
+    Raises:
+        GeometryError: the shipped model of the geometry does not load.
+        TrainingUnavailableError: a model must be trained and torch is not installed.
     """
     path = model_path(geometry)
     if path is not None:
@@ -55,9 +80,14 @@ def model_for(geometry: Geometry, progress: bool = True) -> HyperbolaModel:
             if path.parent == SHIPPED_MODELS_DIR:
                 raise
             print(f"fg_rfid: ignoring the cached model: {exc}", file=sys.stderr)
-    from nn_init.train import train_model  # torch only when a model must be trained
-
     out = user_cache_dir() / f"{geometry_fingerprint(geometry)}.npz"
+    try:
+        train_model = trainer()
+    except TrainingUnavailableError:
+        raise TrainingUnavailableError(
+            f"no hyperbola network ships for geometry {geometry.name!r} ({geometry_fingerprint(geometry)}), and training "
+            f"one needs torch: {TRAIN_EXTRA_HINT}, or pass a trained network with --model"
+        ) from None
     if progress:
         print(f"fg_rfid: no hyperbola model for geometry {geometry.name!r} yet; training one into {out}", file=sys.stderr)
     train_model(geometry, out, progress=progress)
