@@ -33,6 +33,7 @@ import numpy as np
 
 from comparisons import RESULTS_DIR, crb
 from comparisons.machine import cpu_name
+from fg_rfid import progress
 from fg_rfid.signal import wrap_deg
 
 HANDHELD_METHODS = ("scan", "pf", "fg")
@@ -279,9 +280,9 @@ def _fixed_bound(sim: Any, options: dict[str, Any]) -> float:
 
 
 def _map(func: Callable[[Any], Any], jobs: list[Any], workers: int, label: str) -> list[Any]:
-    """Runs ``func`` over ``jobs`` on ``workers`` processes, in order, with progress on stderr."""
+    """Runs ``func`` over ``jobs`` on ``workers`` processes, in order, with progress on stderr
+    (``fg_rfid.progress``: a bar on a terminal, lines with ``--verbose``)."""
     out: list[Any] = []
-    start = time.perf_counter()
     if workers <= 1 or len(jobs) <= 1:
         results: Iterable[Any] = map(func, jobs)
         pool = None
@@ -289,9 +290,10 @@ def _map(func: Callable[[Any], Any], jobs: list[Any], workers: int, label: str) 
         pool = mp.get_context("fork").Pool(workers, initializer=_worker_init)
         results = pool.imap(func, jobs)
     try:
-        for k, r in enumerate(results, start=1):
-            out.append(r)
-            print(f"bench: {label} {k}/{len(jobs)} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
+        with progress.counter(f"bench: {label}", len(jobs), "jobs") as done:
+            for r in results:
+                out.append(r)
+                done.update()
     finally:
         if pool is not None:
             pool.close()
@@ -433,7 +435,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="a small run (CI): under two minutes")
     parser.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick] under the current directory)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores)")
+    loud = parser.add_mutually_exclusive_group()
+    loud.add_argument("--quiet", dest="verbosity", action="store_const", const=progress.QUIET, default=progress.NORMAL)
+    loud.add_argument("--verbose", dest="verbosity", action="store_const", const=progress.VERBOSE)
     args = parser.parse_args(argv)
+    progress.set_verbosity(args.verbosity)
     out = args.out or str(RESULTS_DIR / ("bench-quick" if args.quick else "bench"))
     doc = run(QUICK if args.quick else FULL, out, workers=args.workers)
     print(f"bench: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)

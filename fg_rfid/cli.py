@@ -1,8 +1,9 @@
-"""The ``fg-rfid`` command line (CONTRACT.md section 3).
+"""The ``fg-rfid`` command line (CONTRACT.md sections 3 and 4; ``docs/cli.md``).
 
 Argument parsing and printing only: each subcommand calls one library function that a user can
 call from Python too. Errors a user can cause print one line on stderr and exit with status 2;
-set ``FG_RFID_DEBUG=1`` to see a traceback instead.
+set ``FG_RFID_DEBUG=1`` to see a traceback instead. Every subcommand takes ``--quiet`` and
+``--verbose`` (``fg_rfid.progress``): progress bars appear only when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from fg_rfid.errors import EstimationError, FgRfidError
+from fg_rfid import __version__, progress
+from fg_rfid.errors import EstimationError, FgRfidError, ImportFormatError
 
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 70
+DEFAULT_SERVE_PORT = 8765
 
 
 def _print_json(document: Any) -> None:
@@ -104,7 +107,14 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 def _cmd_locate(args: argparse.Namespace) -> None:
     from fg_rfid.handheld.locate import locate
 
-    result = locate(args.file, method=args.method, epc=args.epc)
+    with progress.stages(f"locate {os.path.basename(args.file)}", 2 if args.out else 1) as report:
+        report.stage(f"locating ({args.method})")
+        result = locate(args.file, method=args.method, epc=args.epc)
+        if args.out:
+            from fg_rfid.export.foxglove import export_locate
+
+            report.stage(f"writing {args.out}")
+            export_locate(args.file, result, args.out)
     if args.json:
         _print_json(result.to_json())
         return
@@ -125,13 +135,16 @@ def _cmd_track(args: argparse.Namespace) -> int | None:
     options = {"state_dim": 3} if args.three_d else {}
     if args.live:
         return _track_live(args, options)
-    if args.speed is not None:
-        raise EstimationError("--speed is the replay speed of --live; add --live, or leave --speed out")
+    for flag, value in (("--speed", args.speed), ("--serve", args.serve)):
+        if value is not None:
+            raise EstimationError(f"{flag} goes with --live (a replay as the positions are estimated); add --live, or leave {flag} out")
     from fg_rfid.fixed.track import track
 
-    result = track(args.file, method=args.method, epc=args.epc, model=args.model, **options)
-    if args.plot:
-        _plot_track(args.file, result, args.plot)
+    outputs = sum(1 for o in (args.out, args.tum, args.plot) if o)
+    with progress.stages(f"track {os.path.basename(args.file)}", 1 + outputs) as report:
+        report.stage(f"tracking ({args.method})")
+        result = track(args.file, method=args.method, epc=args.epc, model=args.model, **options)
+        _write_track_outputs(args, result, report)
     if args.json:
         _print_json(result.to_json())
         return
@@ -143,11 +156,30 @@ def _cmd_track(args: argparse.Namespace) -> int | None:
         print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}{height}")
 
 
+def _write_track_outputs(args: argparse.Namespace, result: Any, report: Any) -> None:
+    """The files ``track`` writes besides its output: ``--plot``, ``--out`` (MCAP), ``--tum``."""
+    if args.plot:
+        report.stage(f"drawing {args.plot}")
+        _plot_track(args.file, result, args.plot)
+    if args.out:
+        from fg_rfid.export.foxglove import export_track
+
+        report.stage(f"writing {args.out}")
+        export_track(args.file, result, args.out)
+    if args.tum:
+        from fg_rfid.export.tum import write_track_tum
+        from fg_rfid.recording import open_recording
+
+        report.stage(f"writing {args.tum}")
+        write_track_tum(args.tum, result, open_recording(args.file).setup.tag_height_m or 0.0)
+
+
 def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None:
     """``track --live``: replays the recording at its pace, one line per position as it is
     estimated (``t_s x y sigma_x sigma_y``, then ``z sigma_z`` with ``--3d``; t from the first
     read); with ``--json`` the lines go to stderr and the positions to one JSON document at the
-    end. Ctrl-C ends the replay with the positions so far (exit 130)."""
+    end. ``--serve [PORT]`` also publishes every position over Foxglove's WebSocket protocol on
+    the loopback interface. Ctrl-C ends the replay with the positions so far (exit 130)."""
     if args.method != "fg":
         raise EstimationError(
             f"--live needs --method fg: {args.method} averages 5 s windows of the whole recording offline"
@@ -174,6 +206,12 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
             slept += time.perf_counter() - tic
 
     positions = []
+    server = None
+    if args.serve is not None:
+        from fg_rfid.live_server import LiveServer
+
+        server = LiveServer(rec.setup.antenna_positions(), port=args.serve, height_m=rec.setup.tag_height_m or 0.0)
+        progress.note(f"fg-rfid track: serving positions on {server.url} (Foxglove: Open connection, Foxglove WebSocket)")
     stream = track_live(rec, epc, args.model, realtime=True, speed=args.speed or 1.0, sleep=sleep, **options)
     tic = time.perf_counter()
     interrupted = False
@@ -181,16 +219,22 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
         for p in stream:
             positions.append(p)
             print(_live_line(p, t0_ns), file=lines, flush=True)
+            if server is not None:
+                server.publish(p)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         stream.close()
+        if server is not None:
+            server.close()
     # the tracker's own time: the replay's waits left out
     result = TrackResult(method="fg", epc=epc, runtime_s=time.perf_counter() - tic - slept, positions=positions)
     if interrupted:
         print(f"fg-rfid track: interrupted after {len(positions)} positions", file=sys.stderr)
-    if args.plot and positions:
-        _plot_track(args.file, result, args.plot)
+    outputs = sum(1 for o in (args.out, args.tum, args.plot) if o)
+    if positions and outputs:
+        with progress.stages(f"track {os.path.basename(args.file)}", outputs) as report:
+            _write_track_outputs(args, result, report)
     if args.json:
         _print_json(result.to_json())
     return 130 if interrupted else None
@@ -233,15 +277,21 @@ def _cmd_guide(args: argparse.Namespace) -> None:
 def _cmd_import(args: argparse.Namespace) -> None:
     from fg_rfid.importers import import_logs
 
-    progress = None if args.json else (lambda line: print(line, file=sys.stderr))
-    report = import_logs(
-        args.format, args.inputs, args.out, setup=args.setup, imu=args.imu, commands=args.commands,
-        mapping=args.map, hop_table=args.hop_table, progress=progress,
-    )
+    with progress.stages(f"import {len(args.inputs)} {args.format} log(s)", None) as stages:
+        report = import_logs(
+            args.format, args.inputs, args.out, setup=args.setup, imu=args.imu, commands=args.commands,
+            mapping=args.map, hop_table=args.hop_table, progress=stages.stage,
+        )
     if args.json:
         _print_json(report.to_json())
     else:
         print(report.to_text())
+    if args.strict and report.rejected:
+        # a strict import leaves no recording that silently lacks rows
+        os.remove(args.out)
+        raise ImportFormatError(
+            f"{len(report.rejected)} row(s) rejected (--strict): {args.out} was not kept; the report above lists them"
+        )
 
 
 def _plot_track(path: str, result: Any, png: str) -> None:
@@ -264,14 +314,16 @@ def _plot_track(path: str, result: Any, png: str) -> None:
 
 
 def _cmd_train_nn(args: argparse.Namespace) -> None:
+    from nn_init.cache import trainer
     from nn_init.geometry import arrangement, load_geometry
-    from nn_init.train import train_model
 
+    train_model = trainer()
     geometry = arrangement(args.geometry) if args.geometry.upper() in ("A", "B", "C", "D") else load_geometry(args.geometry)
     kwargs = {"seed": args.seed, "target_mean_error_m": args.target_error, "max_epochs": args.max_epochs}
     if args.grid_step is not None:
         kwargs["grid_step_m"] = args.grid_step
-    report = train_model(geometry, args.out, progress=not args.json, **kwargs)
+    shown = progress.bars_wanted() or progress.verbosity() == progress.VERBOSE
+    report = train_model(geometry, args.out, progress=shown, **kwargs)
     if args.json:
         _print_json({"out": str(args.out), "geometry_fingerprint": geometry.fingerprint(), **report.to_json()})
     else:
@@ -279,16 +331,47 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
-    from comparisons import bench
+    try:
+        from comparisons import bench
+    except ModuleNotFoundError:
+        raise FgRfidError(
+            "fg-rfid bench runs the comparisons of the source repository (comparisons/, not installed with "
+            "the wheel): run it in a clone of the repository, e.g. `make bench`"
+        ) from None
 
     argv = ["--quick"] if args.quick else []
     if args.out:
         argv += ["--out", args.out]
     argv += ["--workers", str(args.workers)]
+    argv += {progress.QUIET: ["--quiet"], progress.VERBOSE: ["--verbose"]}.get(progress.verbosity(), [])
     bench.main(argv)
 
 
+# -- export -------------------------------------------------------------------------------
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    from fg_rfid.export.tum import export_truth_tum
+
+    written = export_truth_tum(args.file, args.tum, rate_hz=args.rate or None)
+    if args.json:
+        _print_json({"tum": written})
+        return
+    for epc, path in written.items():
+        print(f"{epc}: {path}")
+
+
 # -- parser -----------------------------------------------------------------------------
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0-65535, not {value}")
+    return value
 
 
 def _positive_float(text: str) -> float:
@@ -313,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fg-rfid",
         description="Find and track UHF RFID tags from the phase of the reader's signal.",
     )
+    parser.add_argument("--version", action="version", version=f"fg-rfid {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("info", help="summarise a recording", description="Summarise a recording: mode, duration, topics, EPCs, frequencies, antennas.")
@@ -334,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--commands", default=None, help="CSV of handheld command markers: time, command, event")
     p.add_argument("--map", default=None, metavar="FIELD=COLUMN[:UNIT],...", help="column mapping of the csv format, e.g. t=time_s:s,epc=tag,phase=phase_deg:deg,frequency=freq_mhz:mhz,antenna=ant")
     p.add_argument("--hop-table", default=None, help="the reader's hop table (one frequency per line; ChannelIndex i is line i)")
+    p.add_argument("--strict", action="store_true", help="exit non-zero, keeping no recording, when any row is rejected")
     p.add_argument("--json", action="store_true", help="print the counts as one JSON document")
     p.set_defaults(func=_cmd_import)
 
@@ -341,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="recording (.mcap)")
     p.add_argument("--method", choices=("fg", "pf", "scan"), default="fg", help="fg: factor graph (default); pf: the published particle filter; scan: single-scan least squares")
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
+    p.add_argument("--out", default=None, metavar="EST.mcap", help="write the recording and the estimates (Foxglove schemas) into this MCAP file")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_locate)
 
@@ -352,9 +438,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, metavar="PNG", help="draw the track (against the truth, when the recording has it) with 1-sigma ellipses")
     p.add_argument("--live", action="store_true", help="replay the recording at its own pace and print each position as it is estimated: t_s x y sigma_x sigma_y (fg only; with --json on stderr)")
     p.add_argument("--speed", type=_positive_float, default=None, metavar="X", help="replay speed of --live (default 1: as recorded; 10: ten times faster)")
+    p.add_argument("--serve", type=_port, nargs="?", const=DEFAULT_SERVE_PORT, default=None, metavar="PORT",
+                   help=f"with --live: publish the positions over Foxglove's WebSocket protocol on 127.0.0.1:PORT (default {DEFAULT_SERVE_PORT}; 0: any free port)")
     p.add_argument("--3d", dest="three_d", action="store_true", help="estimate the tag's height too (fg: Point3 states, held near the setup's tag_height_m); adds z and sigma_z")
+    p.add_argument("--out", default=None, metavar="EST.mcap", help="write the recording and the track (Foxglove schemas) into this MCAP file")
+    p.add_argument("--tum", default=None, metavar="FILE", help="write the track as a TUM trajectory (t x y z qx qy qz qw), e.g. for evo_ape")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
+
+    from fg_rfid.export.tum import TRUTH_RATE_HZ
+
+    p = sub.add_parser("export", help="export a recording's truth for trajectory scorers", description="Write the truth topics of a recording in other formats: --tum DIR writes /truth/tag_position as one TUM file per EPC (DIR/<EPC>.tum), for evo_ape tum DIR/<EPC>.tum track.tum.")
+    p.add_argument("file", help="recording (.mcap)")
+    p.add_argument("--tum", required=True, metavar="DIR", help="folder for the TUM files")
+    p.add_argument("--rate", type=float, default=TRUTH_RATE_HZ, metavar="HZ", help=f"resample the truth at this rate, so scorers find a truth pose within 5 ms of every estimate (default {TRUTH_RATE_HZ:g}; 0: as recorded)")
+    p.add_argument("--json", action="store_true", help="print one JSON document: EPC -> file")
+    p.set_defaults(func=_cmd_export)
 
     from fg_rfid.sim import SCENARIOS
 
@@ -381,7 +480,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.set_defaults(func=_cmd_bench)
+    _add_verbosity(parser)
     return parser
+
+
+def _add_verbosity(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--quiet`` / ``--verbose`` to every subcommand under ``parser``."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                if any(isinstance(a, argparse._SubParsersAction) for a in command._actions):
+                    _add_verbosity(command)
+                    continue
+                group = command.add_mutually_exclusive_group()
+                group.add_argument("-q", "--quiet", dest="verbosity", action="store_const", const=progress.QUIET,
+                                   default=progress.NORMAL, help="no progress and no notices, only the result and errors")
+                group.add_argument("-v", "--verbose", dest="verbosity", action="store_const", const=progress.VERBOSE,
+                                   help="one line per stage on stderr, with its time")
 
 
 def _add_simulate(sub: Any) -> None:
@@ -417,6 +532,7 @@ def _add_simulate(sub: Any) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    progress.set_verbosity(args.verbosity)
     func: Callable[[argparse.Namespace], int | None] = args.func
     try:
         return int(func(args) or 0)
