@@ -92,10 +92,11 @@ def scene_update(entities: list[dict[str, Any]]) -> dict[str, Any]:
 
 def ellipse_axes(covariance: np.ndarray) -> tuple[float, float, float]:
     """The 1-sigma ellipse of a 2x2 covariance: ``(sigma_major, sigma_minor, angle_rad)``,
-    the angle of the major axis counter-clockwise from +x."""
+    the angle of the major axis counter-clockwise from +x, in ``(-pi/2, pi/2]``."""
     values, vectors = np.linalg.eigh(np.asarray(covariance, dtype=float)[:2, :2])
     major = vectors[:, 1]
-    return (math.sqrt(max(values[1], 0.0)), math.sqrt(max(values[0], 0.0)), math.atan2(major[1], major[0]))
+    angle = math.atan(major[1] / major[0]) if major[0] != 0.0 else math.pi / 2  # an axis has no sign
+    return (math.sqrt(max(values[1], 0.0)), math.sqrt(max(values[0], 0.0)), angle)
 
 
 def covariance_of(sigma_x: float | None, sigma_y: float | None, covariance: np.ndarray | None) -> np.ndarray | None:
