@@ -48,7 +48,12 @@ def _cmd_info(args: argparse.Namespace) -> None:
         print(f"  target EPC  {s.target_epc}")
     print("  topics")
     for topic, n in s.topics.items():
-        print(f"    {topic:<22} {n:>9} messages")
+        if topic not in s.foreign_topics:
+            print(f"    {topic:<22} {n:>9} messages")
+    if s.foreign_topics:
+        print("  foreign topics (not part of the format; skipped)")
+        for topic, f in s.foreign_topics.items():
+            print(f"    {topic:<22} {f.messages:>9} messages  ({f.message_encoding}, schema {f.schema or 'none'})")
     print(f"  EPCs        {len(s.epcs)}")
     for epc, n in list(s.epcs.items())[:20]:
         print(f"    {epc:<26} {n:>9} reads")
