@@ -1,7 +1,8 @@
 """``track --live --serve [PORT]``: positions over Foxglove's WebSocket protocol as they are estimated.
 
-A :class:`LiveServer` is a ``foxglove-sdk`` WebSocket server (subprotocol
-``foxglove.websocket.v1``) on the loopback interface only, with the topics and JSON messages
+A :class:`LiveServer` is a ``foxglove-sdk`` WebSocket server (Foxglove's WebSocket protocol,
+subprotocol ``foxglove.sdk.v1`` since foxglove-sdk 0.30, formerly ``foxglove.websocket.v1``)
+on the loopback interface only, with the topics and JSON messages
 of the ``--out`` files (``fg_rfid.export.foxglove``): ``/estimate/tag``,
 ``/estimate/uncertainty`` and ``/setup/antennas``, frame ``world``. In Foxglove: *Open
 connection*, *Foxglove WebSocket*, ``ws://127.0.0.1:PORT``.
@@ -57,7 +58,7 @@ class LiveServer:
     @property
     def port(self) -> int:
         """The port the server listens on."""
-        return int(self._server.port())
+        return int(self._server.port)
 
     @property
     def url(self) -> str:
