@@ -295,7 +295,7 @@ def _cmd_import(args: argparse.Namespace) -> None:
         # a strict import leaves no recording that silently lacks rows
         os.remove(args.out)
         raise ImportFormatError(
-            f"{len(report.rejected)} row(s) rejected (--strict): {args.out} was not kept; the report above lists them"
+            f"{len(report.rejected)} row(s) rejected (--strict): {args.out} was not kept; the report lists them"
         )
 
 
