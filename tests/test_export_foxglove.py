@@ -150,3 +150,19 @@ def test_locate_out_handheld_frames_and_user_poses(located):
 def test_out_onto_the_input_is_a_clean_error(fixed_recording):
     line = assert_clean_error(run_cli("track", fixed_recording, "--out", fixed_recording))
     assert "is the input recording" in line
+
+
+def test_the_layout_in_docs_is_the_generated_one_and_names_written_topics():
+    from pathlib import Path
+
+    from fg_rfid.export.layout import foxglove_layout
+
+    text = foxglove_layout()
+    assert Path("docs/foxglove-layout.json").read_text() == text
+    layout = json.loads(text)
+    scene = layout["content"]["items"][0]["content"]
+    assert scene["panelType"] == "ThreeDee" and set(scene["config"]["topics"]) <= set(ESTIMATE_SCHEMAS)
+    plots = [item["content"] for item in layout["content"]["items"][1]["content"]["items"]]
+    series = [path["value"] for plot in plots for path in plot["config"]["paths"]]
+    assert all(plot["panelType"] == "Plot" for plot in plots) and "/estimate/error.error_m" in series
+    assert {s.split(".")[0] for s in series} <= set(ESTIMATE_SCHEMAS)
