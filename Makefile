@@ -24,9 +24,9 @@ demo: $(STAMP)
 	$(BIN)/fg-rfid guide --scenario exp2a --seed 1 --plot $(DEMO_OUT)/guide-exp2a-seed1.png
 	@echo "== fixed antennas: a museum visitor (multipath, ETSI hopping, a reference tag)"
 	$(BIN)/fg-rfid info data/fixed-human-seed1.mcap
-	$(BIN)/fg-rfid track data/fixed-human-seed1.mcap --plot $(DEMO_OUT)/track-fg.png --json > $(DEMO_OUT)/track-fg.json
+	$(BIN)/fg-rfid track data/fixed-human-seed1.mcap --plot $(DEMO_OUT)/track-fg.png --out $(DEMO_OUT)/track-fg.mcap --json > $(DEMO_OUT)/track-fg.json
 	$(BIN)/fg-rfid track data/fixed-human-seed1.mcap --method nn-kf --plot $(DEMO_OUT)/track-nn-kf.png --json > $(DEMO_OUT)/track-nn-kf.json
-	@echo "demo: pictures and JSON in $(DEMO_OUT)/"
+	@echo "demo: pictures, JSON and the Foxglove file track-fg.mcap (layout docs/foxglove-layout.json) in $(DEMO_OUT)/"
 
 # Tests use a model cache of their own, so nothing trained by hand on this machine hides a
 # model that a fresh clone would lack.

@@ -166,3 +166,31 @@ def test_the_layout_in_docs_is_the_generated_one_and_names_written_topics():
     series = [path["value"] for plot in plots for path in plot["config"]["paths"]]
     assert all(plot["panelType"] == "Plot" for plot in plots) and "/estimate/error.error_m" in series
     assert {s.split(".")[0] for s in series} <= set(ESTIMATE_SCHEMAS)
+
+
+def test_locate_out_known_trajectory_in_the_world_frame(tmp_path):
+    from fg_rfid.export.foxglove import export_locate
+    from fg_rfid.handheld.locate import locate
+    from fg_rfid.recording import Setup, write_recording
+    from tests.test_known_trajectory import AREA, rail_recording
+
+    tag = np.array([0.3, 0.8])
+    reads, poses = rail_recording(7, tag)
+    path = tmp_path / "rail.mcap"
+    write_recording(path, Setup(mode="known_trajectory", area=AREA, target_epc="E200"), {
+        "/rfid/reads": reads.to_messages(),
+        "/device/pose": [{"t_ns": int(t), "x": float(x), "y": float(y), "z": float(z)}
+                         for t, x, y, z in zip(poses.t_ns, poses.x, poses.y, poses.z)],
+        "/truth/tag_position": [{"t_ns": 0, "epc": "E200", "x": float(tag[0]), "y": float(tag[1]), "z": 0.0}],
+    })
+    result = locate(path)
+    counts = export_locate(path, result, tmp_path / "est.mcap")
+    topics, _ = _read(tmp_path / "est.mcap")
+    assert _check_estimates_validate(topics) == sum(counts.values())
+    pose = json.loads(topics["/estimate/tag"][0][-1])
+    assert pose["frame_id"] == "world" and topics["/estimate/tag"][0][4] == int(poses.t_ns[-1])
+    assert (pose["pose"]["position"]["x"], pose["pose"]["position"]["y"]) == pytest.approx((result.target.x, result.target.y))
+    path_line = json.loads(topics["/setup/antennas"][0][-1])["entities"][0]["lines"][0]
+    assert len(path_line["points"]) == len(poses.t_ns)
+    error = json.loads(topics["/estimate/error"][0][-1])
+    assert error["error_m"] == pytest.approx(np.hypot(result.target.x - tag[0], result.target.y - tag[1])) and error["error_m"] < 0.01
