@@ -6,21 +6,25 @@ The conventions (units, frames, the phase model) are those of CONTRACT.md, repro
 
 from fg_rfid.errors import (
     EstimationError,
+    ExportError,
     FgRfidError,
     GeometryError,
     ImportFormatError,
     RecordingError,
     SessionError,
+    TrainingUnavailableError,
 )
 
 __version__ = "0.1.0"
 
 __all__ = [
     "EstimationError",
+    "ExportError",
     "FgRfidError",
     "GeometryError",
     "ImportFormatError",
     "RecordingError",
     "SessionError",
+    "TrainingUnavailableError",
     "__version__",
 ]
