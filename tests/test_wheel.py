@@ -38,25 +38,29 @@ def wheel(tmp_path_factory):
     return built
 
 
-@pytest.fixture(scope="module")
-def venv(wheel, tmp_path_factory):
-    """A fresh environment with the wheel and its dependencies, not the extras."""
-    root = tmp_path_factory.mktemp("venv") / "env"
-    made = _run([sys.executable, "-m", "venv", root], timeout=300)
-    if made.returncode != 0:
-        pytest.skip(f"cannot create a virtual environment here: {made.stderr.strip().splitlines()[-1:]}")
-    python = root / "bin" / "python"
-    proc = _run([python, "-m", "pip", "install", "--disable-pip-version-check", "--quiet", wheel], timeout=INSTALL_TIMEOUT_S)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return root
-
-
 def _env(tmp_path):
-    """No path into the repository, and an empty model cache: only the wheel's own network counts."""
+    """No path into the repository (where a source checkout would pass for an installed
+    fg_rfid), and an empty model cache: only the wheel's own network counts."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "FG_RFID_CACHE", "VIRTUAL_ENV")}
     env["FG_RFID_CACHE"] = str(tmp_path / "model-cache")
     env["MPLBACKEND"] = "Agg"
     return env
+
+
+@pytest.fixture(scope="module")
+def venv(wheel, tmp_path_factory):
+    """A fresh environment with the wheel and its dependencies, not the extras."""
+    base = tmp_path_factory.mktemp("venv")
+    root, env = base / "env", _env(base)
+    made = _run([sys.executable, "-m", "venv", root], timeout=300, cwd=base, env=env)
+    if made.returncode != 0:
+        pytest.skip(f"cannot create a virtual environment here: {made.stderr.strip().splitlines()[-1:]}")
+    python = root / "bin" / "python"
+    proc = _run([python, "-m", "pip", "install", "--disable-pip-version-check", "--quiet", wheel],
+                timeout=INSTALL_TIMEOUT_S, cwd=base, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (root / "bin" / "fg-rfid").exists(), proc.stdout[-3000:]
+    return root
 
 
 def test_the_wheel_carries_the_network_and_not_the_comparisons(wheel):
