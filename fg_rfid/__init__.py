@@ -6,21 +6,25 @@ summarised with what the code adds in docs/conventions.md.
 
 from fg_rfid.errors import (
     EstimationError,
+    ExportError,
     FgRfidError,
     GeometryError,
     ImportFormatError,
     RecordingError,
     SessionError,
+    TrainingUnavailableError,
 )
 
 __version__ = "0.1.0"
 
 __all__ = [
     "EstimationError",
+    "ExportError",
     "FgRfidError",
     "GeometryError",
     "ImportFormatError",
     "RecordingError",
     "SessionError",
+    "TrainingUnavailableError",
     "__version__",
 ]

@@ -41,7 +41,8 @@ def find_checkout(start: Path | None = None, package_dir: Path | None = None) ->
     raise CheckoutError("bench runs the comparisons of a checkout of the fg_rfid repository: run it from the checkout")
 
 
-def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, start: Path | None = None) -> int:
+def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, start: Path | None = None,
+              extra_args: Sequence[str] = ()) -> int:
     """Runs the comparisons of the checkout :func:`find_checkout` finds, in a child process.
 
     Args:
@@ -50,6 +51,7 @@ def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, sta
             when ``None``.
         workers: processes the comparisons use.
         start: where the search for the checkout begins (the current directory when ``None``).
+        extra_args: further arguments of ``python -m comparisons.bench`` (``--quiet``, ``--stress``).
 
     Returns:
         The comparisons' exit status.
@@ -62,7 +64,7 @@ def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, sta
     if out:
         # the child runs in the checkout: a relative folder means the caller's current directory
         argv += ["--out", str(Path(out).resolve())]
-    argv += ["--workers", str(workers)]
+    argv += ["--workers", str(workers), *extra_args]
     return _run(root, argv)
 
 

@@ -55,3 +55,12 @@ class RowRejected(Exception):
         super().__init__(reason)
         self.reason = reason
         self.detail = detail
+
+
+class ExportError(FgRfidError):
+    """Estimates cannot be written out (an output file or folder that cannot be written, a
+    server port that cannot be opened)."""
+
+
+class TrainingUnavailableError(FgRfidError):
+    """Training a hyperbola network needs torch, which is an optional extra (``fg-rfid[train]``)."""
