@@ -25,7 +25,8 @@ a constant bias (0.2 deg), a slow random-walk drift, an arbitrary zero, wrapped 
 Two ways in:
 
 - ``simulate_handheld(scenario, seed)``: the scenarios of paper 1, section III (``exp1a``,
-  ``exp1b``, ``exp1c``, ``exp2a``, ``exp2c``) and ``random``, scripted end to end;
+  ``exp1b``, ``exp1c``, ``exp2a``, ``exp2c``), ``random`` and ``passby`` (a walk past the
+  tag), scripted end to end;
 - ``HandheldWorld``: a world stepped command by command (``scan``, ``turn``, ``move``), for a
   guide loop that instructs the simulated user after every SCAN. The scenarios are scripts
   over this same object.
@@ -52,10 +53,12 @@ from fg_rfid.options import with_overrides
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
+    PoissonEvents,
     Scatterers,
     SmoothNoise,
     backscatter_phase,
     beam_gain,
+    in_beam,
     poisson_read_times,
     random_epc,
     read_probability,
@@ -65,7 +68,7 @@ from fg_rfid.sim.propagation import (
 )
 
 #: Named scenarios of ``simulate_handheld``.
-SCENARIOS = ("exp1a", "exp1b", "exp1c", "exp2a", "exp2c", "random")
+SCENARIOS = ("exp1a", "exp1b", "exp1c", "exp2a", "exp2c", "random", "passby")
 
 
 Messages = dict[str, list[dict[str, Any]]]
@@ -81,6 +84,9 @@ class HandheldOptions:
         phase_sigma_rad: standard deviation of the reader's phase noise (paper 1: 0.1 rad).
         phase_wrap_rad: the reader's phase wrap, ``2 pi`` or ``pi``; stated in the setup.
         random_pi: the reader adds pi to a read's phase at random (half of the reads).
+        pi_slips_per_min: rate of the reader's phase slips: at random times its phase
+            reference jumps by pi and stays so until the next slip (a demodulator that
+            re-locks on the other half-cycle), so a 2 pi reader's phase has cycle slips.
         channel_plan: ``fixed`` (one carrier, ``frequency_hz``), ``etsi`` (4 channels, 4 s
             dwell) or ``fcc`` (50 channels, 0.4 s dwell, shuffled hopping).
         frequency_hz: the carrier of the ``fixed`` plan.
@@ -91,6 +97,8 @@ class HandheldOptions:
         scatterer_strength: largest reflection coefficient of a scatterer.
         beam: the antenna has a patch-like beam (reads fall off boresight); ``False`` makes it
             isotropic.
+        beam_half_width_deg: no read is decoded beyond this angle off the antenna's boresight
+            (a narrow antenna, or the user's hand and body in the way); ``None``: no such limit.
         read_rate_hz: the reader's read attempts per second per tag; ``None`` draws one in
             30-80 per recording. Attempts succeed with the RSSI-dependent read probability.
         second_tag: a non-target tag 1-3 m from the target is read as well.
@@ -102,6 +110,8 @@ class HandheldOptions:
         wobble_m: standard deviation of the human jitter of the radius and of the circle's
             centre within a scan (periods of 0.7-4 s), of the sway while walking and of
             the shift of a turn on the spot.
+        radius_wobble_m: standard deviation of the radius's jitter within a scan alone;
+            ``None`` takes ``wobble_m``.
         turn_error_frac: a turn's relative error (standard deviation).
         turn_error_deg: a turn's absolute error (standard deviation).
         move_error_frac: a step's relative length error (standard deviation).
@@ -115,18 +125,26 @@ class HandheldOptions:
             with the white jitter it makes the paper's measured 2 deg standard deviation.
         imu_bias_deg: the IMU's constant yaw error (paper 1: mean error 0.2 deg).
         imu_drift_deg_per_sqrt_s: random-walk drift of the IMU yaw.
+        imu_bias_drift_deg_per_s: a steady drift of the IMU's yaw bias (a gyro bias the
+            orientation filter does not remove), of either sign.
+        imu_steps_per_min: rate of steps of the IMU's yaw error (the magnetometer passing
+            steel or a cable): each adds ``imu_step_deg`` (drawn in the range, either sign)
+            and stays.
+        imu_step_deg: ``(smallest, largest)`` size of a step.
         truth_rate_hz: rate of ``/truth/user_pose``.
     """
 
     phase_sigma_rad: float = 0.1
     phase_wrap_rad: float = TWO_PI
     random_pi: bool = False
+    pi_slips_per_min: float = 0.0
     channel_plan: str = "fixed"
     frequency_hz: float = 866.9e6
     random_offsets: bool = True
     scatterers: int | None = None
     scatterer_strength: float = 0.3
     beam: bool = True
+    beam_half_width_deg: float | None = None
     read_rate_hz: float | None = None
     second_tag: bool = False
     tag_height_offset_m: float = 0.0
@@ -134,6 +152,7 @@ class HandheldOptions:
     radius_m: float | None = None
     radius_walk_m: float = 0.03
     wobble_m: float = 0.015
+    radius_wobble_m: float | None = None
     turn_error_frac: float = 0.05
     turn_error_deg: float = 2.0
     move_error_frac: float = 0.05
@@ -144,6 +163,9 @@ class HandheldOptions:
     imu_wander_deg: float = 2.0
     imu_bias_deg: float = 0.2
     imu_drift_deg_per_sqrt_s: float = 0.05
+    imu_bias_drift_deg_per_s: float = 0.0
+    imu_steps_per_min: float = 0.0
+    imu_step_deg: tuple[float, float] = (3.0, 5.0)
     truth_rate_hz: float = 50.0
 
     def __post_init__(self) -> None:
@@ -159,6 +181,15 @@ class HandheldOptions:
             raise SimulationError("radius_m must be a human arm's sweep radius, 0.1-1.0 m")
         if self.imu_rate_hz <= 0 or self.truth_rate_hz <= 0:
             raise SimulationError("imu_rate_hz and truth_rate_hz must be positive")
+        if self.pi_slips_per_min < 0 or self.imu_steps_per_min < 0:
+            raise SimulationError("pi_slips_per_min and imu_steps_per_min must be rates >= 0")
+        if self.beam_half_width_deg is not None and not 0.0 < self.beam_half_width_deg <= 180.0:
+            raise SimulationError("beam_half_width_deg must be an angle in (0, 180] degrees")
+        if self.radius_wobble_m is not None and self.radius_wobble_m < 0:
+            raise SimulationError("radius_wobble_m must be >= 0")
+        lo, hi = self.imu_step_deg
+        if not 0.0 <= lo <= hi:
+            raise SimulationError("imu_step_deg must be (smallest, largest) with 0 <= smallest <= largest")
 
     @classmethod
     def with_overrides(cls, options: HandheldOptions | None, overrides: dict[str, Any]) -> HandheldOptions:
@@ -217,6 +248,9 @@ class HandheldTruth:
             ``device_xyz`` (n, 3), ``device_yaw_rad``, ``tag_xyz`` (n, 3), ``clean_phase_rad``
             (the noiseless unwrapped phase, offset and multipath included).
         imu: per IMU sample: ``t_ns``, ``device_yaw_rad`` (the true, unwrapped device yaw).
+        phase_slip_t_ns: times of the reader's pi slips (``pi_slips_per_min``).
+        imu_step_t_ns: times of the steps of the IMU's yaw error (``imu_steps_per_min``).
+        imu_bias_drift_rad_per_s: the drift of the IMU's yaw bias.
     """
 
     target_epc: str
@@ -230,6 +264,9 @@ class HandheldTruth:
     commands: list[CommandTruth] = field(default_factory=list)
     reads: dict[str, NDArray[Any]] = field(default_factory=dict)
     imu: dict[str, NDArray[Any]] = field(default_factory=dict)
+    phase_slip_t_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    imu_step_t_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    imu_bias_drift_rad_per_s: float = 0.0
 
     @property
     def scans(self) -> list[CommandTruth]:
@@ -339,7 +376,8 @@ class HandheldWorld:
 
         # Human imperfections, continuous in time so nothing jumps at a command's boundary.
         self._radius_walk = SmoothNoise(motion_rng, opt.radius_walk_m, 1.0 / 60.0, 1.0 / 10.0)
-        self._radius_wobble = SmoothNoise(motion_rng, opt.wobble_m, 0.25, 1.4)
+        radius_wobble_m = opt.wobble_m if opt.radius_wobble_m is None else opt.radius_wobble_m
+        self._radius_wobble = SmoothNoise(motion_rng, radius_wobble_m, 0.25, 1.4)
         self._centre_wobble = (
             SmoothNoise(motion_rng, opt.wobble_m, 0.25, 1.4),
             SmoothNoise(motion_rng, opt.wobble_m, 0.25, 1.4),
@@ -347,6 +385,18 @@ class HandheldWorld:
 
         self.imu_zero_rad = float(imu_rng.uniform(0.0, TWO_PI))
         self.imu_bias_rad = math.radians(opt.imu_bias_deg)
+        # Imperfections beyond the typical device draw from streams of their own, so that
+        # switching one on leaves every other draw (and every default recording) as it was.
+        slip_rng, step_rng, bias_rng = (
+            np.random.default_rng(s) for s in seeded_rng(seed, "handheld-imperfections", name).spawn(3)
+        )
+        self._phase_slips = PoissonEvents(slip_rng, opt.pi_slips_per_min / 60.0, lambda rng: math.pi)
+        lo, hi = (math.radians(v) for v in opt.imu_step_deg)
+        self._imu_steps = PoissonEvents(
+            step_rng, opt.imu_steps_per_min / 60.0, lambda rng: float(rng.choice((-1.0, 1.0)) * rng.uniform(lo, hi))
+        )
+        sign = 1.0 if bias_rng.uniform() < 0.5 else -1.0
+        self.imu_bias_drift_rad_per_s = sign * math.radians(opt.imu_bias_drift_deg_per_s)
         self._imu_drift_rad = 0.0
         self._imu_wander = SmoothNoise(imu_rng, math.radians(opt.imu_wander_deg), 0.05, 0.5, n=8)
         self._imu_next = 0
@@ -502,6 +552,9 @@ class HandheldWorld:
             commands=list(self.commands),
             reads=reads,
             imu=imu,
+            phase_slip_t_ns=self._events_so_far(self._phase_slips),
+            imu_step_t_ns=self._events_so_far(self._imu_steps),
+            imu_bias_drift_rad_per_s=self.imu_bias_drift_rad_per_s,
         )
 
     def result(self) -> HandheldSimulation:
@@ -512,6 +565,10 @@ class HandheldWorld:
 
     def _to_ns(self, t_s: float | NDArray[np.float64]) -> Any:
         return self.t0_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+    def _events_so_far(self, events: PoissonEvents) -> NDArray[np.int64]:
+        times = events.times_s
+        return np.asarray(self._to_ns(times[times < self._t_s]), dtype=np.int64)
 
     def _pause(self) -> float:
         return float(self._motion_rng.uniform(0.3, 0.8))
@@ -592,6 +649,7 @@ class HandheldWorld:
             self._imu_drift_rad = float(drift[-1])
             noise = self._imu_rng.normal(0.0, math.radians(opt.imu_noise_deg), t_imu.size)
             noise = noise + self._imu_wander(t_imu)
+            noise = noise + self.imu_bias_drift_rad_per_s * t_imu + self._imu_steps.cumulative(t_imu)
             measured = wrap_phase(yaw + self.imu_zero_rad + self.imu_bias_rad + drift + noise, TWO_PI)
             t_ns = self._to_ns(t_imu)
             out[YAW] = [{"t_ns": int(t), "yaw_rad": float(v)} for t, v in zip(t_ns, measured)]
@@ -628,13 +686,17 @@ class HandheldWorld:
             gain = beam_gain(device, yaw, tag_xyz) if opt.beam else np.ones(t.size)
             rssi = rssi_dbm(distance, gain, rng)
             decoded = rng.uniform(size=t.size) < read_probability(rssi)
+            if opt.beam_half_width_deg is not None:
+                decoded &= in_beam(device, yaw, tag_xyz, math.radians(opt.beam_half_width_deg))
             t, device, yaw, tag_xyz, rssi = t[decoded], device[decoded], yaw[decoded], tag_xyz[decoded], rssi[decoded]
             if not t.size:
                 continue
             freq = self._hops.frequency_at(t)
             offset = np.array([self.offsets_rad[float(f)] for f in freq])
             clean = backscatter_phase(device, tag_xyz, freq, self.scatterers) + offset
-            phase = report_phase(clean, rng, opt.phase_sigma_rad, opt.phase_wrap_rad, opt.random_pi)
+            # A slip is the reader's, not the channel's: in the reported phase only.
+            slipped = clean + self._phase_slips.cumulative(t)
+            phase = report_phase(slipped, rng, opt.phase_sigma_rad, opt.phase_wrap_rad, opt.random_pi)
             per_tag.append((t, np.full(t.size, epc), device, yaw, np.array(tag_xyz), clean, phase, freq, rssi))
         if not per_tag:
             return []
@@ -682,6 +744,12 @@ SWEEP_DEG = 45.0
 RANDOM_MAX_STEPS = 12
 #: exp2* take place in a multipath-rich computer lab (paper 1, section III-B).
 EXP2_SCATTERERS = 6
+#: passby: the target's distance along the walking direction at the start, its lateral
+#: offset (either side), and the walk: SCANs at marks this far apart, ending beside the tag.
+PASSBY_AHEAD_M = 4.0
+PASSBY_LATERAL_M = (1.0, 2.0)
+PASSBY_STEP_M = 0.65
+PASSBY_SCANS = 7
 
 
 def handheld_world(scenario: str, seed: int, options: HandheldOptions | None = None) -> HandheldWorld:
@@ -691,7 +759,9 @@ def handheld_world(scenario: str, seed: int, options: HandheldOptions | None = N
       and 15.9, 8.1 or 0 deg to the right (3.19, 3.10, 3.07 m away);
     - ``exp2a``, ``exp2c``: user at the origin facing +y; the target 6 m away, 20-40 deg to a
       random side; a multipath-rich room (6 scatterers unless ``options.scatterers`` says);
-    - ``random``: the target 2-8 m away at a bearing in +-70 deg, the user facing anywhere.
+    - ``random``: the target 2-8 m away at a bearing in +-70 deg, the user facing anywhere;
+    - ``passby``: user at the origin facing +y; the target 4 m ahead and 1-2 m to a random
+      side; the user walks past it without turning, so its bearing grows to about 90 deg.
 
     Raises:
         SimulationError: unknown scenario.
@@ -708,6 +778,10 @@ def handheld_world(scenario: str, seed: int, options: HandheldOptions | None = N
         bearing = math.radians(rng.uniform(20.0, 40.0)) * (1.0 if rng.uniform() < 0.5 else -1.0)
         tag_xy = (EXP2_START_M * math.cos(facing + bearing), EXP2_START_M * math.sin(facing + bearing))
         scatterers = EXP2_SCATTERERS
+    elif scenario == "passby":
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        tag_xy = (-side * rng.uniform(*PASSBY_LATERAL_M), PASSBY_AHEAD_M)
+        scatterers = 0
     else:
         facing = rng.uniform(-math.pi, math.pi)
         distance, bearing = rng.uniform(2.0, 8.0), math.radians(rng.uniform(-70.0, 70.0))
@@ -725,11 +799,12 @@ def _script(world: HandheldWorld, scenario: str) -> None:
     errors do not add up: each MOVE is instructed as the distance to the next mark (and
     performed with a human's error). In ``random`` the user just steps.
     """
-    if scenario in EXP1_ANGLE_DEG:
+    if scenario in EXP1_ANGLE_DEG or scenario == "passby":
         # The user walks straight on (+y) and never turns towards the tag (paper 1, section III-A).
+        step, scans = (EXP1_STEP_M, EXP1_SCANS) if scenario in EXP1_ANGLE_DEG else (PASSBY_STEP_M, PASSBY_SCANS)
         world.scan(SWEEP_DEG)
-        for k in range(1, EXP1_SCANS):
-            world.move(max(0.0, k * EXP1_STEP_M - world.user_pose()[1]))
+        for k in range(1, scans):
+            world.move(max(0.0, k * step - world.user_pose()[1]))
             world.scan(SWEEP_DEG)
         return
     world.scan(WIDE_SWEEP_DEG)
@@ -761,7 +836,8 @@ def simulate_handheld(
 
     Args:
         scenario: one of ``SCENARIOS`` (see ``handheld_world``): ``exp1*`` walk straight in
-            0.41 m steps, 6 SCANs; ``exp2a`` a wide SCAN then 5 x (TURN to the tag, MOVE 1 m,
+            0.41 m steps, 6 SCANs; ``passby`` walks straight past the tag in 0.65 m steps,
+            7 SCANs; ``exp2a`` a wide SCAN then 5 x (TURN to the tag, MOVE 1 m,
             SCAN); ``exp2c`` the same with steps 1.5, 1.5, 1.5, 1 m; ``random`` a wide SCAN
             then TURN / MOVE 0.5-1.5 m / SCAN until about 1 m from the tag.
         seed: the random seed; the same seed gives byte-identical messages.

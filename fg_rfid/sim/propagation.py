@@ -14,6 +14,7 @@ and frequency, which is what multipath does to real phase measurements.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,17 +99,27 @@ def backscatter_phase(
     return direct - 2.0 * np.angle(ratio)
 
 
+def _cos_off_boresight(antenna_xyz: ArrayLike, boresight_rad: ArrayLike, tag_xyz: ArrayLike) -> NDArray[np.float64]:
+    """Cosine of the angle in the xy-plane between an antenna's boresight (its heading) and the tag."""
+    a = np.atleast_2d(np.asarray(antenna_xyz, dtype=float))
+    t = np.atleast_2d(np.asarray(tag_xyz, dtype=float))
+    v = t[:, :2] - a[:, :2]
+    return np.cos(np.arctan2(v[:, 1], v[:, 0]) - np.asarray(boresight_rad, dtype=float))
+
+
 def beam_gain(
     antenna_xyz: ArrayLike, boresight_rad: ArrayLike, tag_xyz: ArrayLike, exponent: float = 2.0
 ) -> NDArray[np.float64]:
     """Power gain of a patch-like antenna, ``cos(off-boresight angle)^exponent`` in front and a
     weak back lobe (-20 dB) behind; ``boresight_rad`` is the antenna's heading in the xy-plane."""
-    a = np.atleast_2d(np.asarray(antenna_xyz, dtype=float))
-    t = np.atleast_2d(np.asarray(tag_xyz, dtype=float))
-    v = t[:, :2] - a[:, :2]
-    off = np.arctan2(v[:, 1], v[:, 0]) - np.asarray(boresight_rad, dtype=float)
-    c = np.cos(off)
+    c = _cos_off_boresight(antenna_xyz, boresight_rad, tag_xyz)
     return np.where(c > 0, np.maximum(c, 0.0) ** exponent, 0.0) + 0.01
+
+
+def in_beam(antenna_xyz: ArrayLike, boresight_rad: ArrayLike, tag_xyz: ArrayLike, half_width_rad: float) -> NDArray[np.bool_]:
+    """Whether the tag lies within ``+-half_width_rad`` of the antenna's boresight (xy-plane): a
+    narrow or partly blocked antenna that decodes nothing outside that cone."""
+    return _cos_off_boresight(antenna_xyz, boresight_rad, tag_xyz) >= np.cos(half_width_rad)
 
 
 def rssi_dbm(distance_m: ArrayLike, gain: ArrayLike, rng: np.random.Generator, sigma_db: float = 2.0):
@@ -138,6 +149,43 @@ def report_phase(
     if random_pi:
         phase = phase + np.pi * rng.integers(0, 2, phase.shape)
     return wrap_phase(phase, wrap_rad)
+
+
+class PoissonEvents:
+    """Events at random (Poisson) times, each with a random mark, drawn lazily in time order.
+
+    ``cumulative(t)`` is the sum of the marks of every event before ``t``: a reader's
+    phase reference that slips by pi now and then, or an IMU heading that steps by a few
+    degrees where the magnetic field changes, both of which stay until the next event.
+    With ``rate_hz == 0`` nothing is ever drawn from ``rng``.
+    """
+
+    def __init__(self, rng: np.random.Generator, rate_hz: float, mark: Callable[[np.random.Generator], float]):
+        self._rng = rng
+        self._rate_hz = float(rate_hz)
+        self._mark = mark
+        self._times: list[float] = []
+        self._sums: list[float] = [0.0]
+        self._horizon_s = 0.0
+
+    @property
+    def times_s(self) -> NDArray[np.float64]:
+        """The event times drawn so far (seconds since the simulation's start)."""
+        return np.asarray(self._times)
+
+    def cumulative(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Sum of the marks of the events before ``t_s`` (seconds since the start, >= 0)."""
+        t = np.asarray(t_s, dtype=float)
+        if self._rate_hz <= 0.0:
+            return np.zeros(t.shape)
+        end = float(t.max(initial=0.0))
+        while self._horizon_s <= end:
+            gap = float(self._rng.exponential(1.0 / self._rate_hz))
+            self._horizon_s += gap
+            self._times.append(self._horizon_s)
+            self._sums.append(self._sums[-1] + float(self._mark(self._rng)))
+        index = np.searchsorted(np.asarray(self._times), t, side="right")
+        return np.asarray(self._sums)[index]
 
 
 def poisson_read_times(rng: np.random.Generator, t0_s: float, t1_s: float, rate_hz: float) -> NDArray[np.float64]:
