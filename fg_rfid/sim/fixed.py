@@ -1,7 +1,9 @@
 """Fixed-antenna simulator: a tag moves in a room watched by antenna pairs (paper 2).
 
 The antennas stand where ``nn_init.geometry`` puts them (arrangements A-D of paper 2, Fig. 8,
-in a 3 x 6 m area); the tag moves in the plane ``z = tag_height_m`` along one of the paths:
+in a 3 x 6 m area), or in a room drawn at random per seed (``fg_rfid.sim.installation``); the
+tag moves in the plane ``z = tag_height_m`` (give or take ``tag_height_wander_m``) along one of
+the paths:
 
 - ``straight``: back and forth along a line 3-5 m long across the area (paper 2, Fig. 9);
 - ``triangle``: round and round a triangle (Fig. 9);
@@ -50,6 +52,7 @@ from fg_rfid.sim.propagation import (
     rssi_dbm,
     seeded_rng,
 )
+from fg_rfid.sim.installation import PAIR_SPACING_RANGE_M, random_installation, respaced
 from nn_init.geometry import Geometry, arrangement as antenna_arrangement
 
 #: Named tag paths of ``simulate_fixed``.
@@ -88,10 +91,22 @@ class FixedOptions:
         antenna_dwell_s: ``(shortest, longest)`` dwell on one antenna; each dwell is drawn in it.
         reference_tags: number of static tags at known places (listed in the setup's
             ``reference_tags``), read like the target, for calibrating offsets.
+        reference_multipath: number of point scatterers 0.2-0.6 m from each reference tag
+            (a shelf, a frame, a wall behind it), which bend mostly the reference's own phase.
         scatterers: number of point scatterers (multipath) in and around the room.
         scatterer_strength: largest reflection coefficient of a scatterer.
         dropouts_per_min: rate of intervals (0.5-3 s) without reads of the target, as when the
             body blocks the tag: from all antennas, or from one pair.
+        dropout_length_s: ``(shortest, longest)`` dropout.
+        dropout_scope: ``any`` (a dropout hides the tag from all antennas or from one pair,
+            at random), ``pair`` (always one pair) or ``all`` (always every antenna).
+        offset_drift_rad_per_min: the phase offset of every antenna port drifts at up to
+            this rate (cables warming up), each port at its own rate and sign.
+        tag_height_wander_m: standard deviation of the moving tags' height about the tag
+            plane while walking (a tag carried in a hand or a bag; periods of 2-20 s).
+        pair_spacing_m: moves the antennas of every pair of a built-in arrangement this far
+            apart about the pair's centre (``installation.respaced``); ``None`` keeps the
+            arrangement's 0.15 m. Not for a given ``Geometry``.
         second_tag: a second person with a tag walks about the room as well.
         beam: the antennas have patch-like beams aimed at the area's centre; ``False`` makes
             them isotropic.
@@ -111,9 +126,15 @@ class FixedOptions:
     read_rate_hz: float = 120.0
     antenna_dwell_s: tuple[float, float] = (0.025, 0.05)
     reference_tags: int = 0
+    reference_multipath: int = 0
     scatterers: int = 0
     scatterer_strength: float = 0.3
     dropouts_per_min: float = 0.0
+    dropout_length_s: tuple[float, float] = (0.5, 3.0)
+    dropout_scope: str = "any"
+    offset_drift_rad_per_min: float = 0.0
+    tag_height_wander_m: float = 0.0
+    pair_spacing_m: float | None = None
     second_tag: bool = False
     beam: bool = True
     truth_rate_hz: float = 20.0
@@ -132,8 +153,15 @@ class FixedOptions:
             raise SimulationError("antenna_dwell_s must be (shortest, longest) with 2 ms < shortest <= longest")
         if self.read_rate_hz <= 0 or self.truth_rate_hz <= 0:
             raise SimulationError("read_rate_hz and truth_rate_hz must be positive")
-        if self.reference_tags < 0 or self.scatterers < 0 or self.dropouts_per_min < 0:
-            raise SimulationError("reference_tags, scatterers and dropouts_per_min must be >= 0")
+        if self.reference_tags < 0 or self.scatterers < 0 or self.dropouts_per_min < 0 or self.reference_multipath < 0:
+            raise SimulationError("reference_tags, reference_multipath, scatterers and dropouts_per_min must be >= 0")
+        lo, hi = self.dropout_length_s
+        if not 0.0 < lo <= hi:
+            raise SimulationError("dropout_length_s must be (shortest, longest) with 0 < shortest <= longest")
+        if self.dropout_scope not in ("any", "pair", "all"):
+            raise SimulationError(f"unknown dropout scope {self.dropout_scope!r}: use any, pair or all")
+        if self.offset_drift_rad_per_min < 0 or self.tag_height_wander_m < 0:
+            raise SimulationError("offset_drift_rad_per_min and tag_height_wander_m must be >= 0")
 
     @classmethod
     def with_overrides(cls, options: FixedOptions | None, overrides: dict[str, Any]) -> FixedOptions:
@@ -155,7 +183,8 @@ class FixedTruth:
         tracks: EPC -> ``{"t_ns", "x", "y", "z"}`` arrays at ``truth_rate_hz`` for every moving
             tag (the target and the second tag), as on ``/truth/tag_position``.
         reference_tags: EPC -> (x, y, z) of every static reference tag.
-        offsets_rad: (antenna port, carrier frequency in Hz) -> phase offset.
+        offsets_rad: (antenna port, carrier frequency in Hz) -> phase offset at the start.
+        offset_drift_rad_per_s: antenna port -> drift of its offsets (``offset_drift_rad_per_min``).
         boresight_rad: antenna port -> heading of its beam.
         scatterers: the point scatterers.
         dropouts: ``(start_t_ns, end_t_ns, ports)`` of every interval without target reads.
@@ -172,6 +201,7 @@ class FixedTruth:
     boresight_rad: dict[int, float]
     scatterers: Scatterers
     dropouts: list[tuple[int, int, tuple[int, ...]]] = field(default_factory=list)
+    offset_drift_rad_per_s: dict[int, float] = field(default_factory=dict)
     exhibits: list[tuple[float, float]] = field(default_factory=list)
     reads: dict[str, NDArray[Any]] = field(default_factory=dict)
 
@@ -342,11 +372,18 @@ class _Tag:
 class _FixedWorld:
     """Generates a fixed-antenna recording chunk by chunk, in time order."""
 
-    def __init__(self, path: str, seed: int, geometry: Geometry, options: FixedOptions):
+    def __init__(
+        self, path: str, seed: int, geometry: Geometry, options: FixedOptions, boresight: dict[int, float] | None = None
+    ):
         self.path, self.seed, self.geometry, self.options = path, int(seed), geometry, options
         opt = options
         world_rng, path_rng, second_rng, reader_rng, hop_rng, dropout_rng = (
             np.random.default_rng(s) for s in seeded_rng(seed, "fixed", path).spawn(6)
+        )
+        # Imperfections beyond paper 2's draw from streams of their own, so that switching
+        # one on leaves every other draw (and every default recording) as it was.
+        multipath_rng, drift_rng, height_rng = (
+            np.random.default_rng(s) for s in seeded_rng(seed, "fixed-imperfections", path).spawn(3)
         )
         self._reader_rng, self._dropout_rng = reader_rng, dropout_rng
         self.t0_ns = CLOCK_START_NS + int(world_rng.integers(0, 86_400 * 10**9))
@@ -355,7 +392,7 @@ class _FixedWorld:
         self.antenna_xyz = {p: geometry.antenna_position(p) for p in self.ports}
         a = geometry.area
         centre = np.array([(a.x_min + a.x_max) / 2, (a.y_min + a.y_max) / 2])
-        self.boresight = {
+        self.boresight = dict(boresight) if boresight is not None else {
             p: float(math.atan2(centre[1] - xyz[1], centre[0] - xyz[0])) for p, xyz in self.antenna_xyz.items()
         }
         z = geometry.tag_height_m
@@ -369,6 +406,9 @@ class _FixedWorld:
             other = _PathMaker(geometry, second_rng, opt.speed_m_s)
             start2, legs2, sway2 = other.make("human")
             self.tags.append(_Tag(random_epc(world_rng), _Walk(start2, legs2, second_rng, sway2), None, False))
+        self._height_wander = {
+            tag.epc: SmoothNoise(height_rng, opt.tag_height_wander_m, 0.05, 0.5) for tag in self.tags
+        }
         self.reference_tags: dict[str, tuple[float, float, float]] = {}
         for _ in range(opt.reference_tags):
             x = world_rng.uniform(a.x_min + MARGIN_M, a.x_max - MARGIN_M)
@@ -393,10 +433,39 @@ class _FixedWorld:
             if opt.scatterers
             else Scatterers.none()
         )
+        if opt.reference_multipath and self.reference_tags:
+            self.scatterers = self._with_reference_multipath(multipath_rng)
+        rates = drift_rng.uniform(0.5, 1.0, len(self.ports)) * drift_rng.choice((-1.0, 1.0), len(self.ports))
+        self.offset_drift_rad_per_s = {
+            p: float(r) * opt.offset_drift_rad_per_min / 60.0 for p, r in zip(self.ports, rates)
+        }
         self.dropouts: list[tuple[float, float, tuple[int, ...]]] = []
         self._t_s = 0.0
         self._next_port = 0
         self._truth_next = 0
+
+    def _with_reference_multipath(self, rng: np.random.Generator) -> Scatterers:
+        """The room's scatterers plus ``reference_multipath`` near every reference tag."""
+        opt = self.options
+        near = []
+        for xyz in self.reference_tags.values():
+            r = rng.uniform(0.2, 0.6, opt.reference_multipath)
+            phi = rng.uniform(0.0, TWO_PI, opt.reference_multipath)
+            dz = rng.uniform(-0.3, 0.3, opt.reference_multipath)
+            near.append(np.column_stack([xyz[0] + r * np.cos(phi), xyz[1] + r * np.sin(phi), xyz[2] + dz]))
+        positions = np.concatenate(near)
+        n = positions.shape[0]
+        gamma = opt.scatterer_strength * rng.uniform(0.3, 1.0, n) * np.exp(1j * rng.uniform(0.0, TWO_PI, n))
+        return Scatterers(
+            np.concatenate([self.scatterers.positions, positions]), np.concatenate([self.scatterers.gamma, gamma])
+        )
+
+    def _tag_height(self, tag: _Tag, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A moving tag's height at ``t_s``: the tag plane, plus its wander while carried."""
+        z = np.full(np.size(t_s), self.geometry.tag_height_m)
+        if self.options.tag_height_wander_m > 0:
+            z = z + self._height_wander[tag.epc](t_s)
+        return z
 
     def setup(self) -> Setup:
         g = self.geometry.to_dict()
@@ -428,6 +497,7 @@ class _FixedWorld:
             boresight_rad=dict(self.boresight),
             scatterers=self.scatterers,
             dropouts=[(int(self._to_ns(s)), int(self._to_ns(e)), ports) for s, e, ports in self.dropouts],
+            offset_drift_rad_per_s=dict(self.offset_drift_rad_per_s),
             exhibits=list(self.exhibits),
             reads=reads,
         )
@@ -462,9 +532,11 @@ class _FixedWorld:
     def _new_dropouts(self, t_a: float, t_b: float) -> None:
         rate = self.options.dropouts_per_min / 60.0
         rng = self._dropout_rng
+        scope = self.options.dropout_scope
         for start in np.sort(rng.uniform(t_a, t_b, rng.poisson(rate * (t_b - t_a)))):
-            length = rng.uniform(0.5, 3.0)
-            if rng.uniform() < 0.5 or len(self.geometry.pairs) == 0:
+            length = rng.uniform(*self.options.dropout_length_s)
+            every_antenna = rng.uniform() < 0.5
+            if scope == "all" or (scope == "any" and every_antenna):
                 ports = tuple(self.ports)
             else:
                 ports = tuple(self.geometry.pairs[int(rng.integers(len(self.geometry.pairs)))])
@@ -493,7 +565,7 @@ class _FixedWorld:
             antenna = np.repeat(ports, counts)
             if tag.walk is not None:
                 xy = tag.walk.position(t)
-                tag_xyz = np.column_stack([xy, np.full(t.size, self.geometry.tag_height_m)])
+                tag_xyz = np.column_stack([xy, self._tag_height(tag, t)])
             else:
                 tag_xyz = np.broadcast_to(tag.xyz, (t.size, 3)).copy()
             ant_xyz = np.array([self.antenna_xyz[p] for p in antenna]).reshape(-1, 3)
@@ -509,6 +581,7 @@ class _FixedWorld:
             t, antenna, tag_xyz, ant_xyz, rssi = t[decoded], antenna[decoded], tag_xyz[decoded], ant_xyz[decoded], rssi[decoded]
             freq = self._hops.frequency_at(t)
             offset = np.array([self.offsets_rad[(int(p), float(f))] for p, f in zip(antenna, freq)])
+            offset = offset + np.array([self.offset_drift_rad_per_s[int(p)] for p in antenna]) * t
             clean = backscatter_phase(ant_xyz, tag_xyz, freq, self.scatterers) + offset if t.size else np.zeros(0)
             phase = report_phase(clean, rng, opt.phase_sigma_rad, opt.phase_wrap_rad, opt.random_pi)
             parts.append((t, np.full(t.size, tag.epc), antenna, tag_xyz, clean, phase, freq, rssi))
@@ -546,7 +619,7 @@ class _FixedWorld:
             if tag.walk is None:
                 continue
             xy = tag.walk.position(t_truth)
-            z = np.full(t_truth.size, self.geometry.tag_height_m)
+            z = self._tag_height(tag, t_truth)
             tracks[tag.epc] = {"t_ns": truth_ns, "x": xy[:, 0], "y": xy[:, 1], "z": z}
             truth_msgs.extend(
                 {"t_ns": int(tn), "epc": tag.epc, "x": float(p[0]), "y": float(p[1]), "z": float(zz)}
@@ -556,10 +629,26 @@ class _FixedWorld:
         return {TRUTH_TAG_POSITION: truth_msgs, READS: reads}, reads_truth, tracks
 
 
-def _geometry(arrangement: str | Geometry, options: FixedOptions) -> Geometry:
+#: ``arrangement`` of ``simulate_fixed`` for an installation drawn at random per seed.
+RANDOM_ARRANGEMENT = "random"
+
+
+def _installation(
+    arrangement: str | Geometry, seed: int, options: FixedOptions
+) -> tuple[Geometry, dict[int, float] | None]:
+    """The geometry to simulate and, for a random one, its antennas' boresights."""
     if isinstance(arrangement, Geometry):
-        return arrangement
-    return antenna_arrangement(arrangement, antenna_height_m=options.antenna_height_m, tag_height_m=options.tag_height_m)
+        if options.pair_spacing_m is not None:
+            raise SimulationError("pair_spacing_m respaces a built-in arrangement, not a given Geometry")
+        return arrangement, None
+    if arrangement == RANDOM_ARRANGEMENT:
+        rng = np.random.default_rng(seeded_rng(seed, "fixed-installation"))
+        spacing = PAIR_SPACING_RANGE_M if options.pair_spacing_m is None else (options.pair_spacing_m,) * 2
+        return random_installation(rng, spacing, name=f"random-{int(seed)}", margin_m=MARGIN_M)
+    geometry = antenna_arrangement(arrangement, antenna_height_m=options.antenna_height_m, tag_height_m=options.tag_height_m)
+    if options.pair_spacing_m is not None:
+        geometry = respaced(geometry, options.pair_spacing_m)
+    return geometry, None
 
 
 def simulate_fixed(
@@ -579,7 +668,10 @@ def simulate_fixed(
         seed: the random seed; the same seed gives byte-identical messages.
         out: the ``.mcap`` file to write (streamed, in time order), or ``None``.
         arrangement: ``A``-``D`` (paper 2, Fig. 8; ``D`` is the paper's choice) built with
-            ``options.antenna_height_m`` and ``options.tag_height_m``, or a ``Geometry``
+            ``options.antenna_height_m`` and ``options.tag_height_m`` (and respaced to
+            ``options.pair_spacing_m`` if given), ``random`` for a room and antenna pairs
+            drawn per seed (``installation.random_installation``: positions, heights,
+            pair widths and aims; the setup carries the drawn geometry), or a ``Geometry``
             (its own tag plane is used).
         options: behaviour of tag and reader (``FixedOptions``).
         keep_messages: keep the messages (and per-read truth) in the result; pass ``False``
@@ -590,13 +682,14 @@ def simulate_fixed(
         The setup, the messages per topic, the truth and the message counts.
 
     Raises:
-        SimulationError: unknown path or option.
+        SimulationError: unknown path or option, or a pair spacing for a given ``Geometry``.
         GeometryError: unknown arrangement.
     """
     if path not in PATHS:
         raise SimulationError(f"unknown fixed path {path!r}: use {', '.join(PATHS)}")
     opt = FixedOptions.with_overrides(options, overrides)
-    world = _FixedWorld(path, seed, _geometry(arrangement, opt), opt)
+    geometry, boresight = _installation(arrangement, seed, opt)
+    world = _FixedWorld(path, seed, geometry, opt, boresight)
     setup = world.setup()
     kept: Messages = {TRUTH_TAG_POSITION: [], READS: []}
     counts = {TRUTH_TAG_POSITION: 0, READS: 0}
