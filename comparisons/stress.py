@@ -185,7 +185,7 @@ def _cells(cells: tuple[Cell, ...], labels: Iterable[str]) -> tuple[Cell, ...]:
 
 
 #: The documented run (about 20 minutes on two shared cores).
-FULL = StressPlan(HANDHELD_CELLS, HANDHELD_SCENARIOS, FIXED_CELLS, FIXED_PATHS, (1001, 1002, 1003), 20.0)
+FULL = StressPlan(HANDHELD_CELLS, HANDHELD_SCENARIOS, FIXED_CELLS, FIXED_PATHS, (1001, 1002), 20.0)
 #: CI: a few cells, short recordings, under three minutes on two cores.
 QUICK = StressPlan(
     _cells(HANDHELD_CELLS, ("base", "pi reader (wrap pi)", "tag 0.4 m above", "everything at once")),

@@ -282,6 +282,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     from comparisons import bench
 
     argv = ["--quick"] if args.quick else []
+    if args.stress:
+        argv.append("--stress")
     if args.out:
         argv += ["--out", args.out]
     argv += ["--workers", str(args.workers)]
@@ -380,6 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a small run (under two minutes)")
     p.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    p.add_argument("--stress", action="store_true", help="the stress matrix: every estimator on conditions it was not tuned for")
     p.set_defaults(func=_cmd_bench)
     return parser
 
