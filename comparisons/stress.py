@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import os
 import sys
 import tempfile
 import time
@@ -233,6 +234,9 @@ def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, An
             result = locate_session(session, method, **({"seed": seed} if method == "pf" else {}))
         except Exception as exc:  # noqa: BLE001 - a failing method is a result
             records.append({**head, "method": method, "failed": f"{type(exc).__name__}: {exc}"})
+            continue
+        if not result.estimates:
+            records.append({**head, "method": method, "failed": "no estimate: the method returned no SCAN"})
             continue
         within_d, within_b = [], []
         for est in result.estimates:
@@ -477,6 +481,7 @@ def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
+    load_at_start = os.getloadavg()[0]
     jobs: list[tuple[str, Any]] = []
     for k, cell in enumerate(plan.handheld_cells):
         options = {**HANDHELD_BASE, **cell.options}
@@ -508,6 +513,8 @@ def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = 
         "command": command,
         "machine": machine_info(),
         "wall_time_s": time.perf_counter() - start,
+        # Times per update depend on what else the machine ran: its 1-minute load average.
+        "load_average": [load_at_start, os.getloadavg()[0]],
         "seeds": {"run": list(plan.seeds), "kind": seed_kind(plan.seeds), "tuning": list(TUNING_SEEDS),
                   "report_from": REPORT_SEEDS_FROM},
         "base": {"handheld": HANDHELD_BASE, "handheld_scenarios": list(plan.handheld_scenarios),
@@ -625,6 +632,12 @@ def _headline(doc: dict[str, Any]) -> list[str]:
                 f"{worst['label']}: {_rounded(worst['summary'][method][key])}", f"{met}/{len(ran)}", failures,
             ])
     seeds = doc["seeds"]
+    lead = []
+    for mode, methods, key in (("handheld", HANDHELD_METHODS, "median_distance_m"), ("fixed", FIXED_METHODS, "mean_error_m")):
+        # Cells where every method ran, and how many of them the factor graph has the lowest error in.
+        shared = [c for c in doc[mode] if all(c["summary"][m].get(key) is not None for m in methods)]
+        best = sum(min(methods, key=lambda m: c["summary"][m][key]) == "fg" for c in shared)
+        lead.append(f"{mode}: fg has the lowest error in {best} of the {len(shared)} cells where every method ran")
     return [
         f"## Stress figures ({seeds['kind']} seeds)",
         "",
@@ -638,7 +651,20 @@ def _headline(doc: dict[str, Any]) -> list[str]:
         "",
         _table(["mode", "method", "base", "everything at once", "worst cell", "cells on target", "failures"], rows),
         "",
+        "; ".join(lead) + ".",
+        "",
     ]
+
+
+def _load_note(doc: dict[str, Any]) -> str:
+    """What the machine's load says about the times per update."""
+    load, cores = doc.get("load_average"), doc["machine"]["cpu_count"]
+    if not load:
+        return ""
+    note = f" 1-minute load average {load[0]:.1f} at the start, {load[1]:.1f} at the end"
+    if max(load) > cores:
+        return note + f": other jobs shared the {cores} cores, so the times per update are longer than on an idle machine."
+    return note + "."
 
 
 def write_report(doc: dict[str, Any], out: Path) -> None:
@@ -649,9 +675,9 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "# fg_rfid stress matrix",
         "",
         *_headline(doc),
-        f"Command: `{doc['command']}`. Machine: {machine['cpu']} ({machine['cpu_count']} cores, shared with other "
-        f"jobs), {machine['platform']}; " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items())
-        + f". Wall time {doc['wall_time_s']:.0f} s.",
+        f"Command: `{doc['command']}`. Machine: {machine['cpu']} ({machine['cpu_count']} cores), "
+        f"{machine['platform']}; " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items())
+        + f". Wall time {doc['wall_time_s']:.0f} s." + _load_note(doc),
         "",
         f"Seeds: {', '.join(str(s) for s in seeds['run'])} ({seeds['kind']} seeds). The estimators' shipped settings "
         f"were chosen on seeds {seeds['tuning'][0]}-{seeds['tuning'][1]}; report seeds start at {seeds['report_from']}. "
