@@ -107,6 +107,6 @@ def test_the_plans_change_one_condition_per_row_and_quick_is_a_subset():
         assert cells[0].axis == "base" and not cells[0].options
         assert cells[-1].axis == "all"
         assert len({c.label for c in cells}) == len(cells)
-    assert set(stress.QUICK.handheld_cells) <= set(stress.FULL.handheld_cells)
-    assert set(stress.QUICK.fixed_cells) <= set(stress.FULL.fixed_cells)
+    assert all(c in stress.FULL.handheld_cells for c in stress.QUICK.handheld_cells)
+    assert all(c in stress.FULL.fixed_cells for c in stress.QUICK.fixed_cells)
     assert all(s >= stress.REPORT_SEEDS_FROM for s in stress.FULL.seeds + stress.QUICK.seeds)
