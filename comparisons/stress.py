@@ -588,6 +588,9 @@ def _heat_map(cells: list[dict[str, Any]], method: str, columns: tuple[tuple[str
     text = []
     for i, cell in enumerate(cells):
         s = cell["summary"][method]
+        if s[runs_key] == 0:
+            text.append(["skipped"] + ["-"] * (len(columns) - 1))
+            continue
         row = []
         for j, (key, _, kind) in enumerate(columns):
             colour[i, j] = _badness(s[key], kind, base[key], s[runs_key])
