@@ -110,3 +110,13 @@ def test_the_plans_change_one_condition_per_row_and_quick_is_a_subset():
     assert all(c in stress.FULL.handheld_cells for c in stress.QUICK.handheld_cells)
     assert all(c in stress.FULL.fixed_cells for c in stress.QUICK.fixed_cells)
     assert all(s >= stress.REPORT_SEEDS_FROM for s in stress.FULL.seeds + stress.QUICK.seeds)
+
+
+def test_fg_rfid_bench_stress_forwards_to_the_stress_matrix(monkeypatch):
+    from fg_rfid import cli
+
+    calls = []
+    monkeypatch.setattr(stress, "main", lambda argv: calls.append(argv) or 0)
+    args = cli.build_parser().parse_args(["bench", "--stress", "--quick", "--out", "somewhere"])
+    args.func(args)
+    assert calls == [["--quick", "--out", "somewhere", "--workers", "2"]]
