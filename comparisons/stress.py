@@ -641,6 +641,20 @@ def _headline(doc: dict[str, Any]) -> list[str]:
         shared = [c for c in doc[mode] if all(c["summary"][m].get(key) is not None for m in methods)]
         best = sum(min(methods, key=lambda m: c["summary"][m][key]) == "fg" for c in shared)
         lead.append(f"{mode}: fg has the lowest error in {best} of the {len(shared)} cells where every method ran")
+    notes = []
+    for mode, key, bound_key in (("handheld", "median_distance_m", "median_bound_distance_m"),
+                                 ("fixed", "mean_error_m", "median_bound_m")):
+        cells = doc[mode]
+        base = cells[0]["summary"]["fg"][key]
+        hard = [c for c in cells[1:] if base and (c["summary"]["fg"][key] or 0.0) > 2.0 * base]
+        failing = [c for c in cells if c["summary"]["fg"]["failed"] or c["summary"]["fg"].get("lost")]
+        if hard:
+            notes.append(f"{mode} fg, cells over twice the base's {base:.3f} m (bound in brackets): " + ", ".join(
+                f"{c['label']} {c['summary']['fg'][key]:.3f} m ({c['summary']['fg'][bound_key]:.3f} m)" for c in hard))
+        if failing:
+            notes.append(f"{mode} fg, cells with failed or lost runs: " + ", ".join(
+                f"{c['label']} ({c['summary']['fg']['failed'] + c['summary']['fg'].get('lost', 0)} of "
+                f"{c['summary']['fg']['walks' if mode == 'handheld' else 'tracks']})" for c in failing))
     return [
         f"## Stress figures ({seeds['kind']} seeds)",
         "",
@@ -655,6 +669,8 @@ def _headline(doc: dict[str, Any]) -> list[str]:
         _table(["mode", "method", "base", "everything at once", "worst cell", "cells on target", "failures"], rows),
         "",
         "; ".join(lead) + ".",
+        "",
+        *[f"- {note}." for note in notes],
         "",
     ]
 
