@@ -189,10 +189,9 @@ def _cells(cells: tuple[Cell, ...], labels: Iterable[str]) -> tuple[Cell, ...]:
 FULL = StressPlan(HANDHELD_CELLS, HANDHELD_SCENARIOS, FIXED_CELLS, FIXED_PATHS, (1001, 1002), 20.0)
 #: CI: a few cells, short recordings, under three minutes on two cores.
 QUICK = StressPlan(
-    _cells(HANDHELD_CELLS, ("base", "pi reader (wrap pi)", "tag 0.4 m above", "everything at once")),
+    _cells(HANDHELD_CELLS, ("base", "pi reader (wrap pi)", "everything at once")),
     ("exp2a",),
-    _cells(FIXED_CELLS, ("base", "ideal (calibrated, one channel, no multipath)", "random installation per seed",
-                         "everything at once")),
+    _cells(FIXED_CELLS, ("base", "ideal (calibrated, one channel, no multipath)", "everything at once")),
     ("random",),
     (1001, 1002),
     15.0,
