@@ -99,7 +99,7 @@ def machine_info() -> dict[str, Any]:
 # -- handheld ---------------------------------------------------------------------------
 
 
-def _handheld_bound(truth: Any, scan_index: int, sigma_phase_rad: float) -> dict[str, float]:
+def handheld_bound(truth: Any, scan_index: int, sigma_phase_rad: float) -> dict[str, float]:
     """The bound at SCAN ``scan_index`` with the walk known: every target read up to the end of
     that SCAN, from its true device position, with one offset per (frequency, contiguous run);
     in the frame of the user at that SCAN."""
@@ -140,7 +140,7 @@ def handheld_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
         epc=sim.truth.target_epc,
     )
     sigma_phase = float(options.get("phase_sigma_rad", 0.1))
-    bounds = [_handheld_bound(sim.truth, k, sigma_phase) for k in range(len(sim.truth.scans))]
+    bounds = [handheld_bound(sim.truth, k, sigma_phase) for k in range(len(sim.truth.scans))]
     records = []
     for method in HANDHELD_METHODS:
         opts = {"seed": seed} if method == "pf" else {}
@@ -252,13 +252,13 @@ def fixed_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
                     "speed_factor": duration_s / result.runtime_s if result.runtime_s > 0 else None,
                     "track": {"t_s": ((t - t[0]) * 1e-9).tolist(), "x": xy[:, 0].tolist(), "y": xy[:, 1].tolist(),
                               "true_x": true[:, 0].tolist(), "true_y": true[:, 1].tolist()} if seed == 1 else None,
-                    "bound_m": _fixed_bound(sim, options),
+                    "bound_m": fixed_bound(sim, options),
                 }
             )
     return records
 
 
-def _fixed_bound(sim: Any, options: dict[str, Any]) -> float:
+def fixed_bound(sim: Any, options: dict[str, Any]) -> float:
     """Median over the walk of the position bound from one second of calibrated reads."""
     truth = sim.truth
     reads = truth.reads
@@ -347,14 +347,14 @@ def run(plan: BenchPlan, out_dir: str | Path, workers: int = 2) -> dict[str, Any
         },
         "records": {"handheld": handheld, "guide": guided, "fixed": fixed},
     }
-    (out / "results.json").write_text(json.dumps(doc, indent=1, default=_json_default))
+    (out / "results.json").write_text(json.dumps(doc, indent=1, default=json_default))
     from comparisons import report
 
     report.write_report(doc, out)
     return doc
 
 
-def _json_default(value: Any) -> Any:
+def json_default(value: Any) -> Any:
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, (np.floating,)):
@@ -439,11 +439,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="a small run (CI): under two minutes")
     parser.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick] under the current directory)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores)")
+    parser.add_argument("--stress", action="store_true",
+                        help="run the stress matrix instead (comparisons.stress; default out comparisons/results/stress[-quick])")
     loud = parser.add_mutually_exclusive_group()
     loud.add_argument("--quiet", dest="verbosity", action="store_const", const=progress.QUIET, default=progress.NORMAL)
     loud.add_argument("--verbose", dest="verbosity", action="store_const", const=progress.VERBOSE)
     args = parser.parse_args(argv)
     progress.set_verbosity(args.verbosity)
+    if args.stress:
+        from comparisons import stress
+
+        forwarded = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
+        return stress.main(forwarded + ["--workers", str(args.workers)])
     out = args.out or str(RESULTS_DIR / ("bench-quick" if args.quick else "bench"))
     doc = run(QUICK if args.quick else FULL, out, workers=args.workers)
     print(f"bench: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)

@@ -22,7 +22,7 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
-def _table(header: list[str], rows: list[list[Any]]) -> str:
+def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
     return "\n".join(lines)
@@ -44,7 +44,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "",
         "## Handheld: final SCAN of each walk, and every SCAN",
         "",
-        _table(
+        markdown_table(
             ["method", "runs", "failed", "final median |d err| m", "final p90 |d err| m", "final median |bearing err| deg",
              "all-scan median |d err| m", "all-scan median |bearing err| deg", "coverage d", "coverage bearing",
              "time per SCAN ms (estimator total / SCANs)", "bound d m (final)", "bound bearing deg (final)"],
@@ -61,7 +61,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "",
         "## Guide: closed-loop walks",
         "",
-        _table(
+        markdown_table(
             ["method", "walks", "failed", "success rate", "median iterations", "median final true distance m"],
             [[m, s["walks"], s["failed_runs"], s["success_rate"], s["median_iterations"], s["median_final_true_distance_m"]]
              for m, s in summary["guide"].items()],
@@ -74,7 +74,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
     for method, per_path in summary["fixed"].items():
         for path, s in per_path.items():
             rows.append([method, path, s["runs"], s["failed_runs"], s["mean_error_m"], s["median_speed_factor"], s["median_bound_m"]])
-    md.append(_table(["method", "path", "runs", "failed", "mean error m", "x real time", "bound m (1 s of reads)"], rows))
+    md.append(markdown_table(["method", "path", "runs", "failed", "mean error m", "x real time", "bound m (1 s of reads)"], rows))
     failures = [r for rs in doc["records"].values() for r in rs if "failed" in r]
     if failures:
         md += ["", "## Failed runs", ""] + [f"- {r.get('scenario', r.get('path'))} seed {r['seed']} {r['method']}: {r['failed']}" for r in failures]

@@ -343,8 +343,9 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from fg_rfid.bench import run_bench
 
-    verbosity = {progress.QUIET: ["--quiet"], progress.VERBOSE: ["--verbose"]}.get(progress.verbosity(), [])
-    return run_bench(quick=args.quick, out=args.out, workers=args.workers, extra_args=verbosity)
+    extra = ["--stress"] if args.stress else []
+    extra += {progress.QUIET: ["--quiet"], progress.VERBOSE: ["--verbose"]}.get(progress.verbosity(), [])
+    return run_bench(quick=args.quick, out=args.out, workers=args.workers, extra_args=extra)
 
 
 # -- export -------------------------------------------------------------------------------
@@ -479,6 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a small run (under two minutes)")
     p.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick])")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    p.add_argument("--stress", action="store_true", help="the stress matrix: every estimator on conditions it was not tuned for")
     p.set_defaults(func=_cmd_bench)
     _add_verbosity(parser)
     return parser
