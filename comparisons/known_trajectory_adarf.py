@@ -36,13 +36,12 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from comparisons.machine import cpu_name
-from fg_rfid.handheld.known_trajectory import (
+from fg_rfid.known_trajectory.coherence import coherence_grid, coherence_peaks
+from fg_rfid.known_trajectory.looks import group_looks, usable_reads
+from fg_rfid.known_trajectory import (
     KnownTrajectoryOptions,
     RobustKernel,
-    coherence_grid,
-    coherence_peaks,
     fit_known_trajectory,
-    group_looks,
 )
 from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import unwrap_per_channel, wavelength_m
@@ -104,7 +103,7 @@ def factor_graph(options: KnownTrajectoryOptions) -> Estimator:
 def plain_least_squares(reads: TagReads, poses: DevicePoses, setup: Setup) -> tuple[np.ndarray, None, float]:
     """The baseline: unwrapped phase, one offset per frequency, plain least squares."""
     started = time.perf_counter()
-    looks = group_looks(reads, poses)
+    looks = group_looks(*usable_reads(reads, poses))
     shortest = float(np.min(wavelength_m(reads.frequency_hz)))
     gx, gy, cost = coherence_grid(looks, setup.area, shortest / 16.0)
     start = coherence_peaks(gx, gy, cost, 1, shortest / 4.0)[0]

@@ -6,7 +6,7 @@ Methods on handheld recordings:
 - ``pf``: the published particle filter (``particle_filter.py``), a baseline;
 - ``scan``: independent single-scan least squares (``scan_ls.py``), with an assumed radius.
 
-Known-trajectory recordings are handed to ``fg_rfid.handheld.known_trajectory``.
+Known-trajectory recordings are handed to ``fg_rfid.known_trajectory``.
 ``runtime_s`` is the estimator's own time, without opening the file or splitting the session.
 """
 
@@ -89,7 +89,7 @@ def locate(path: str | os.PathLike[str], method: str = "fg", epc: str | None = N
     if recording.setup.mode == "known_trajectory":
         if method != "fg":
             raise EstimationError(f"locate method {method!r} needs a handheld recording; known_trajectory takes fg")
-        locate_known = _optional("fg_rfid.handheld.known_trajectory", "locate_known_trajectory", method)
+        locate_known = _optional("fg_rfid.known_trajectory", "locate_known_trajectory", method)
         return locate_known(recording, epc, **options)
     session = session_from_recording(recording, epc)
     return locate_session(session, method, **options)

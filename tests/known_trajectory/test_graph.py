@@ -10,13 +10,13 @@ import pytest
 from scipy.stats import chi2
 
 from fg_rfid.errors import EstimationError, RecordingError
-from fg_rfid.handheld.known_trajectory import KnownTrajectoryOptions, fit_known_trajectory, locate_known_trajectory
+from fg_rfid.known_trajectory import KnownTrajectoryOptions, fit_known_trajectory, locate_known_trajectory
 from fg_rfid.recording import DEVICE_POSE, READS, DevicePoses, Setup, TagReads, open_recording, write_recording
 from fg_rfid.signal import wavelength_m
 
 FREQUENCIES_HZ = 920.625e6 + 1.0e6 * np.arange(4)
 AREA = {"x_min": -0.5, "x_max": 1.5, "y_min": 0.1, "y_max": 1.5}
-ADARF = Path("/work/shared/data/adarf-d1-train")
+ADARF = Path(__file__).resolve().parents[2] / "data" / "adarf-d1-train"
 STOP_NS = 1_000_000_000
 
 
@@ -219,8 +219,6 @@ def test_real_rail_recording() -> None:
     line (181211-06, y = 0.85 m) at about 15 cm, so the bound is not claimed for every file.
     """
     file = ADARF / "181118-01-50-8.mcap"
-    if not file.exists():
-        pytest.skip(f"{file} is not available (the AdaRF recordings live outside the repository)")
     truth = json.loads((ADARF / "truth.json").read_text())[file.name]
     recording = open_recording(file)
     reads, poses = recording.reads(), recording.device_poses()

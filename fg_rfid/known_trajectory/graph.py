@@ -40,145 +40,63 @@ chi-square of the cells equal its degrees of freedom; and since what the multipa
 leaves is still correlated along the path on real recordings, ``sigma_cell`` is widened to the
 long-run variance of an AR(1) with the residuals' lag-one correlation.
 
-Pipeline: (1) a vectorised grid search over the setup's ``area`` of the phase coherence
-``sum_c |sum_cells S exp(-j k d)|`` (the channel offsets eliminated analytically), which also
-settles the mirror ambiguity of a straight aperture, since ``area`` names the side; (2) GTSAM
-Levenberg-Marquardt from the best few coherence peaks, keeping the lowest cost inside the area;
-(3) the noise estimated and the graph re-solved, twice; (4) the tag's marginal covariance from
-``gtsam.Marginals``.
+Pipeline: (1) seeds: where ``/device/pose`` carries the antenna's boresight (a robot), the
+reads far below their port's strongest are dropped and a beam-weighted coherence search in the
+strongest reads' beam gives the seeds (``fg_rfid.known_trajectory.coherence.beam_search``);
+otherwise (a rail) a grid search over the setup's ``area`` of the phase coherence
+``sum_c |sum_cells S exp(-j k d)|`` (the channel offsets eliminated analytically), where
+``area`` settles the mirror ambiguity of a straight aperture; (2) with a boresight, the reads
+taken with the seed outside the beam are dropped; (3) GTSAM Levenberg-Marquardt from the best
+few seeds, keeping the lowest cost inside the area; (4) the noise estimated and the graph
+re-solved, twice; (5) the tag's marginal covariance from ``gtsam.Marginals``; (6) with a
+boresight, the other side of the pass as a second hypothesis
+(``fg_rfid.known_trajectory.mirror``).
 
 Height: an antenna on a straight line only sees a tag's distance from that line, so a rail
 cannot tell a tag's height from its distance: a Point3 tag is unobservable along the circle
-around the rail. By default the tag is a Point2 at the antenna's mean height (or ``tag_z_m``,
-when it is known); ``free_z`` estimates z too, against a prior, which only informs it when the
-trajectory is not a straight line.
+around the rail. A tag is a Point2 at the antenna's mean height (or ``tag_z_m``, when it is
+known) unless the antennas read it from heights at least ``min_height_span_m`` apart (several
+antennas on one platform, CONTRACT.md section 4): then it is a Point3 with a weak prior on z,
+and one offset per antenna port and carrier keeps each antenna's own phase centre and cable.
 """
 
 from __future__ import annotations
 
-import os
-import time
+import dataclasses
 from dataclasses import dataclass
-from enum import Enum
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import O, T, U
 from numpy.typing import NDArray
-from scipy.ndimage import maximum_filter
 from scipy.optimize import brentq
 from scipy.stats import chi2
 
 from fg_rfid.errors import EstimationError
-from fg_rfid.estimate import LocateResult, TargetEstimate
-from fg_rfid.factors import PhaseReads, make_gauss_markov_factor, make_phase_factor
-from fg_rfid.recording import DevicePoses, Recording, TagReads, open_recording
+from fg_rfid.factors import make_gauss_markov_factor, make_phase_factor
+from fg_rfid.known_trajectory.coherence import (
+    beam_search,
+    coherence_grid,
+    coherence_peaks,
+    read_amplitude,
+    strong_reads,
+)
+from fg_rfid.known_trajectory.looks import Looks, group_looks, scaled_phase, usable_reads
+from fg_rfid.known_trajectory.mirror import (
+    STRAIGHT_RMS_M,
+    SideHypothesis,
+    mirror_across,
+    mixture_covariance,
+    side_log_odds,
+    straight_line,
+)
+from fg_rfid.known_trajectory.options import MIN_CELL_SIGMA_RAD, KnownTrajectoryOptions, NoiseLevels, RobustKernel
+from fg_rfid.known_trajectory.track import AntennaTrack
+from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-#: Grid-point x cell products evaluated per block of the coherence search (~100 MB).
-GRID_BLOCK_CELLS = 4_000_000
-#: Upper bound on grid points; a larger area is searched on a coarser grid.
-MAX_GRID_POINTS = 250_000
-#: Smallest per-cell phase sigma (radians): Impinj phase is quantised to 2 pi / 4096.
-MIN_CELL_SIGMA_RAD = 1e-3
-
-
-class RobustKernel(str, Enum):
-    """The m-estimator applied to each look."""
-
-    HUBER = "huber"
-    CAUCHY = "cauchy"
-    NONE = "none"
-
-
-@dataclass(frozen=True)
-class KnownTrajectoryOptions:
-    """Settings of the known-trajectory estimator; the defaults serve every recording.
-
-    The defaults were chosen once for all the AdaRF files (none per file): the multipath length
-    matches the correlation of the phase error along the rail (0.95 between stops 2 cm apart),
-    and 0.2 m or 0.8 m change the median error by about a centimetre
-    (``comparisons/results/known_trajectory``).
-
-    Attributes:
-        multipath: model the multipath phase as a Gauss-Markov process along the path.
-        multipath_length_m: its correlation length along the path.
-        knot_spacing_m: spacing of the multipath states, and so of looks and cells, along the path.
-        robust: the m-estimator on each look.
-        robust_quantile: a look whose chi-square exceeds this quantile (of a chi-square with as
-            many degrees of freedom as the look has cells) is downweighted.
-        noise_iterations: re-estimations of the noise after the first solve.
-        n_starts: coherence peaks refined by Levenberg-Marquardt.
-        grid_step_m: coherence grid step; default a sixteenth of the shortest wavelength.
-        area: ``{"x_min", "x_max", "y_min", "y_max"}`` overriding the setup's.
-        tag_z_m: the tag's height; default the antenna's mean height.
-        free_z: estimate the height too (a Point3 tag), with a prior of ``z_prior_sigma_m``
-            around ``tag_z_m``.
-        z_prior_sigma_m: see ``free_z``.
-        initial_cell_sigma_rad: ``sigma_cell`` before it is estimated.
-        initial_multipath_rad: the multipath standard deviation before it is estimated.
-        start_iterations: Levenberg-Marquardt iterations from each start (a start in a poor
-            basin crawls; the best one is iterated further while the noise is estimated).
-        max_iterations: Levenberg-Marquardt iterations of each later solve.
-    """
-
-    multipath: bool = True
-    multipath_length_m: float = 0.4
-    knot_spacing_m: float = 0.02
-    robust: RobustKernel = RobustKernel.HUBER
-    robust_quantile: float = 0.95
-    noise_iterations: int = 2
-    n_starts: int = 3
-    grid_step_m: float | None = None
-    area: dict[str, float] | None = None
-    tag_z_m: float | None = None
-    free_z: bool = False
-    z_prior_sigma_m: float = 0.5
-    initial_cell_sigma_rad: float = 0.1
-    initial_multipath_rad: float = 1.0
-    start_iterations: int = 10
-    max_iterations: int = 100
-
-
-@dataclass(frozen=True)
-class NoiseLevels:
-    """The phase noise of the model, in radians."""
-
-    cell_rad: float  # error shared by the reads of one cell (long-run, see cell_correlation)
-    read_rad: float  # noise of each read about its cell
-    multipath_rad: float  # standard deviation of the multipath process
-    cell_correlation: float = 0.0  # lag-one correlation of a channel's cell errors along the path
-
-
-@dataclass
-class Looks:
-    """The reads, grouped for the factor graph: looks (one per knot) made of cells.
-
-    ``phase`` and ``wavenumber`` are scaled to a 2 pi wrap (a pi-ambiguous reader's phase is
-    doubled, and its wavenumber with it), so the factors see one convention.
-    """
-
-    reads: list[PhaseReads]  # per look
-    read_cell: list[IntArray]  # per look: the look-local cell of each read
-    read_channel: list[IntArray]  # per look: channel of each read
-    cell_size: list[FloatArray]  # per look: reads in each of its cells
-    cell_channel: IntArray  # (C,) channel of every cell, all looks
-    cell_phasor: NDArray[np.complex128]  # (C,) sum of exp(j phase) over the cell's reads
-    cell_wavenumber: FloatArray  # (C,)
-    cell_antenna_xyz: FloatArray  # (C, 3) mean antenna position of the cell
-    knot_port: IntArray  # (J,) antenna port of each knot (= look)
-    knot_s: FloatArray  # (J,) mean path length of each knot's reads
-    channels: list[tuple[int, float]]  # (port, frequency_hz) of each channel
-    n_reads: int
-    tag_z_m: float
-    aperture_m: float
-
-    @property
-    def n_cells(self) -> int:
-        return int(self.cell_channel.size)
 
 
 @dataclass
@@ -195,6 +113,10 @@ class KnownTrajectoryFit:
         n_reads: reads used.
         n_cells: cells (independent measurements) used.
         downweighted_looks: looks the robust kernel gave a weight below 1.
+        other_side: the mirror image across a straight pass, with its probability, where the
+            poses carry the boresight and the pass is straight.
+        ambiguous: the other side's probability exceeds ``ambiguous_probability``;
+            ``covariance`` is then the two places' mixture.
     """
 
     position: FloatArray
@@ -206,141 +128,8 @@ class KnownTrajectoryFit:
     n_reads: int
     n_cells: int
     downweighted_looks: int
-
-
-# -- preparing the reads ---------------------------------------------------------------------------
-
-
-def _path_length(poses: DevicePoses) -> FloatArray:
-    xyz = np.column_stack([poses.x, poses.y, poses.z])
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
-
-
-def group_looks(
-    reads: TagReads,
-    poses: DevicePoses,
-    phase_wrap_rad: float = TWO_PI,
-    knot_spacing_m: float = 0.02,
-    tag_z_m: float | None = None,
-) -> Looks:
-    """Puts every usable read against its antenna position and groups the reads into looks.
-
-    Raises:
-        EstimationError: no reads, none within the trajectory's time span, or an antenna that
-            hardly moved (no aperture to locate from).
-    """
-    if len(reads) == 0:
-        raise EstimationError("no reads of the tag: nothing to locate it from")
-    if len(poses) == 0:
-        raise EstimationError("the recording has no /device/pose: the antenna trajectory is unknown")
-    usable = (reads.t_ns >= poses.t_ns[0]) & (reads.t_ns <= poses.t_ns[-1]) & np.isfinite(reads.phase_rad)
-    usable &= np.isfinite(reads.frequency_hz) & (reads.frequency_hz > 0)
-    if not np.any(usable):
-        raise EstimationError(
-            "none of the tag's reads lies within the time span of /device/pose: the antenna position "
-            "of every read is unknown"
-        )
-    r = reads.select(usable)
-    antenna_xyz = poses.position_at(r.t_ns)
-    path_s = np.interp(r.t_ns.astype(float), poses.t_ns.astype(float), _path_length(poses))
-    extent = float(np.max(np.ptp(antenna_xyz, axis=0)))
-    shortest = float(np.min(wavelength_m(r.frequency_hz)))
-    if extent < shortest / 2:
-        raise EstimationError(
-            f"the antenna moved only {extent:.3f} m while reading the tag; locating it needs an aperture "
-            f"of at least half a wavelength ({shortest / 2:.2f} m)"
-        )
-    scale = TWO_PI / phase_wrap_rad
-    phase = r.phase_rad * scale
-    k = scale * 4.0 * np.pi / wavelength_m(r.frequency_hz)
-    chan_keys, channel = np.unique(
-        np.column_stack([r.antenna, np.round(r.frequency_hz).astype(np.int64)]), axis=0, return_inverse=True
-    )
-    channel = channel.ravel()
-    knot_index = np.round(path_s / knot_spacing_m).astype(np.int64)
-    knot_keys, knot = np.unique(np.column_stack([r.antenna, knot_index]), axis=0, return_inverse=True)
-    knot = knot.ravel()
-    n_knots = knot_keys.shape[0]
-    # Cells are numbered knot-major, so each look's cells are one contiguous run.
-    cell_keys, cell = np.unique(np.column_stack([knot, channel]), axis=0, return_inverse=True)
-    cell = cell.ravel()
-    n_cells = cell_keys.shape[0]
-    size = np.bincount(cell, minlength=n_cells).astype(float)
-    first_cell = np.searchsorted(cell_keys[:, 0], np.arange(n_knots))
-    z = tag_z_m if tag_z_m is not None else float(np.mean(antenna_xyz[:, 2]))
-    order = np.argsort(knot, kind="stable")
-    bounds = np.searchsorted(knot[order], np.arange(n_knots + 1))
-    look_reads, look_cell, look_channel, look_size = [], [], [], []
-    for j in range(n_knots):
-        idx = order[bounds[j] : bounds[j + 1]]
-        local = cell[idx] - first_cell[j]
-        look_reads.append(PhaseReads(phase[idx], k[idx], antenna_xyz[idx], tag_z_m=z))
-        look_cell.append(local)
-        look_channel.append(channel[idx])
-        look_size.append(size[first_cell[j] : first_cell[j] + local.max() + 1])
-
-    def cell_mean(values: FloatArray) -> FloatArray:
-        return np.bincount(cell, values, n_cells) / size
-
-    return Looks(
-        reads=look_reads,
-        read_cell=look_cell,
-        read_channel=look_channel,
-        cell_size=look_size,
-        cell_channel=cell_keys[:, 1].astype(np.int64),
-        cell_phasor=np.bincount(cell, np.cos(phase), n_cells) + 1j * np.bincount(cell, np.sin(phase), n_cells),
-        cell_wavenumber=cell_mean(k),
-        cell_antenna_xyz=np.column_stack([cell_mean(antenna_xyz[:, i]) for i in range(3)]),
-        knot_port=knot_keys[:, 0].astype(np.int64),
-        knot_s=np.bincount(knot, path_s, n_knots) / np.bincount(knot, minlength=n_knots),
-        channels=[(int(p), float(f)) for p, f in chan_keys],
-        n_reads=int(r.t_ns.size),
-        tag_z_m=z,
-        aperture_m=extent,
-    )
-
-
-# -- initial values: coherence grid -----------------------------------------------------------------
-
-
-def coherence_grid(looks: Looks, area: dict[str, float], step_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Phase coherence ``sum_c |sum_b S_b exp(-j k_b d_b)|`` on a grid over ``area``.
-
-    ``S_b`` is a cell's phasor sum; maximising ``sum_c Re(exp(-j o_c) sum_b ...)`` over the
-    channel offsets ``o_c`` gives the modulus, so the offsets drop out.
-
-    Returns:
-        ``(gx, gy, cost)``: the grid axes and the cost, shape ``(len(gx), len(gy))``.
-    """
-    width = float(area["x_max"]) - float(area["x_min"])
-    height = float(area["y_max"]) - float(area["y_min"])
-    step = max(step_m, np.sqrt(width * height / MAX_GRID_POINTS))
-    gx = np.arange(float(area["x_min"]), float(area["x_max"]) + 0.5 * step, step)
-    gy = np.arange(float(area["y_min"]), float(area["y_max"]) + 0.5 * step, step)
-    X, Y = np.meshgrid(gx, gy, indexing="ij")
-    points = np.column_stack([X.ravel(), Y.ravel()])
-    a = looks.cell_antenna_xyz
-    one_hot = (looks.cell_channel[:, None] == np.arange(len(looks.channels))[None, :]).astype(complex)
-    dz2 = (looks.tag_z_m - a[:, 2]) ** 2
-    cost = np.empty(points.shape[0])
-    block = max(1, GRID_BLOCK_CELLS // looks.n_cells)
-    for start in range(0, points.shape[0], block):
-        p = points[start : start + block]
-        d = np.sqrt((p[:, 0:1] - a[None, :, 0]) ** 2 + (p[:, 1:2] - a[None, :, 1]) ** 2 + dz2)
-        terms = looks.cell_phasor[None, :] * np.exp(-1j * looks.cell_wavenumber[None, :] * d)
-        cost[start : start + block] = np.abs(terms @ one_hot).sum(axis=1)
-    return gx, gy, cost.reshape(X.shape)
-
-
-def coherence_peaks(gx: FloatArray, gy: FloatArray, cost: FloatArray, n: int, window_m: float) -> list[FloatArray]:
-    """The ``n`` highest local maxima of a coherence grid, each the highest within ``window_m``."""
-    step = gx[1] - gx[0] if gx.size > 1 else window_m
-    size = max(3, int(round(window_m / step)) | 1)
-    is_peak = cost == maximum_filter(cost, size=size, mode="nearest")
-    idx = np.flatnonzero(is_peak.ravel())
-    idx = idx[np.argsort(-cost.ravel()[idx])][:n]
-    i, j = np.unravel_index(idx, cost.shape)
-    return [np.array([gx[a], gy[b]]) for a, b in zip(i, j)]
+    other_side: SideHypothesis | None = None
+    ambiguous: bool = False
 
 
 # -- the factor graph -------------------------------------------------------------------------------
@@ -407,12 +196,14 @@ def _build_graph(looks: Looks, noise: NoiseLevels, options: KnownTrajectoryOptio
 
 def _initial_values(looks: Looks, start: FloatArray, options: KnownTrajectoryOptions) -> gtsam.Values:
     values = gtsam.Values()
+    z = float(start[2]) if start.size == 3 else looks.tag_z_m
     if options.free_z:
-        values.insert(T(0), gtsam.Point3(start[0], start[1], looks.tag_z_m))
+        values.insert(T(0), gtsam.Point3(start[0], start[1], z))
     else:
+        z = looks.tag_z_m
         values.insert(T(0), gtsam.Point2(start[0], start[1]))
     a = looks.cell_antenna_xyz
-    d = np.sqrt((start[0] - a[:, 0]) ** 2 + (start[1] - a[:, 1]) ** 2 + (looks.tag_z_m - a[:, 2]) ** 2)
+    d = np.sqrt((start[0] - a[:, 0]) ** 2 + (start[1] - a[:, 1]) ** 2 + (z - a[:, 2]) ** 2)
     rotated = looks.cell_phasor * np.exp(-1j * looks.cell_wavenumber * d)
     for c in range(len(looks.channels)):
         # The offset that maximises channel c's coherence at the start point.
@@ -553,47 +344,48 @@ def _inside(area: dict[str, float], p: FloatArray, margin: float) -> bool:
     )
 
 
+
 # -- the estimator ----------------------------------------------------------------------------------
 
 
-def fit_known_trajectory(
-    reads: TagReads,
-    poses: DevicePoses,
-    area: dict[str, float] | None,
-    *,
-    phase_wrap_rad: float = TWO_PI,
-    options: KnownTrajectoryOptions | None = None,
-) -> KnownTrajectoryFit:
-    """Locates one static tag from its reads and the antenna trajectory.
-
-    Args:
-        reads: the tag's reads (any antenna ports and carrier frequencies).
-        poses: the antenna phase centre over time (``/device/pose``).
-        area: where the tag can be, in the world frame; ``options.area`` overrides it.
-        phase_wrap_rad: the reader's phase wrap (2 pi, or pi for pi-ambiguous readers).
-        options: estimator settings.
-
-    Raises:
-        EstimationError: no usable reads, no aperture, too few measurements, or no area.
-    """
-    options = options or KnownTrajectoryOptions()
-    area = options.area or area
-    if area is None:
-        raise EstimationError(
-            "the recording's setup gives no area: say where the tag can be (KnownTrajectoryOptions.area); "
-            "it also tells the two sides of a straight trajectory apart"
-        )
-    looks = group_looks(reads, poses, phase_wrap_rad, options.knot_spacing_m, options.tag_z_m)
-    n_params = (3 if options.free_z else 2) + len(looks.channels)
-    if looks.n_cells <= n_params:
-        raise EstimationError(
-            f"only {looks.n_cells} distinct (place, channel) measurements for {n_params} unknowns: "
-            "read the tag from more places along the path"
-        )
+def _seeds(
+    r: TagReads, track: AntennaTrack, looks: Looks, area: dict[str, float], wrap: float, options: KnownTrajectoryOptions
+) -> list[FloatArray]:
+    """The coherence peaks the solver starts from (see the module docstring, step 1)."""
     shortest = float(np.min(wavelength_m(np.array([f for _, f in looks.channels]))))
-    gx, gy, cost = coherence_grid(looks, area, options.grid_step_m or shortest / 16.0)
-    starts = coherence_peaks(gx, gy, cost, options.n_starts, window_m=shortest / 4.0)
+    step = options.grid_step_m or shortest / 16.0
+    if not track.has_boresight:
+        gx, gy, cost = coherence_grid(looks, area, step)
+        return coherence_peaks(gx, gy, cost, options.n_starts, window_m=shortest / 4.0)
+    phase, k = scaled_phase(r, wrap)
+    channel_keys = {ch: c for c, ch in enumerate(looks.channels)}
+    channel = np.array([channel_keys[(int(p), float(f))] for p, f in zip(r.antenna, np.round(r.frequency_hz))])
+    phasor = read_amplitude(r.rssi_dbm, r.antenna) * np.exp(1j * phase)
+    if options.free_z:
+        low, high = float(track.xyz[:, 2].min()) - 0.5, float(track.xyz[:, 2].max()) + 0.5
+        heights = np.arange(low, high + 1e-9, 0.15)
+    else:
+        heights = np.array([looks.tag_z_m])
+    return beam_search(
+        phasor,
+        k,
+        channel,
+        len(looks.channels),
+        track,
+        half_width_rad=np.radians(options.beam_half_width_deg),
+        range_m=options.search_range_m,
+        along_m=options.search_along_m,
+        step_m=step,
+        heights_m=heights,
+        n_peaks=options.n_starts,
+        window_m=shortest / 4.0,
+    )
 
+
+def _graph_solution(
+    looks: Looks, starts: list[FloatArray], area: dict[str, float], options: KnownTrajectoryOptions, n_params: int
+) -> tuple[_Graph, gtsam.Values]:
+    """Steps 3 and 4: the best start's optimum, with the noise estimated from its residuals."""
     multipath_rad = options.initial_multipath_rad if options.multipath else 0.0
     noise = NoiseLevels(options.initial_cell_sigma_rad, _read_sigma(looks, None), multipath_rad)
     g = _build_graph(looks, noise, options)
@@ -619,18 +411,121 @@ def fit_known_trajectory(
         result = _rescaled_states(result, looks, g.noise, new)
         g = _build_graph(looks, new, options)
         result = _solve(g.graph, result, options.max_iterations)
+    return g, result
 
+
+def _marginal(g: _Graph, values: gtsam.Values) -> FloatArray:
     try:
-        covariance = np.asarray(gtsam.Marginals(g.graph, result).marginalCovariance(T(0)), dtype=float)
+        return np.asarray(gtsam.Marginals(g.graph, values).marginalCovariance(T(0)), dtype=float)
     except RuntimeError as exc:
         raise EstimationError(f"these reads do not determine the tag's position ({exc})") from None
+
+
+def _other_side(
+    g: _Graph,
+    values: gtsam.Values,
+    looks: Looks,
+    r: TagReads,
+    track: AntennaTrack,
+    options: KnownTrajectoryOptions,
+) -> tuple[SideHypothesis, FloatArray] | None:
+    """The mirror image across a straight pass, scored by phase and beam, with its covariance."""
+    centre, direction, rms = straight_line(track.xyz[:, :2])
+    if rms > STRAIGHT_RMS_M:
+        return None
+    position = _tag(values, options)
+    start = mirror_across(position, centre, direction)
+    mirrored = _solve(g.graph, _initial_values(looks, start, options), options.max_iterations)
+    # Graph error is -log likelihood (up to a constant), so its difference is a log-odds.
+    phase_odds = float(g.graph.error(mirrored) - g.graph.error(values))
+    other = _tag(mirrored, options)
+    half_width = np.radians(options.beam_half_width_deg)
+    beam_odds = side_log_odds(position, other, track, r.rssi_dbm, r.antenna, half_width, options.back_gain_db)
+    odds = phase_odds + beam_odds
+    probability = float(1.0 / (1.0 + np.exp(np.clip(odds, -700.0, 700.0))))
+    try:
+        covariance = _marginal(g, mirrored)
+    except EstimationError:
+        covariance = np.zeros((other.size, other.size))
+    return SideHypothesis(other, probability, phase_odds, beam_odds), covariance
+
+
+def fit_known_trajectory(
+    reads: TagReads,
+    poses: DevicePoses,
+    area: dict[str, float] | None,
+    *,
+    phase_wrap_rad: float = TWO_PI,
+    antennas: list[dict[str, object]] | None = None,
+    options: KnownTrajectoryOptions | None = None,
+) -> KnownTrajectoryFit:
+    """Locates one static tag from its reads and the antenna trajectory.
+
+    Args:
+        reads: the tag's reads (any antenna ports and carrier frequencies).
+        poses: ``/device/pose``: the antenna phase centre over time, or the platform's pose
+            when ``antennas`` are in the device frame.
+        area: where the tag can be, in the world frame; ``options.area`` overrides it.
+        phase_wrap_rad: the reader's phase wrap (2 pi, or pi for pi-ambiguous readers).
+        antennas: the setup's ``antennas`` (CONTRACT.md section 4, ``"frame": "device"``).
+        options: estimator settings.
+
+    Raises:
+        EstimationError: no usable reads, no aperture, too few measurements, or no area.
+    """
+    options = options or KnownTrajectoryOptions()
+    area = options.area or area
+    if area is None:
+        raise EstimationError(
+            "the recording's setup gives no area: say where the tag can be (KnownTrajectoryOptions.area); "
+            "it also tells the two sides of a straight trajectory apart"
+        )
+    r, track = usable_reads(reads, poses, antennas)
+    if track.has_boresight:
+        keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
+        r, track = r.select(keep), track.select(keep)
+    looks = group_looks(r, track, phase_wrap_rad, options.knot_spacing_m, options.tag_z_m)
+    free_z = options.free_z if options.free_z is not None else looks.height_span_m >= options.min_height_span_m
+    options = dataclasses.replace(options, free_z=free_z)
+    starts = _seeds(r, track, looks, area, phase_wrap_rad, options)
+    if track.has_boresight:
+        # Reads taken facing away from the seed are mostly multipath: drop them before the graph.
+        in_beam = track.off_boresight_rad(starts[0]) <= np.radians(options.beam_half_width_deg)
+        if np.count_nonzero(in_beam) > 0:
+            r, track = r.select(in_beam), track.select(in_beam)
+            looks = group_looks(r, track, phase_wrap_rad, options.knot_spacing_m, options.tag_z_m)
+    n_params = (3 if free_z else 2) + len(looks.channels)
+    if looks.n_cells <= n_params:
+        raise EstimationError(
+            f"only {looks.n_cells} distinct (place, channel) measurements for {n_params} unknowns: "
+            "read the tag from more places along the path"
+        )
+    g, result = _graph_solution(looks, starts, area, options, n_params)
+    covariance = _marginal(g, result)
+    position = _tag(result, options)
+    other_side, ambiguous = None, False
+    if track.has_boresight:
+        found = _other_side(g, result, looks, r, track, options)
+        if found is not None:
+            other_side, other_covariance = found
+            if other_side.probability > 0.5:
+                # The beam prefers the mirror image: report it, and this place as the other side.
+                other_side, other_covariance, position, covariance = (
+                    SideHypothesis(position, 1.0 - other_side.probability, -other_side.log_odds_phase, -other_side.log_odds_beam),
+                    covariance,
+                    other_side.position,
+                    other_covariance,
+                )
+            ambiguous = other_side.probability > options.ambiguous_probability
+            if ambiguous:
+                covariance = mixture_covariance(position, covariance, other_side.position, other_covariance, other_side.probability)
     downweighted = 0
     for factor, model, size in zip(g.look_factors, g.look_noise, looks.cell_size):
         if isinstance(model, gtsam.noiseModel.Robust):
             norm = float(np.linalg.norm(factor.unwhitenedError(result) / _cell_sigmas(size, g.noise)))
             downweighted += int(model.robust().weight(norm) < 1.0)
     return KnownTrajectoryFit(
-        position=_tag(result, options),
+        position=position,
         covariance=covariance,
         noise=g.noise,
         offsets_rad={ch: float(wrap_to_pi(result.atDouble(O(c)))) for c, ch in enumerate(looks.channels)},
@@ -639,49 +534,6 @@ def fit_known_trajectory(
         n_reads=looks.n_reads,
         n_cells=looks.n_cells,
         downweighted_looks=downweighted,
+        other_side=other_side,
+        ambiguous=ambiguous,
     )
-
-
-def locate_known_trajectory(
-    recording_or_path: Recording | str | os.PathLike[str],
-    epc: str | None = None,
-    *,
-    options: KnownTrajectoryOptions | None = None,
-) -> LocateResult:
-    """Finds the static tag ``epc`` of a known_trajectory recording (``fg-rfid locate``).
-
-    Args:
-        recording_or_path: an open :class:`Recording`, or the path of one.
-        epc: the tag; default the setup's ``target_epc``, or the only EPC read.
-        options: estimator settings (:class:`KnownTrajectoryOptions`).
-
-    Returns:
-        A :class:`LocateResult` with method ``fg``, mode ``known_trajectory``, no per-scan
-        estimates, and the target in the world frame of ``/device/pose`` with its 2x2
-        covariance (``z`` is set only with ``free_z``).
-
-    Raises:
-        RecordingError: not a known_trajectory recording, or the EPC is never read.
-        EstimationError: the reads cannot locate the tag (see :func:`fit_known_trajectory`).
-    """
-    recording = recording_or_path if isinstance(recording_or_path, Recording) else open_recording(recording_or_path)
-    recording.require_mode("known_trajectory")
-    chosen = recording.resolve_epc(epc)
-    reads = recording.reads(chosen)
-    poses = recording.device_poses()
-    started = time.perf_counter()
-    fit = fit_known_trajectory(
-        reads, poses, recording.setup.area, phase_wrap_rad=recording.setup.phase_wrap_rad, options=options
-    )
-    runtime = time.perf_counter() - started
-    cov_xy = fit.covariance[:2, :2]
-    target = TargetEstimate(
-        x=float(fit.position[0]),
-        y=float(fit.position[1]),
-        z=float(fit.position[2]) if fit.position.size == 3 else None,
-        sigma_x=float(np.sqrt(cov_xy[0, 0])),
-        sigma_y=float(np.sqrt(cov_xy[1, 1])),
-        frame="world",
-        covariance=cov_xy,
-    )
-    return LocateResult(method="fg", mode="known_trajectory", epc=chosen, runtime_s=runtime, estimates=[], target=target)
