@@ -102,6 +102,9 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
 
 def _cmd_locate(args: argparse.Namespace) -> None:
+    if args.all_tags:
+        _locate_all_tags(args)
+        return
     from fg_rfid.handheld.locate import locate
 
     result = locate(args.file, method=args.method, epc=args.epc)
@@ -117,6 +120,38 @@ def _cmd_locate(args: argparse.Namespace) -> None:
         t = result.target
         sx = "" if t.sigma_x is None else f" (sigma {t.sigma_x:.3f}, {t.sigma_y:.3f})"
         print(f"  target ({t.frame} frame): x {t.x:.3f} m, y {t.y:.3f} m{sx}")
+
+
+def _locate_all_tags(args: argparse.Namespace) -> None:
+    from fg_rfid.known_trajectory import locate_all_tags
+
+    if args.method != "fg" or args.epc is not None:
+        raise EstimationError("--all-tags locates every tag with the factor graph: leave out --epc and --method")
+    result = locate_all_tags(args.file)
+    if args.json:
+        _print_json(result.to_json())
+        return
+    print(f"fg on known_trajectory recording, {len(result.targets)} tags ({result.runtime_s:.2f} s)")
+    for t in result.targets:
+        d = t.to_json()
+        if d["x"] is None:
+            print(f"  {t.epc}: not located ({t.error})")
+            continue
+        z = "" if d["z"] is None else f", z {d['z']:.3f} (sigma {d['sigma_z']:.3f})"
+        flag = f", ambiguous: other side {d['other_side_probability']:.2f}" if d.get("ambiguous") else ""
+        print(f"  {t.epc}: x {d['x']:.3f} m, y {d['y']:.3f} m (sigma {d['sigma_x']:.3f}, {d['sigma_y']:.3f}){z}{flag}")
+
+
+def _cmd_merge_platform(args: argparse.Namespace) -> None:
+    from fg_rfid.known_trajectory.platform import merge_platform
+
+    antennas, counts = merge_platform(args.inputs, args.out)
+    if args.json:
+        _print_json({"out": str(args.out), "antennas": [a.setup_entry() for a in antennas], "messages": counts})
+        return
+    print(f"wrote {args.out}: " + ", ".join(f"{topic} {n}" for topic, n in counts.items()))
+    for a in antennas:
+        print(f"  port {a.port} ({a.source}): x {a.x:+.3f} y {a.y:+.3f} z {a.z:+.3f} m, yaw {a.yaw_rad:+.3f} rad")
 
 
 def _cmd_track(args: argparse.Namespace) -> int | None:
@@ -341,8 +376,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="recording (.mcap)")
     p.add_argument("--method", choices=("fg", "pf", "scan"), default="fg", help="fg: factor graph (default); pf: the published particle filter; scan: single-scan least squares")
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
+    p.add_argument("--all-tags", action="store_true", help="known_trajectory: locate every EPC in one pass (JSON \"targets\")")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_locate)
+
+    p = sub.add_parser(
+        "merge-platform",
+        help="merge the recordings of several antennas on one platform",
+        description="Merge single-antenna known_trajectory recordings of one drive (one per antenna, each with its "
+        "boresight yaw) into one platform recording: port i is the i-th input, its offset measured from the poses.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="the recordings of one drive (.mcap), the first defines the platform frame")
+    p.add_argument("--out", required=True, help="the .mcap file to write")
+    p.add_argument("--json", action="store_true", help="print the antennas and counts as one JSON document")
+    p.set_defaults(func=_cmd_merge_platform)
 
     p = sub.add_parser("track", help="track a moving tag", description="Track a moving tag in a fixed-antenna recording.")
     p.add_argument("file", help="recording (.mcap)")

@@ -20,7 +20,6 @@ from scipy.ndimage import maximum_filter
 
 from fg_rfid.known_trajectory.looks import Looks
 from fg_rfid.known_trajectory.track import AntennaTrack
-from fg_rfid.signal import wrap_to_pi
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -75,10 +74,11 @@ def coherence_peaks(gx: FloatArray, gy: FloatArray, cost: FloatArray, n: int, wi
 
 
 
-def beam_gain(off_boresight_rad: FloatArray, half_width_rad: float) -> FloatArray:
-    """A cosine beam: 1 on boresight, 0 at ``half_width_rad`` and beyond (amplitude)."""
-    x = np.minimum(np.abs(off_boresight_rad) / half_width_rad, 1.0)
-    return np.cos(0.5 * np.pi * x)
+def beam_gain(cos_off_boresight: FloatArray, half_width_rad: float) -> FloatArray:
+    """The beam's amplitude gain: 1 on boresight, falling linearly in the cosine of the angle off
+    boresight to 0 at ``half_width_rad`` and beyond (a cosine taper, with no arctangent per point)."""
+    floor = np.cos(half_width_rad)
+    return np.clip((cos_off_boresight - floor) / (1.0 - floor), 0.0, 1.0)
 
 
 def strong_reads(rssi_dbm: FloatArray, port: IntArray, window_db: float) -> NDArray[np.bool_]:
@@ -117,6 +117,7 @@ def beam_coherence(
     antenna towards ``p``.
     """
     a = track.xyz
+    bx, by = np.cos(track.boresight_rad), np.sin(track.boresight_rad)
     one_hot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(complex)
     out = np.empty(points.shape[0])
     block = max(1, GRID_BLOCK_CELLS // max(1, a.shape[0]))
@@ -125,8 +126,8 @@ def beam_coherence(
         dx = p[:, 0:1] - a[None, :, 0]
         dy = p[:, 1:2] - a[None, :, 1]
         d = np.sqrt(dx**2 + dy**2 + (p[:, 2:3] - a[None, :, 2]) ** 2)
-        off = wrap_to_pi(np.arctan2(dy, dx) - track.boresight_rad[None, :])
-        terms = beam_gain(off, half_width_rad) * phasor[None, :] * np.exp(-1j * wavenumber[None, :] * d)
+        cos_off = (dx * bx[None, :] + dy * by[None, :]) / np.maximum(np.hypot(dx, dy), 1e-9)
+        terms = beam_gain(cos_off, half_width_rad) * phasor[None, :] * np.exp(-1j * wavenumber[None, :] * d)
         out[start : start + block] = np.abs(terms @ one_hot).sum(axis=1)
     return out
 

@@ -363,7 +363,7 @@ def _seeds(
     phasor = read_amplitude(r.rssi_dbm, r.antenna) * np.exp(1j * phase)
     if options.free_z:
         low, high = float(track.xyz[:, 2].min()) - 0.5, float(track.xyz[:, 2].max()) + 0.5
-        heights = np.arange(low, high + 1e-9, 0.15)
+        heights = np.arange(low, high + 1e-9, options.search_height_step_m)
     else:
         heights = np.array([looks.tag_z_m])
     return beam_search(
@@ -440,7 +440,7 @@ def _other_side(
     phase_odds = float(g.graph.error(mirrored) - g.graph.error(values))
     other = _tag(mirrored, options)
     half_width = np.radians(options.beam_half_width_deg)
-    beam_odds = side_log_odds(position, other, track, r.rssi_dbm, r.antenna, half_width, options.back_gain_db)
+    beam_odds = side_log_odds(position, other, track, half_width, options.back_gain_db)
     odds = phase_odds + beam_odds
     probability = float(1.0 / (1.0 + np.exp(np.clip(odds, -700.0, 700.0))))
     try:

@@ -6,15 +6,17 @@ beam: the antenna faces one side (its boresight, ``yaw_rad`` on ``/device/pose``
 taken facing the tag are stronger than reads taken facing away from it.
 
 Both places are kept as hypotheses. Each is scored by the factor graph's phase cost at its own
-optimum and by how well the beam explains the reads' RSSI::
+optimum and by how well the beam explains that the reads were heard at all: a reader hears a
+tag in proportion to the power its antenna sends it, so each read ``i`` adds
 
-    rssi_i = c_port + G(theta_i(p)) - 40 log10 d_i(p) + e_i,    e_i ~ N(0, sigma_rssi^2)
+    log P(read i | p) = G(theta_i(p)) ln(10) / 10 + const
 
-with ``G`` the cosine beam in dB (``back_gain_db`` behind the antenna), ``c_port`` fitted per
-port and ``sigma_rssi`` the residual scatter of the better place. The probability of the other
-side is the logistic of the two log-likelihoods' difference; where it stays above
-``ambiguous_probability`` the estimate says so, and its covariance is the two-place mixture's,
-so its sigma covers both.
+with ``G`` the beam's power gain in dB towards ``p`` (a cosine taper of ``beam_half_width_deg``,
+floored at ``back_gain_db`` behind the antenna). The probability of the other side is the
+logistic of the difference of the two log-likelihoods; where it stays above
+``ambiguous_probability`` (an antenna whose back lobe is as strong as its front,
+``back_gain_db = 0``, cannot tell the sides apart), the estimate says so, and its covariance is
+the two-place mixture's, so its sigma covers both.
 """
 
 from __future__ import annotations
@@ -30,10 +32,10 @@ from fg_rfid.known_trajectory.track import AntennaTrack
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: A pass is straight when its antenna positions stray less than this from their line (m).
-STRAIGHT_RMS_M = 0.05
-#: Floor of the RSSI residual scatter (dB): readers report RSSI in 0.5 dB steps.
-MIN_RSSI_SIGMA_DB = 0.5
+#: A pass is straight enough for a mirror image to explain its phase when its antenna
+#: positions stray less than this from their line (m); the mirror's own optimum is then found
+#: by the solver from the reflected point, so a lane that bends a little still counts.
+STRAIGHT_RMS_M = 0.25
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class SideHypothesis:
         position: where the other side's optimum lies (the tag's dimension).
         probability: its probability against the reported place.
         log_odds_phase: the phase cost's share of the log-odds for the reported place.
-        log_odds_beam: the beam's (RSSI) share.
+        log_odds_beam: the beam's share.
     """
 
     position: FloatArray
@@ -70,39 +72,17 @@ def mirror_across(point: FloatArray, centre: FloatArray, direction: FloatArray) 
     return out
 
 
-def rssi_misfit(
-    point: FloatArray, track: AntennaTrack, rssi_dbm: FloatArray, port: IntArray, half_width_rad: float, back_gain_db: float
-) -> FloatArray:
-    """RSSI residuals of the beam-and-range model at ``point``, ``c_port`` fitted per port."""
-    p = np.append(point, track.xyz[:, 2].mean())[:3] if point.size == 2 else point
-    d = np.maximum(np.linalg.norm(track.xyz - p[None, :], axis=1), 0.05)
-    gain = np.maximum(beam_gain(track.off_boresight_rad(p), half_width_rad), 10.0 ** (back_gain_db / 20.0))
-    predicted = 20.0 * np.log10(gain) - 40.0 * np.log10(d)
-    residual = rssi_dbm - predicted
-    for q in np.unique(port):
-        on = port == q
-        residual[on] -= residual[on].mean()
-    return residual
+def beam_gain_db(point: FloatArray, track: AntennaTrack, half_width_rad: float, back_gain_db: float) -> FloatArray:
+    """Power gain (dB) of each read's antenna towards ``point``, floored at ``back_gain_db``."""
+    amplitude = beam_gain(np.cos(track.off_boresight_rad(point)), half_width_rad)
+    floor = 10.0 ** (back_gain_db / 20.0)
+    return 20.0 * np.log10(np.maximum(amplitude, floor)) if back_gain_db < 0 else np.zeros(track.xyz.shape[0])
 
 
-def side_log_odds(
-    best: FloatArray,
-    other: FloatArray,
-    track: AntennaTrack,
-    rssi_dbm: FloatArray,
-    port: IntArray,
-    half_width_rad: float,
-    back_gain_db: float,
-) -> float:
-    """Log-likelihood ratio of ``best`` over ``other`` from the RSSI alone."""
-    ok = np.isfinite(rssi_dbm)
-    if not np.any(ok):
-        return 0.0
-    t = track.select(ok)
-    r_best = rssi_misfit(best, t, rssi_dbm[ok], port[ok], half_width_rad, back_gain_db)
-    r_other = rssi_misfit(other, t, rssi_dbm[ok], port[ok], half_width_rad, back_gain_db)
-    sigma2 = max(float(np.mean(r_best**2)), MIN_RSSI_SIGMA_DB**2)
-    return float(np.sum(r_other**2 - r_best**2) / (2.0 * sigma2))
+def side_log_odds(best: FloatArray, other: FloatArray, track: AntennaTrack, half_width_rad: float, back_gain_db: float) -> float:
+    """Log-likelihood ratio of ``best`` over ``other`` from the beam alone (module docstring)."""
+    gain = beam_gain_db(best, track, half_width_rad, back_gain_db) - beam_gain_db(other, track, half_width_rad, back_gain_db)
+    return float(np.sum(gain) * np.log(10.0) / 10.0)
 
 
 def mixture_covariance(

@@ -56,6 +56,8 @@ class KnownTrajectoryOptions:
             search weighs reads by a cosine beam of this half width.
         search_range_m: distances along the strongest reads' boresight the seed search covers.
         search_along_m: half width of the seed search across the boresight.
+        search_height_step_m: height step of the seed search where the height is estimated
+            (the solver refines it).
         back_gain_db: the beam's gain behind the antenna, relative to boresight, used to weigh
             the two sides of a straight pass (``fg_rfid.known_trajectory.mirror``).
         ambiguous_probability: a side whose probability exceeds this is reported as a second
@@ -81,8 +83,9 @@ class KnownTrajectoryOptions:
     max_iterations: int = 100
     rssi_window_db: float = 10.0
     beam_half_width_deg: float = 70.0
-    search_range_m: tuple[float, float] = (0.3, 2.5)
-    search_along_m: float = 1.0
+    search_range_m: tuple[float, float] = (0.3, 2.0)
+    search_along_m: float = 0.6
+    search_height_step_m: float = 0.25
     back_gain_db: float = -15.0
     ambiguous_probability: float = 0.05
 

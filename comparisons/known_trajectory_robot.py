@@ -1,0 +1,290 @@
+"""Known-trajectory localisation on the real robot recordings: leave one experiment out.
+
+Two drives (experiments 12 and 13 of ``data/robot-warehouse-train``), each three recordings,
+one per antenna height. Each drive's recordings are merged into one platform recording
+(``fg_rfid.known_trajectory.platform``, what ``fg-rfid merge-platform`` does), so one graph
+uses all three antennas and estimates the tag's height. Every setting is chosen on one drive
+(the candidate of :data:`CANDIDATES` with the lowest median 2-D error there) and reported on
+the other, both ways; the results say which drive chose and which reported.
+
+Reported per held-out drive: median and 90th percentile of the 2-D error, the fraction of tags
+whose truth lies inside the 1-sigma (68.3 %) ellipse, tags estimated on the wrong side of the
+pass (and of those, how many with a 2-sigma ellipse that excludes the truth), the median height
+error, the estimator's time per tag, and two baselines on the same tags and reads:
+
+- **coherence search**: the beam-weighted phase-coherence peak the graph starts from
+  (antenna facing direction and strong reads, a 2 cm grid);
+- **plain least squares**: wrapped phase residuals of the same reads, one offset per antenna,
+  no multipath model and no robust loss (scipy), started from the same peak.
+
+Run: ``python -m comparisons.known_trajectory_robot [--data DIR] [--out DIR] [--tags N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import chi2
+
+from comparisons.machine import cpu_name
+from fg_rfid.errors import EstimationError
+from fg_rfid.known_trajectory import KnownTrajectoryOptions, fit_known_trajectory
+from fg_rfid.known_trajectory.coherence import strong_reads
+from fg_rfid.known_trajectory.looks import scaled_phase, usable_reads
+from fg_rfid.known_trajectory.mirror import mirror_across, straight_line
+from fg_rfid.known_trajectory.platform import merge_platform
+from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
+from fg_rfid.signal import wrap_to_pi
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = REPO / "data" / "robot-warehouse-train"
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "known_trajectory_robot"
+DRIVES = ("12", "13")
+ANTENNAS = ("first", "second", "third")
+#: Inside the 1-sigma ellipse of a 2-D Gaussian: 68.3 % if sigma were right.
+INSIDE_1SIGMA = float(chi2.ppf(0.682689, 2))
+INSIDE_2SIGMA = float(chi2.ppf(0.954500, 2))
+
+#: The settings a drive chooses from; everything else is the package default.
+CANDIDATES: dict[str, KnownTrajectoryOptions] = {
+    "beam 70 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1),
+    "beam 50 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
+}
+
+Drive = tuple[TagReads, DevicePoses, Setup]
+
+
+@dataclass
+class TagResult:
+    drive: str
+    epc: str
+    truth: list[float]
+    estimate: list[float]
+    covariance: list[list[float]]
+    runtime_s: float
+    coherence: list[float]
+    least_squares: list[float]
+    other_side_probability: float | None
+    ambiguous: bool
+    wrong_side: bool
+    error: str | None = None
+
+    @property
+    def error_m(self) -> float:
+        return float(np.hypot(self.estimate[0] - self.truth[0], self.estimate[1] - self.truth[1]))
+
+    @property
+    def mahalanobis2(self) -> float:
+        e = np.subtract(self.estimate[:2], self.truth[:2])
+        return float(e @ np.linalg.solve(np.asarray(self.covariance)[:2, :2], e))
+
+
+def plain_least_squares(reads: TagReads, track_xyz: np.ndarray, wrap: float, start: np.ndarray) -> np.ndarray:
+    """The baseline: wrapped phase residuals, one offset per antenna port, Point3, scipy LS."""
+    phase, k = scaled_phase(reads, wrap)
+    _, port = np.unique(reads.antenna, return_inverse=True)
+    port = port.ravel()
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        d = np.linalg.norm(track_xyz - theta[None, :3], axis=1)
+        return wrap_to_pi(phase - k * d - theta[3 + port])
+
+    d0 = np.linalg.norm(track_xyz - start[None, :3], axis=1)
+    offsets = [float(np.angle(np.exp(1j * (phase - k * d0))[port == p].sum())) for p in range(port.max() + 1)]
+    solution = least_squares(residual, np.concatenate([start[:3], offsets]), x_scale=np.r_[0.01, 0.01, 0.01, np.ones(len(offsets))])
+    return solution.x[:3]
+
+
+def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, KnownTrajectoryOptions]) -> TagResult:
+    """One tag of one drive: the factor graph and both baselines."""
+    drive, epc, truth, reads, poses, setup, options = args
+    started = time.perf_counter()
+    try:
+        fit = fit_known_trajectory(
+            reads, poses, setup.area, phase_wrap_rad=setup.phase_wrap_rad, antennas=setup.antennas, options=options
+        )
+    except EstimationError as exc:
+        nan = [float("nan")] * 3
+        return TagResult(drive, epc, truth, nan, np.eye(3).tolist(), 0.0, nan, nan, None, False, False, str(exc))
+    runtime = time.perf_counter() - started
+    seed = np.asarray(fit.starts[0], dtype=float)
+    r, track = usable_reads(reads, poses, setup.antennas)
+    keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
+    keep &= track.off_boresight_rad(seed) <= np.radians(options.beam_half_width_deg)
+    ls = plain_least_squares(r.select(keep), track.xyz[keep], setup.phase_wrap_rad, seed)
+    centre, direction, _ = straight_line(track.xyz[keep, :2])
+    position = np.append(fit.position, np.nan)[:3]
+    mirrored = mirror_across(position, centre, direction)
+    wrong = bool(np.hypot(*(mirrored[:2] - truth[:2])) < np.hypot(*(position[:2] - truth[:2])) - 0.3)
+    covariance = np.full((3, 3), np.nan)
+    n = fit.covariance.shape[0]
+    covariance[:n, :n] = fit.covariance
+    side = fit.other_side
+    return TagResult(
+        drive, epc, truth, position.tolist(), covariance.tolist(), runtime, seed.tolist(), ls.tolist(),
+        None if side is None else float(side.probability), fit.ambiguous, wrong,
+    )
+
+
+def statistics(results: Sequence[TagResult]) -> dict[str, float]:
+    ok = [r for r in results if r.error is None]
+    errors = np.array([r.error_m for r in ok])
+    d2 = np.array([r.mahalanobis2 for r in ok])
+    height = np.array([abs(r.estimate[2] - r.truth[2]) for r in ok])
+
+    def planar(attr: str) -> np.ndarray:
+        return np.array([np.hypot(getattr(r, attr)[0] - r.truth[0], getattr(r, attr)[1] - r.truth[1]) for r in ok])
+
+    coherence, ls = planar("coherence"), planar("least_squares")
+    return {
+        "tags": len(results),
+        "failed": len(results) - len(ok),
+        "median_m": float(np.median(errors)),
+        "p90_m": float(np.percentile(errors, 90)),
+        "inside_1sigma": float(np.mean(d2 <= INSIDE_1SIGMA)),
+        "wrong_side": int(sum(r.wrong_side for r in ok)),
+        "wrong_side_excluded": int(sum(r.wrong_side and r.mahalanobis2 > INSIDE_2SIGMA for r in ok)),
+        "ambiguous": int(sum(r.ambiguous for r in ok)),
+        "height_median_m": float(np.nanmedian(height)) if np.any(np.isfinite(height)) else float("nan"),
+        "runtime_s": float(np.mean([r.runtime_s for r in ok])),
+        "coherence_median_m": float(np.median(coherence)),
+        "coherence_p90_m": float(np.percentile(coherence, 90)),
+        "least_squares_median_m": float(np.median(ls)),
+        "least_squares_p90_m": float(np.percentile(ls, 90)),
+    }
+
+
+def load_drives(data_dir: Path, work_dir: Path) -> dict[str, Drive]:
+    """Each drive's three recordings merged into one platform recording, read once."""
+    drives = {}
+    for drive in DRIVES:
+        merged = work_dir / f"cc{drive}_platform.mcap"
+        merge_platform([data_dir / f"cc{drive}_{name}.mcap" for name in ANTENNAS], merged)
+        recording = open_recording(merged)
+        drives[drive] = (recording.reads(), recording.device_poses(), recording.setup)
+    return drives
+
+
+def run(drives: dict[str, Drive], truth: dict[str, dict[str, list[float]]], options: KnownTrajectoryOptions,
+        drive_names: Sequence[str], n_tags: int | None, workers: int) -> list[TagResult]:
+    jobs = []
+    for drive in drive_names:
+        reads, poses, setup = drives[drive]
+        for epc, xyz in sorted(truth[f"cc{drive}_first.mcap"].items())[:n_tags]:
+            jobs.append((drive, epc, [float(v) for v in xyz], reads.select(reads.epc == epc), poses, setup, options))
+    if workers > 1:
+        with Pool(workers) as pool:
+            return pool.map(locate_tag, jobs)
+    return [locate_tag(job) for job in jobs]
+
+
+def _cm(value: float) -> str:
+    return f"{100 * value:.1f}"
+
+
+def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall_s: float, tuning: dict) -> str:
+    lines = [
+        "# Known trajectory on a robot: leave one experiment out",
+        "",
+        "Data: `data/robot-warehouse-train` (experiments 12 and 13, three antennas each, merged into one",
+        "platform recording per drive; 59 tags per drive, truth from `truth.json`).",
+        f"Reproduce: `{command}`.",
+        "",
+        "Every setting is chosen on one drive (the candidate with the lowest median 2-D error there) and",
+        "reported on the other. Candidates: " + "; ".join(f"`{n}`" for n in CANDIDATES) + ".",
+        "",
+        "## Held-out figures",
+        "",
+        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma | wrong side (sigma excludes truth) | ambiguous | height median (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for drive, s in report.items():
+        other = [d for d in DRIVES if d != drive][0]
+        lines.append(
+            f"| {drive} | {other} | {chosen[drive]} | {_cm(s['median_m'])} | {_cm(s['p90_m'])} | {100 * s['inside_1sigma']:.0f} % "
+            f"| {s['wrong_side']} ({s['wrong_side_excluded']}) | {s['ambiguous']} | {_cm(s['height_median_m'])} | {s['runtime_s']:.2f} "
+            f"| {_cm(s['coherence_median_m'])} / {_cm(s['coherence_p90_m'])} | {_cm(s['least_squares_median_m'])} / {_cm(s['least_squares_p90_m'])} |"
+        )
+    lines += [
+        "",
+        "Targets (issue 17): median <= 12 cm, p90 <= 40 cm, inside 1-sigma 55-85 %, no wrong side with a",
+        "sigma that excludes the right one, height median <= 15 cm with all three antennas.",
+        "",
+        "## Tuning: each candidate's median on each drive (cm)",
+        "",
+        "| candidate | " + " | ".join(f"drive {d}" for d in DRIVES) + " |",
+        "| --- | " + " | ".join("---" for _ in DRIVES) + " |",
+    ]
+    for name, per_drive in tuning.items():
+        lines.append(f"| {name} | " + " | ".join(_cm(per_drive[d]["median_m"]) for d in DRIVES) + " |")
+    lines += [
+        "",
+        "## Machine",
+        "",
+        f"- {cpu_name()}, cpu_count {os.cpu_count()} (shared with other jobs while this ran)",
+        f"- {platform.platform()}, Python {platform.python_version()}, numpy {np.__version__}, gtsam {metadata.version('gtsam')}",
+        f"- time per tag is the estimator's own (file reading and merging excluded); whole run {wall_s:.0f} s",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with cc12_*.mcap, cc13_*.mcap and truth.json")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where README.md and results.json go")
+    parser.add_argument("--tags", type=int, default=None, help="only the first N tags of each drive (a quick look)")
+    parser.add_argument("--workers", type=int, default=2, help="processes")
+    args = parser.parse_args(argv)
+    truth_path = args.data / "truth.json"
+    if not truth_path.exists():
+        print(f"error: {truth_path} not found: give the folder of the robot recordings with --data", file=sys.stderr)
+        return 2
+    truth = json.loads(truth_path.read_text())
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as work:
+        drives = load_drives(args.data, Path(work))
+    results = {name: run(drives, truth, options, DRIVES, args.tags, args.workers) for name, options in CANDIDATES.items()}
+    tuning = {name: {d: statistics([r for r in rs if r.drive == d]) for d in DRIVES} for name, rs in results.items()}
+    report, chosen, held_out = {}, {}, {}
+    for drive in DRIVES:
+        other = [d for d in DRIVES if d != drive][0]
+        chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
+        held_out[drive] = [r for r in results[chosen[drive]] if r.drive == drive]
+        report[drive] = statistics(held_out[drive])
+    wall = time.perf_counter() - started
+    command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "README.md").write_text(markdown(report, chosen, command, wall, tuning))
+    document = {
+        "held_out": report,
+        "chosen": chosen,
+        "tuning": tuning,
+        "tags": {drive: [asdict(r) | {"error_m": r.error_m} for r in rs] for drive, rs in held_out.items()},
+        "machine": {"cpu_model": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform()},
+    }
+    (args.out / "results.json").write_text(json.dumps(document, indent=1))
+    for drive, s in report.items():
+        print(
+            f"held out {drive} ({chosen[drive]}): median {_cm(s['median_m'])} cm, p90 {_cm(s['p90_m'])} cm, "
+            f"inside 1-sigma {100 * s['inside_1sigma']:.0f} %, wrong side {s['wrong_side']}, height {_cm(s['height_median_m'])} cm, "
+            f"{s['runtime_s']:.2f} s/tag; coherence {_cm(s['coherence_median_m'])} cm, plain LS {_cm(s['least_squares_median_m'])} cm"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
