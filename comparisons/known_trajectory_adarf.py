@@ -1,9 +1,11 @@
 """Known-trajectory localisation on the real AdaRF rail recordings: the factor graph against the
 plain least-squares baseline.
 
-Six recordings (``/work/shared/data/adarf-d1-train``), five tags each, 30 tags in all. Every
-estimator runs with one set of parameters for every file. Writes, into
-``comparisons/results/known_trajectory/``:
+Six recordings (``data/adarf-d1-train`` in the repository), five tags each, 30 tags in all.
+Every estimator runs with one set of parameters for every file; the leave-one-experiment-out
+table then chooses, for each held-out recording, the variant (the default or one of
+:data:`ABLATION`) with the lowest median error on the other five, and reports it on the
+held-out one. Writes, into ``comparisons/results/known_trajectory/``:
 
 - ``adarf_d1_train.md``: per-file and overall error (median, mean, 90th percentile), runtime per
   tag, how often the truth falls inside the reported 1- and 2-sigma ellipses, an ablation of
@@ -11,7 +13,7 @@ estimator runs with one set of parameters for every file. Writes, into
 - ``adarf_d1_train.png``: estimates against truth with 1-sigma ellipses, and the error CDF;
 - ``adarf_d1_train.json``: every tag's numbers.
 
-Run: ``python -m comparisons.known_trajectory_adarf [DATA_DIR] [--out DIR] [--no-ablation]``.
+Run: ``python -m comparisons.known_trajectory_adarf [--data DIR] [--out DIR] [--no-ablation]``.
 
 The baseline is the README's: phase unwrapped per (antenna, frequency) along the rail, fitted by
 plain least squares with one offset per frequency (no multipath model, no robust loss), started
@@ -46,7 +48,7 @@ from fg_rfid.known_trajectory import (
 from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import unwrap_per_channel, wavelength_m
 
-DEFAULT_DATA = Path("/work/shared/data/adarf-d1-train")
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "adarf-d1-train"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "known_trajectory"
 NAME = "adarf_d1_train"
 
@@ -179,6 +181,19 @@ def statistics(results: Sequence[TagResult]) -> dict[str, float]:
     return out
 
 
+def leave_one_out(variants: dict[str, list[TagResult]]) -> tuple[dict[str, str], list[TagResult]]:
+    """For each recording, the variant with the lowest median error on the others, and its
+    results on that recording: every setting is chosen without the held-out experiment."""
+    files = sorted({r.file for r in next(iter(variants.values()))})
+    chosen, held_out = {}, []
+    for file in files:
+        chosen[file] = min(
+            variants, key=lambda name: float(np.median([r.error_m for r in variants[name] if r.file != file]))
+        )
+        held_out += [r for r in variants[chosen[file]] if r.file == file]
+    return chosen, held_out
+
+
 def _cm(value: float) -> str:
     return f"{100 * value:.1f}"
 
@@ -186,15 +201,40 @@ def _cm(value: float) -> str:
 def markdown(
     ours: list[TagResult], baseline: list[TagResult], ablation: dict[str, list[TagResult]], data_dir: Path, wall_s: float
 ) -> str:
+    loo = ""
+    if ablation:
+        chosen, held_out = leave_one_out({"default": ours} | ablation)
+        h, b = statistics(held_out), statistics(baseline)
+        gain = 1.0 - h["median_m"] / b["median_m"]
+        loo = "\n".join(
+            [
+                "## Leave one experiment out",
+                "",
+                "For each recording, the variant (default or one of the ablation's) with the lowest median error on the",
+                "other five is chosen and reported on the held-out one. Plain LS has no setting to choose.",
+                "",
+                "| held out | chosen variant |",
+                "| --- | --- |",
+                *[f"| {file} | {name} |" for file, name in chosen.items()],
+                "",
+                "| estimator | median (cm) | mean (cm) | p90 (cm) | max (cm) | runtime per tag (s) | inside 1-sigma | inside 2-sigma |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- |",
+                _overall_row("factor graph, held out", h),
+                _overall_row("plain LS", b),
+                "",
+                f"Held-out median {100 * gain:.0f} % below plain least squares (issue 13 asks for at least 30 %).",
+                "",
+            ]
+        )
     files = sorted({r.file for r in ours})
     lines = [
         "# Known-trajectory localisation on the AdaRF rail recordings",
         "",
-        f"Data: `{data_dir}` ({len(files)} recordings, {len(ours)} tags; truth from `truth.json`).",
+        f"Data: `data/{data_dir.name}` ({len(files)} recordings, {len(ours)} tags; truth from `truth.json`).",
         "Reproduce: `python -m comparisons.known_trajectory_adarf`. One set of parameters for every file",
         "(`KnownTrajectoryOptions()` defaults).",
         "",
-        "- **factor graph**: `fg_rfid.handheld.known_trajectory.locate_known_trajectory`: wrapped phase",
+        "- **factor graph**: `fg_rfid.known_trajectory.locate_known_trajectory`: wrapped phase",
         "  residuals of every read, one offset per channel, a Gauss-Markov multipath process along the",
         "  rail shared by the channels, Huber looks, noise estimated from the data, GTSAM LM.",
         "- **plain LS**: the README's baseline: phase unwrapped per frequency, one offset per frequency,",
@@ -228,12 +268,14 @@ def markdown(
         "A right sigma puts the truth inside the 1-sigma ellipse for 39 % of the tags and inside the",
         "2-sigma ellipse for 86 %. On simulated rails with the modelled error (read noise plus a",
         "Gauss-Markov multipath along the rail) the factor graph's sigma is about right",
-        "(`tests/test_known_trajectory.py`); on these recordings it is too small, because part of the",
+        "(`tests/known_trajectory/test_graph.py`); on these recordings it is too small, because part of the",
         "error is systematic and does not show in the residuals: antenna and tag phase patterns, the",
         "antenna's phase centre against the rail coordinates, the tags' placement. One aperture cannot",
         "tell these from the tag's distance; a calibration (reference tags) could.",
         "",
     ]
+    if loo:
+        lines.append(loo)
     if ablation:
         lines += [
             "## Ablation: the factor graph with one part changed",
@@ -320,7 +362,7 @@ def plot(ours: list[TagResult], baseline: list[TagResult], path: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("data_dir", nargs="?", type=Path, default=DEFAULT_DATA, help="folder with the .mcap files and truth.json")
+    parser.add_argument("--data", dest="data_dir", type=Path, default=DEFAULT_DATA, help="folder with the .mcap files and truth.json")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where the table, plot and JSON go")
     parser.add_argument("--no-ablation", action="store_true", help="skip the ablation variants")
     args = parser.parse_args(argv)
@@ -345,6 +387,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "factor_graph": {"summary": statistics(ours), "tags": [vars(r) | {"error_m": r.error_m} for r in ours]},
         "plain_least_squares": {"summary": statistics(baseline), "tags": [vars(r) | {"error_m": r.error_m} for r in baseline]},
         "ablation": {name: statistics(results) for name, results in ablation.items()},
+        "leave_one_out": (
+            {"chosen": leave_one_out({"default": ours} | ablation)[0],
+             "summary": statistics(leave_one_out({"default": ours} | ablation)[1])}
+            if ablation else None
+        ),
         "machine": {
             "processor": platform.processor(),
             "cpu_model": cpu_name(),
