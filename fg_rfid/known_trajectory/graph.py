@@ -428,8 +428,9 @@ def _other_side(
     r: TagReads,
     track: AntennaTrack,
     options: KnownTrajectoryOptions,
-) -> tuple[SideHypothesis, FloatArray] | None:
-    """The mirror image across a straight pass, scored by phase and beam, with its covariance."""
+) -> tuple[SideHypothesis, FloatArray, gtsam.Values] | None:
+    """The mirror image across a straight pass, scored by phase and beam, with its covariance
+    and the graph's values at its optimum."""
     centre, direction, rms = straight_line(track.xyz[:, :2])
     if rms > STRAIGHT_RMS_M:
         return None
@@ -447,7 +448,7 @@ def _other_side(
         covariance = _marginal(g, mirrored)
     except EstimationError:
         covariance = np.zeros((other.size, other.size))
-    return SideHypothesis(other, probability, phase_odds, beam_odds), covariance
+    return SideHypothesis(other, probability, phase_odds, beam_odds), covariance, mirrored
 
 
 def fit_known_trajectory(
@@ -507,14 +508,15 @@ def fit_known_trajectory(
     if track.has_boresight:
         found = _other_side(g, result, looks, r, track, options)
         if found is not None:
-            other_side, other_covariance = found
+            other_side, other_covariance, mirrored = found
             if other_side.probability > 0.5:
-                # The beam prefers the mirror image: report it, and this place as the other side.
-                other_side, other_covariance, position, covariance = (
+                # The mirror image is likelier: report it, and this place as the other side.
+                other_side, other_covariance, position, covariance, result = (
                     SideHypothesis(position, 1.0 - other_side.probability, -other_side.log_odds_phase, -other_side.log_odds_beam),
                     covariance,
                     other_side.position,
                     other_covariance,
+                    mirrored,
                 )
             ambiguous = other_side.probability > options.ambiguous_probability
             if ambiguous:
