@@ -86,10 +86,10 @@ class TagResult:
     def error_m(self) -> float:
         return float(np.hypot(self.estimate[0] - self.truth[0], self.estimate[1] - self.truth[1]))
 
-    @property
-    def mahalanobis2(self) -> float:
+    def mahalanobis2(self, systematic_m: float = 0.0) -> float:
+        """Squared 2-D Mahalanobis distance of the truth, ``systematic_m`` added in each axis."""
         e = np.subtract(self.estimate[:2], self.truth[:2])
-        return float(e @ np.linalg.solve(np.asarray(self.covariance)[:2, :2], e))
+        return float(e @ np.linalg.solve(np.asarray(self.covariance)[:2, :2] + systematic_m**2 * np.eye(2), e))
 
 
 def plain_least_squares(reads: TagReads, track_xyz: np.ndarray, wrap: float, start: np.ndarray) -> np.ndarray:
@@ -139,10 +139,30 @@ def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, 
     )
 
 
-def statistics(results: Sequence[TagResult]) -> dict[str, float]:
+def inside_fraction(results: Sequence[TagResult], systematic_m: float) -> float:
+    """Tags whose truth lies inside the 1-sigma ellipse once ``systematic_m`` is added in each axis."""
+    return float(np.mean([r.mahalanobis2(systematic_m) <= INSIDE_1SIGMA for r in results if r.error is None]))
+
+
+def calibrate_systematic(results: Sequence[TagResult]) -> float:
+    """The ``systematic_sigma_m`` that puts 68.3 % of these tags inside their 1-sigma ellipse.
+
+    The fits do not depend on it (it only widens the covariance), so choosing it on a drive's
+    results is the same as re-running that drive with it.
+    """
+    lo, hi = 0.0, 2.0
+    if inside_fraction(results, lo) >= 0.683:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside_fraction(results, mid) < 0.683 else (lo, mid)
+    return hi
+
+
+def statistics(results: Sequence[TagResult], systematic_m: float = 0.0) -> dict[str, float]:
     ok = [r for r in results if r.error is None]
     errors = np.array([r.error_m for r in ok])
-    d2 = np.array([r.mahalanobis2 for r in ok])
+    d2 = np.array([r.mahalanobis2() for r in ok])
     height = np.array([abs(r.estimate[2] - r.truth[2]) for r in ok])
 
     def planar(attr: str) -> np.ndarray:
@@ -154,9 +174,11 @@ def statistics(results: Sequence[TagResult]) -> dict[str, float]:
         "failed": len(results) - len(ok),
         "median_m": float(np.median(errors)),
         "p90_m": float(np.percentile(errors, 90)),
-        "inside_1sigma": float(np.mean(d2 <= INSIDE_1SIGMA)),
+        "inside_1sigma_graph": float(np.mean(d2 <= INSIDE_1SIGMA)),
+        "systematic_sigma_m": systematic_m,
+        "inside_1sigma": inside_fraction(ok, systematic_m),
         "wrong_side": int(sum(r.wrong_side for r in ok)),
-        "wrong_side_excluded": int(sum(r.wrong_side and r.mahalanobis2 > INSIDE_2SIGMA for r in ok)),
+        "wrong_side_excluded": int(sum(r.wrong_side and r.mahalanobis2(systematic_m) > INSIDE_2SIGMA for r in ok)),
         "ambiguous": int(sum(r.ambiguous for r in ok)),
         "height_median_m": float(np.nanmedian(height)) if np.any(np.isfinite(height)) else float("nan"),
         "runtime_s": float(np.mean([r.runtime_s for r in ok])),
@@ -204,17 +226,20 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall
         f"Reproduce: `{command}`.",
         "",
         "Every setting is chosen on one drive (the candidate with the lowest median 2-D error there) and",
-        "reported on the other. Candidates: " + "; ".join(f"`{n}`" for n in CANDIDATES) + ".",
+        "reported on the other. Candidates: " + "; ".join(f"`{n}`" for n in CANDIDATES) + ". The systematic",
+        "sigma (`KnownTrajectoryOptions.systematic_sigma_m`, added to the covariance in each axis) is calibrated on",
+        "the choosing drive (68.3 % of its tags inside their 1-sigma ellipse) and its coverage reported on the held-out one.",
         "",
         "## Held-out figures",
         "",
-        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma | wrong side (sigma excludes truth) | ambiguous | height median (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma (graph's own sigma) | systematic sigma (cm) | wrong side (sigma excludes truth) | ambiguous | height median (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for drive, s in report.items():
         other = [d for d in DRIVES if d != drive][0]
         lines.append(
-            f"| {drive} | {other} | {chosen[drive]} | {_cm(s['median_m'])} | {_cm(s['p90_m'])} | {100 * s['inside_1sigma']:.0f} % "
+            f"| {drive} | {other} | {chosen[drive]} | {_cm(s['median_m'])} | {_cm(s['p90_m'])} "
+            f"| {100 * s['inside_1sigma']:.0f} % ({100 * s['inside_1sigma_graph']:.0f} %) | {_cm(s['systematic_sigma_m'])} "
             f"| {s['wrong_side']} ({s['wrong_side_excluded']}) | {s['ambiguous']} | {_cm(s['height_median_m'])} | {s['runtime_s']:.2f} "
             f"| {_cm(s['coherence_median_m'])} / {_cm(s['coherence_p90_m'])} | {_cm(s['least_squares_median_m'])} / {_cm(s['least_squares_p90_m'])} |"
         )
@@ -263,8 +288,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for drive in DRIVES:
         other = [d for d in DRIVES if d != drive][0]
         chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
+        systematic = calibrate_systematic([r for r in results[chosen[drive]] if r.drive == other])
         held_out[drive] = [r for r in results[chosen[drive]] if r.drive == drive]
-        report[drive] = statistics(held_out[drive])
+        report[drive] = statistics(held_out[drive], systematic)
     wall = time.perf_counter() - started
     command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -273,7 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "held_out": report,
         "chosen": chosen,
         "tuning": tuning,
-        "tags": {drive: [asdict(r) | {"error_m": r.error_m} for r in rs] for drive, rs in held_out.items()},
+        "tags": {name: [asdict(r) | {"error_m": r.error_m} for r in rs] for name, rs in results.items()},
         "machine": {"cpu_model": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform()},
     }
     (args.out / "results.json").write_text(json.dumps(document, indent=1))

@@ -445,7 +445,7 @@ def _other_side(
     odds = phase_odds + beam_odds
     probability = float(1.0 / (1.0 + np.exp(np.clip(odds, -700.0, 700.0))))
     try:
-        covariance = _marginal(g, mirrored)
+        covariance = _marginal(g, mirrored) + options.systematic_sigma_m**2 * np.eye(other.size)
     except EstimationError:
         covariance = np.zeros((other.size, other.size))
     return SideHypothesis(other, probability, phase_odds, beam_odds), covariance, mirrored
@@ -502,7 +502,8 @@ def fit_known_trajectory(
             "read the tag from more places along the path"
         )
     g, result = _graph_solution(looks, starts, area, options, n_params)
-    covariance = _marginal(g, result)
+    systematic = options.systematic_sigma_m**2 * np.eye(3 if free_z else 2)
+    covariance = _marginal(g, result) + systematic
     position = _tag(result, options)
     other_side, ambiguous = None, False
     if track.has_boresight:

@@ -62,6 +62,10 @@ class KnownTrajectoryOptions:
             the two sides of a straight pass (``fg_rfid.known_trajectory.mirror``).
         ambiguous_probability: a side whose probability exceeds this is reported as a second
             place that explains the reads (``"ambiguous": true``), and the sigma covers both.
+        systematic_sigma_m: a position error the phase residuals cannot show (the antenna
+            offsets on the platform, the trajectory's own error, the tag's placement), added to
+            the covariance in every axis; ``comparisons/known_trajectory_robot.py`` calibrates
+            it on one drive and reports its coverage on the other.
     """
 
     multipath: bool = True
@@ -88,6 +92,7 @@ class KnownTrajectoryOptions:
     search_height_step_m: float = 0.25
     back_gain_db: float = -15.0
     ambiguous_probability: float = 0.05
+    systematic_sigma_m: float = 0.0
 
 
 @dataclass(frozen=True)
