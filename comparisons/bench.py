@@ -439,18 +439,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="a small run (CI): under two minutes")
     parser.add_argument("--out", default=None, help="output folder (default comparisons/results/bench[-quick] under the current directory)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores)")
-    parser.add_argument("--stress", action="store_true",
-                        help="run the stress matrix instead (comparisons.stress; default out comparisons/results/stress[-quick])")
     loud = parser.add_mutually_exclusive_group()
     loud.add_argument("--quiet", dest="verbosity", action="store_const", const=progress.QUIET, default=progress.NORMAL)
     loud.add_argument("--verbose", dest="verbosity", action="store_const", const=progress.VERBOSE)
     args = parser.parse_args(argv)
     progress.set_verbosity(args.verbosity)
-    if args.stress:
-        from comparisons import stress
-
-        forwarded = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
-        return stress.main(forwarded + ["--workers", str(args.workers)])
     out = args.out or str(RESULTS_DIR / ("bench-quick" if args.quick else "bench"))
     doc = run(QUICK if args.quick else FULL, out, workers=args.workers)
     print(f"bench: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)

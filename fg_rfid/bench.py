@@ -2,7 +2,8 @@
 
 The comparisons (``comparisons/`` at the top of the repository) stand beside the library and
 are not part of what is installed, so the library never imports them: it finds the checkout
-that holds them and runs ``python -m comparisons.bench`` there, in a process of its own.
+that holds them and runs ``python -m comparisons.bench`` (or ``comparisons.stress``) there, in a
+process of its own.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def find_checkout(start: Path | None = None, package_dir: Path | None = None) ->
 
 
 def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, start: Path | None = None,
-              extra_args: Sequence[str] = ()) -> int:
+              extra_args: Sequence[str] = (), module: str = "comparisons.bench") -> int:
     """Runs the comparisons of the checkout :func:`find_checkout` finds, in a child process.
 
     Args:
@@ -51,7 +52,9 @@ def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, sta
             when ``None``.
         workers: processes the comparisons use.
         start: where the search for the checkout begins (the current directory when ``None``).
-        extra_args: further arguments of ``python -m comparisons.bench`` (``--quiet``, ``--stress``).
+        extra_args: further arguments of the comparison (``--quiet``, ``--verbose``).
+        module: the comparison to run: ``comparisons.bench``, or ``comparisons.stress`` for the
+            stress matrix (``fg-rfid bench --stress``).
 
     Returns:
         The comparisons' exit status.
@@ -65,8 +68,8 @@ def run_bench(quick: bool = False, out: str | None = None, workers: int = 2, sta
         # the child runs in the checkout: a relative folder means the caller's current directory
         argv += ["--out", str(Path(out).resolve())]
     argv += ["--workers", str(workers), *extra_args]
-    return _run(root, argv)
+    return _run(root, module, argv)
 
 
-def _run(root: Path, argv: Sequence[str]) -> int:
-    return subprocess.run([sys.executable, "-m", "comparisons.bench", *argv], cwd=root, check=False).returncode
+def _run(root: Path, module: str, argv: Sequence[str]) -> int:
+    return subprocess.run([sys.executable, "-m", module, *argv], cwd=root, check=False).returncode

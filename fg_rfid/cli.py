@@ -378,9 +378,10 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from fg_rfid.bench import run_bench
 
-    extra = ["--stress"] if args.stress else []
-    extra += {progress.QUIET: ["--quiet"], progress.VERBOSE: ["--verbose"]}.get(progress.verbosity(), [])
-    return run_bench(quick=args.quick, out=args.out, workers=args.workers, extra_args=extra)
+    if args.stress:
+        return run_bench(quick=args.quick, out=args.out, workers=args.workers, module="comparisons.stress")
+    verbosity = {progress.QUIET: ["--quiet"], progress.VERBOSE: ["--verbose"]}.get(progress.verbosity(), [])
+    return run_bench(quick=args.quick, out=args.out, workers=args.workers, extra_args=verbosity)
 
 
 # -- export -------------------------------------------------------------------------------

@@ -112,21 +112,12 @@ def test_the_plans_change_one_condition_per_row_and_quick_is_a_subset():
     assert all(s >= stress.REPORT_SEEDS_FROM for s in stress.FULL.seeds + stress.QUICK.seeds)
 
 
-def test_bench_stress_forwards_to_the_stress_matrix(monkeypatch):
-    from comparisons import bench
-
-    calls = []
-    monkeypatch.setattr(stress, "main", lambda argv: calls.append(argv) or 0)
-    assert bench.main(["--stress", "--quick", "--out", "somewhere"]) == 0
-    assert calls == [["--quick", "--out", "somewhere", "--workers", "2"]]
-
-
-def test_fg_rfid_bench_stress_asks_the_checkout_for_the_stress_matrix(monkeypatch):
+def test_fg_rfid_bench_stress_runs_the_checkouts_stress_matrix(monkeypatch):
     from fg_rfid import bench as fg_bench
     from fg_rfid import cli
 
     calls = []
-    monkeypatch.setattr(fg_bench, "_run", lambda root, argv: calls.append(list(argv)) or 0)
+    monkeypatch.setattr(fg_bench, "_run", lambda root, module, argv: calls.append((module, list(argv))) or 0)
     args = cli.build_parser().parse_args(["bench", "--stress", "--quick", "--workers", "1"])
     assert args.func(args) == 0
-    assert calls == [["--quick", "--workers", "1", "--stress"]]
+    assert calls == [("comparisons.stress", ["--quick", "--workers", "1"])]

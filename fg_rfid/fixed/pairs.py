@@ -76,6 +76,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_centred, wrap_phase
 
@@ -499,9 +500,10 @@ def reference_offsets(
 ) -> dict[tuple[int, float], float]:
     """Per-antenna, per-frequency phase offsets from static reference tags at known places.
 
-    For every read of a reference tag, ``phase - 4 pi d / lambda`` (eq. 1 without noise) is an
+    For every read of a reference tag, ``phase - 4 pi d / lambda`` ([P2] eq. 1 without noise) is an
     observation of the offset of its (antenna, frequency); the offset is their circular mean
-    over all reads and reference tags (on the circle of circumference ``wrap``).
+    over all reads and reference tags (on the circle of circumference ``wrap``), as the
+    factor-graph tracker computes it (:class:`fg_rfid.fixed.calibration.PhaseOffsetCalibration`).
 
     Args:
         reads: reads of all EPCs (those of the reference tags are used).
@@ -512,22 +514,6 @@ def reference_offsets(
     Returns:
         ``(port, frequency_hz) -> offset`` in ``[0, wrap)``; empty when no reference tag is read.
     """
-    sums: dict[tuple[int, float], complex] = {}
-    epcs = np.char.lower(reads.epc.astype(str))
-    for tag in reference_tags:
-        mine = epcs == str(tag["epc"]).lower()
-        if not np.any(mine):
-            continue
-        xyz = np.array([float(tag["x"]), float(tag["y"]), float(tag.get("z", 0.0))])
-        for port, pos in antenna_positions.items():
-            sel = mine & (reads.antenna == port)
-            if not np.any(sel):
-                continue
-            d = float(np.linalg.norm(xyz - np.asarray(pos, dtype=float)))
-            freqs = reads.frequency_hz[sel]
-            residual = reads.phase_rad[sel] - 4.0 * np.pi * d / wavelength_m(freqs)
-            for f in np.unique(np.round(freqs)):
-                here = np.abs(freqs - f) <= _SAME_FREQUENCY_HZ
-                z = np.sum(np.exp(1j * TWO_PI / wrap_rad * residual[here]))
-                sums[(int(port), float(f))] = sums.get((int(port), float(f)), 0.0) + z
-    return {key: float(wrap_phase(np.angle(z) * wrap_rad / TWO_PI, wrap_rad)) for key, z in sums.items()}
+    calibration = PhaseOffsetCalibration(reference_tags, antenna_positions, wrap_rad)
+    calibration.add(reads)
+    return calibration.offsets()

@@ -81,7 +81,7 @@ smoothed track). Where the
 time goes: ``comparisons/results/fixed_fg/README.md``.
 """
 
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.offline import METHOD, track_factor_graph
 from fg_rfid.fixed.factor_graph.options import TrackerOptions, tracker_options
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval, StateClock
 from fg_rfid.fixed.factor_graph.options import COARSE_ITERATIONS, MAX_SPEED_M_S, TrackerOptions
 from fg_rfid.fixed.factor_graph.runs import coarse_intervals

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval
 from fg_rfid.fixed.factor_graph.options import COARSE_IDS, COARSE_RUN_S
 

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from fg_rfid import _kernels
 from fg_rfid.errors import EstimationError
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import NO_INTERVAL, Interval, StateClock
 from fg_rfid.fixed.factor_graph.options import (
     MAX_SPEED_M_S,

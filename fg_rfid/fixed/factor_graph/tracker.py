@@ -16,7 +16,7 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint
 from fg_rfid.factors import IntervalFactor
 from fg_rfid.fixed.factor_graph.acquisition import Acquisition
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval, IntervalReads, StateClock
 from fg_rfid.fixed.factor_graph.options import (
     LOST_MARGIN_M,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from fg_rfid.fixed.factor_graph.calibration import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval
 from fg_rfid.fixed.factor_graph.runs import ChannelRuns
 from fg_rfid.recording.types import TagReads

@@ -1,6 +1,6 @@
 """PhaseOffsetCalibration: per-antenna, per-carrier offsets from static reference tags."""
 
-from fg_rfid.fixed.factor_graph import PhaseOffsetCalibration
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.recording import READS
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import wrap_to_pi
