@@ -172,7 +172,7 @@ def test_locate_out_known_trajectory_in_the_world_frame(tmp_path):
     from fg_rfid.export.foxglove import export_locate
     from fg_rfid.handheld.locate import locate
     from fg_rfid.recording import Setup, write_recording
-    from tests.test_known_trajectory import AREA, rail_recording
+    from tests.known_trajectory.test_graph import AREA, rail_recording
 
     tag = np.array([0.3, 0.8])
     reads, poses = rail_recording(7, tag)
