@@ -30,6 +30,18 @@ def recording(tmp_path_factory):
     return path
 
 
+#: Long enough that a replay at its own pace is still running when a test interrupts it after
+#: the first position, however slowly a busy machine gets there.
+LONG_S = 40.0
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "straight-long.mcap"
+    simulate_fixed("straight", 3, out=path, duration_s=LONG_S)
+    return path
+
+
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     """15 s of the straight path (seed 2): ``(path, simulation)``."""
@@ -120,8 +132,8 @@ def test_live_3d_adds_the_height_columns(recording):
 
 
 @pytest.mark.parametrize("as_json", [False, True])
-def test_ctrl_c_stops_the_replay_cleanly(recording, as_json):
-    args = [sys.executable, "-m", "fg_rfid", "track", str(recording), "--live"] + (["--json"] if as_json else [])
+def test_ctrl_c_stops_the_replay_cleanly(long_recording, as_json):
+    args = [sys.executable, "-m", "fg_rfid", "track", str(long_recording), "--live"] + (["--json"] if as_json else [])
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = (proc.stderr if as_json else proc.stdout).readline()
@@ -135,7 +147,7 @@ def test_ctrl_c_stops_the_replay_cleanly(recording, as_json):
     assert err.splitlines()[-1].startswith("fg-rfid track: interrupted after")
     if as_json:
         doc = json.loads(out)
-        assert 1 <= len(doc["positions"]) < 10 * DURATION_S
+        assert 1 <= len(doc["positions"]) < 10 * DURATION_S  # a few seconds of the replay, not all of it
 
 
 def test_live_needs_the_factor_graph_and_a_positive_speed(recording):
