@@ -35,65 +35,27 @@ hundred factors per problem, not one per read). Every callback fills each ``H[i]
 with a 2-D ``(m, dim_i)`` array and returns a 1-D array: anything else crashes GTSAM.
 """
 
-from fg_rfid.factors.arc_phase import (
-    ArcPhase,
-    ArcPhaseJacobians,
-    ArcReads,
-    arc_device_positions,
-    arc_phase_factor,
-    arc_phase_residual,
-)
-from fg_rfid.factors.arc_priors import (
-    BACKSCATTER_DB_PER_DECADE,
-    Bounds,
-    LogRangePrior,
-    RssiRange,
-    bounds_residual,
-    log_range_residual,
-    rssi_range_residual,
-)
-from fg_rfid.factors.gauss_markov import gauss_markov_residual, gauss_markov_sigmas, make_gauss_markov_factor
-from fg_rfid.factors.interval import interval_phase_residual, pair_link_residual, radial_velocity_residual
-from fg_rfid.factors.interval_rows import IntervalFactor, IntervalRows, StackedIntervals, interval_rows_residual
-from fg_rfid.factors.robust import LOSS_CODES, loss_code, robust_whiten
-from fg_rfid.factors.static_phase import (
-    MIN_RANGE_M,
-    PhaseReads,
-    cell_phase_residual,
-    make_phase_factor,
-    phase_residual,
-)
+from fg_rfid._lazy import lazy_exports
 
-__all__ = [
-    "BACKSCATTER_DB_PER_DECADE",
-    "LOSS_CODES",
-    "MIN_RANGE_M",
-    "ArcPhase",
-    "ArcPhaseJacobians",
-    "ArcReads",
-    "Bounds",
-    "IntervalFactor",
-    "IntervalRows",
-    "LogRangePrior",
-    "PhaseReads",
-    "RssiRange",
-    "StackedIntervals",
-    "arc_device_positions",
-    "arc_phase_factor",
-    "arc_phase_residual",
-    "bounds_residual",
-    "cell_phase_residual",
-    "gauss_markov_residual",
-    "gauss_markov_sigmas",
-    "interval_phase_residual",
-    "interval_rows_residual",
-    "log_range_residual",
-    "loss_code",
-    "make_gauss_markov_factor",
-    "make_phase_factor",
-    "pair_link_residual",
-    "phase_residual",
-    "radial_velocity_residual",
-    "robust_whiten",
-    "rssi_range_residual",
-]
+#: Where each public name lives; a submodule is imported when one of its names is first used
+#: (``fg_rfid._lazy``: a command loads only what it needs).
+_EXPORTS = {
+    "arc_phase": (
+        "ArcPhase", "ArcPhaseJacobians", "ArcReads", "arc_device_positions", "arc_phase_factor",
+        "arc_phase_residual",
+    ),
+    "arc_priors": (
+        "BACKSCATTER_DB_PER_DECADE", "Bounds", "LogRangePrior", "RssiRange", "bounds_residual",
+        "log_range_residual", "rssi_range_residual",
+    ),
+    "gauss_markov": ("gauss_markov_residual", "gauss_markov_sigmas", "make_gauss_markov_factor"),
+    "interval": ("interval_phase_residual", "pair_link_residual", "radial_velocity_residual"),
+    "interval_rows": ("IntervalFactor", "IntervalRows", "StackedIntervals", "interval_rows_residual"),
+    "robust": ("LOSS_CODES", "loss_code", "robust_whiten"),
+    "static_phase": (
+        "MIN_RANGE_M", "PhaseReads", "cell_phase_residual", "make_phase_factor", "phase_residual",
+    ),
+}
+
+__all__ = sorted([name for names in _EXPORTS.values() for name in names])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

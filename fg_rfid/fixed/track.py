@@ -16,7 +16,6 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackResult
 from fg_rfid.fixed.factor_graph import track_factor_graph
 from fg_rfid.fixed.inputs import open_fixed
-from fg_rfid.fixed.nn_kf import track_nn_kf
 
 METHODS = ("fg", "nn-kf")
 
@@ -51,4 +50,7 @@ def track(
     recording = open_fixed(path, epc, model)
     if method == "fg":
         return track_factor_graph(recording, **options)
+    # The baseline's Savitzky-Golay filter loads scipy.signal (over a second): only when asked.
+    from fg_rfid.fixed.nn_kf import track_nn_kf
+
     return track_nn_kf(recording, **options)

@@ -7,18 +7,17 @@ reason (:class:`ImportReport`). Modules: :mod:`.sllurp`, :mod:`.octane_csv`, :mo
 (field checks), :mod:`.report`, :mod:`.session` (:func:`import_logs`).
 """
 
-from fg_rfid.importers.csv_reads import MappedColumn, parse_mapping
-from fg_rfid.importers.report import Flag, ImportReport, Rejection
-from fg_rfid.importers.session import READER_FORMATS, import_logs
-from fg_rfid.importers.timebase import CLOCK_SET_AFTER_NS
+from fg_rfid._lazy import lazy_exports
 
-__all__ = [
-    "CLOCK_SET_AFTER_NS",
-    "READER_FORMATS",
-    "Flag",
-    "ImportReport",
-    "MappedColumn",
-    "Rejection",
-    "import_logs",
-    "parse_mapping",
-]
+#: Where each public name lives; a submodule is imported when one of its names is first used
+#: (``fg_rfid._lazy``: a command loads only what it needs).
+_EXPORTS = {
+    "csv_reads": ("MappedColumn", "parse_mapping"),
+    "report": ("Flag", "ImportReport", "Rejection"),
+    "formats": ("READER_FORMATS",),
+    "session": ("import_logs",),
+    "timebase": ("CLOCK_SET_AFTER_NS",),
+}
+
+__all__ = sorted([name for names in _EXPORTS.values() for name in names])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

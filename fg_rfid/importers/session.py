@@ -17,6 +17,7 @@ from fg_rfid.errors import ImportFormatError, RecordingError
 from fg_rfid.importers.commands import command_messages, read_commands
 from fg_rfid.importers.csv_reads import MappedColumn, checked_mapping, parse_mapping, read_mapped_csv
 from fg_rfid.importers.imu import read_imu
+from fg_rfid.importers.formats import READER_FORMATS
 from fg_rfid.importers.octane_csv import read_octane_csv
 from fg_rfid.importers.report import Flag, ImportReport
 from fg_rfid.importers.sllurp import read_sllurp
@@ -25,7 +26,6 @@ from fg_rfid.recording import COMMAND, READS, YAW, Setup, write_recording
 from fg_rfid.recording.schemas import FORMAT_VERSION, REQUIRED_TOPICS
 from fg_rfid.signal import FREQUENCY_RANGE_HZ, wrap_phase
 
-READER_FORMATS = ("sllurp", "octane-csv", "csv")
 #: Hop-table values below this are taken as MHz (a hop-table file may list 902.75 for 902.75 MHz).
 HOP_TABLE_MHZ_BELOW = 1e4
 

@@ -1,38 +1,17 @@
 """The recording format (docs/contract.md section 2): schemas, writer, streaming reader, validation."""
 
-from fg_rfid.errors import RecordingError
-from fg_rfid.recording.reader import Recording, RecordingSummary, open_recording, summarize
-from fg_rfid.recording.schemas import (
-    COMMAND,
-    DEVICE_POSE,
-    READS,
-    TRUTH_TAG_POSITION,
-    TRUTH_USER_POSE,
-    YAW,
-)
-from fg_rfid.recording.setup import Setup
-from fg_rfid.recording.types import Commands, DevicePoses, TagPositions, TagReads, UserPoses, YawSamples
-from fg_rfid.recording.writer import RecordingWriter, write_recording
+from fg_rfid._lazy import lazy_exports
+from fg_rfid.errors import RecordingError as RecordingError
 
-__all__ = [
-    "COMMAND",
-    "DEVICE_POSE",
-    "READS",
-    "TRUTH_TAG_POSITION",
-    "TRUTH_USER_POSE",
-    "YAW",
-    "Commands",
-    "DevicePoses",
-    "Recording",
-    "RecordingError",
-    "RecordingSummary",
-    "RecordingWriter",
-    "Setup",
-    "TagPositions",
-    "TagReads",
-    "UserPoses",
-    "YawSamples",
-    "open_recording",
-    "summarize",
-    "write_recording",
-]
+#: Where each public name lives; a submodule is imported when one of its names is first used
+#: (``fg_rfid._lazy``: a command loads only what it needs).
+_EXPORTS = {
+    "reader": ("Recording", "RecordingSummary", "open_recording", "summarize"),
+    "schemas": ("COMMAND", "DEVICE_POSE", "READS", "TRUTH_TAG_POSITION", "TRUTH_USER_POSE", "YAW"),
+    "setup": ("Setup",),
+    "types": ("Commands", "DevicePoses", "TagPositions", "TagReads", "UserPoses", "YawSamples"),
+    "writer": ("RecordingWriter", "write_recording"),
+}
+
+__all__ = sorted([name for names in _EXPORTS.values() for name in names] + ["RecordingError"])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

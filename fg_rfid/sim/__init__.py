@@ -8,32 +8,19 @@ Both return the setup, the messages per topic and the ground truth, and write MC
 The same seed gives byte-identical messages.
 """
 
-from fg_rfid.errors import SimulationError
-from fg_rfid.sim.fixed import PATHS, FixedOptions, FixedSimulation, FixedTruth, simulate_fixed
-from fg_rfid.sim.handheld import (
-    SCENARIOS,
-    CommandTruth,
-    HandheldOptions,
-    HandheldSimulation,
-    HandheldTruth,
-    HandheldWorld,
-    handheld_world,
-    simulate_handheld,
-)
+from fg_rfid._lazy import lazy_exports
+from fg_rfid.errors import SimulationError as SimulationError
 
-__all__ = [
-    "PATHS",
-    "SCENARIOS",
-    "CommandTruth",
-    "FixedOptions",
-    "FixedSimulation",
-    "FixedTruth",
-    "HandheldOptions",
-    "HandheldSimulation",
-    "HandheldTruth",
-    "HandheldWorld",
-    "SimulationError",
-    "handheld_world",
-    "simulate_fixed",
-    "simulate_handheld",
-]
+#: Where each public name lives; a submodule is imported when one of its names is first used
+#: (``fg_rfid._lazy``: a command loads only what it needs).
+_EXPORTS = {
+    "catalogue": ("PATHS", "SCENARIOS"),
+    "fixed": ("FixedOptions", "FixedSimulation", "FixedTruth", "simulate_fixed"),
+    "handheld": (
+        "CommandTruth", "HandheldOptions", "HandheldSimulation", "HandheldTruth",
+        "HandheldWorld", "handheld_world", "simulate_handheld",
+    ),
+}
+
+__all__ = sorted([name for names in _EXPORTS.values() for name in names] + ["SimulationError"])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -53,10 +53,9 @@ from fg_rfid.sim.propagation import (
     rssi_dbm,
     seeded_rng,
 )
+from fg_rfid.sim.catalogue import PATHS
 from fg_rfid.sim.installation import PAIR_SPACING_RANGE_M, random_installation, respaced
 
-#: Named tag paths of ``simulate_fixed``.
-PATHS = ("straight", "triangle", "random", "human")
 #: Duration of each path when ``duration_s`` is not given.
 DEFAULT_DURATION_S = {"straight": 40.0, "triangle": 45.0, "random": 50.0, "human": 120.0}
 #: Time the reader needs to switch antennas; no reads then.

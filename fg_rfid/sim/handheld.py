@@ -50,6 +50,7 @@ from fg_rfid.errors import SimulationError
 from fg_rfid.options import with_overrides
 from fg_rfid.recording import COMMAND, READS, TRUTH_TAG_POSITION, TRUTH_USER_POSE, YAW, Setup, write_recording
 from fg_rfid.signal import TWO_PI, channel_plan, wrap_phase, wrap_to_pi
+from fg_rfid.sim.catalogue import SCENARIOS
 from fg_rfid.sim.propagation import (
     CLOCK_START_NS,
     HopSchedule,
@@ -66,9 +67,6 @@ from fg_rfid.sim.propagation import (
     rssi_dbm,
     seeded_rng,
 )
-
-#: Named scenarios of ``simulate_handheld``.
-SCENARIOS = ("exp1a", "exp1b", "exp1c", "exp2a", "exp2c", "random", "passby")
 
 
 Messages = dict[str, list[dict[str, Any]]]
