@@ -1,8 +1,9 @@
 """Streaming, validating reader of fg_rfid recordings (MCAP, docs/contract.md section 2).
 
-The reader never loads a whole recording: messages are decoded one by one in file order, and
-typed arrays are built only for what is asked (one EPC's reads, the IMU yaw, ...). Every
-message is checked as it passes; anything that breaks the contract raises ``RecordingError``
+Messages are decoded one by one in file order, and typed arrays are built only for what is
+asked (the reads, the IMU yaw, ...); the reads, once decoded, are kept for the next question
+(which EPCs, then one EPC's reads), and :meth:`Recording.read_chunks` streams them with bounded
+memory for recordings too large to hold. Every message is checked as it passes; anything that breaks the contract raises ``RecordingError``
 with the topic, the message's position and what to fix.
 
 Files from other writers are read too: extra fields are ignored, schemas are not required to
@@ -16,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -23,13 +25,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from numpy.typing import NDArray
 from zstandard import ZstdError
 
 from fg_rfid.errors import RecordingError
+from fg_rfid.recording.mcap_records import iter_records
 from fg_rfid.recording.schemas import (
     COMMAND,
     DEVICE_POSE,
@@ -54,6 +58,12 @@ DEFAULT_CHUNK_READS = 65536
 PHASE_TOLERANCE_RAD = 1e-9
 
 
+#: A valid EPC: hexadecimal digits, at least one.
+_HEX_EPC = re.compile(r"[0-9A-Fa-f]+")
+#: The exact types of a JSON number as ``json`` decodes it (``bool`` is not one).
+_NUMBER_TYPES = (int, float)
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -75,6 +85,9 @@ class Recording:
         self.path = Path(path)
         self._check_envelope()
         self._summary_counts: dict[str, int] | None = None
+        self._valid_epcs: set[str] = set()  # EPCs already checked, in reads that passed
+        self._reads: tuple[TagReads, list[str], NDArray[np.int64]] | None = None  # see _every_read
+        self._first_read: dict[str, int] = {}  # EPC -> index of its first read
         self.setup = Setup.from_metadata(self._load_setup())
 
     # -- opening -------------------------------------------------------------------------
@@ -131,7 +144,7 @@ class Recording:
             with open(self.path, "rb") as f:
                 # No record is longer than the file: a corrupt length must not allocate more.
                 limit = max(self.path.stat().st_size, 1 << 12)
-                yield from StreamReader(f, record_size_limit=limit).records
+                yield from iter_records(f, record_size_limit=limit)
         except _CORRUPT_MCAP as exc:
             raise RecordingError(f"{self.path} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
 
@@ -174,11 +187,9 @@ class Recording:
                 continue
             i = index[topic]
             index[topic] += 1
-            try:
-                message = json.loads(record.data)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                raise RecordingError(f"{self.path}: message {i} on {topic} is not JSON") from None
-            self._check_message(topic, i, message)
+            message = self._decode(record.data, topic, i)
+            if topic != READS or not self._read_is_valid(message):
+                self._check_message(topic, i, message)
             t = message["t_ns"]
             if t < last_t.get(topic, t):
                 raise RecordingError(
@@ -187,6 +198,42 @@ class Recording:
                 )
             last_t[topic] = t
             yield topic, message
+
+    def _decode(self, data: bytes, topic: str, i: int) -> Any:
+        try:
+            # UTF-8 text, as MCAP's json encoding is written; json.loads on bytes would first
+            # detect the encoding (UTF-16 and 32, a BOM), which the fallback still does.
+            return json.loads(data.decode())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            pass
+        try:
+            return json.loads(data)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise RecordingError(f"{self.path}: message {i} on {topic} is not JSON") from None
+
+    def _read_is_valid(self, m: Any) -> bool:
+        """Whether a tag read surely passes :meth:`_check_message`: a fast test of the common
+        case (tens of thousands of reads a recording), every other read goes to the checker,
+        which finds and names what is wrong."""
+        if type(m) is not dict:
+            return False
+        t, epc, antenna = m.get("t_ns"), m.get("epc"), m.get("antenna")
+        phase, frequency = m.get("phase_rad"), m.get("frequency_hz")
+        if type(t) is not int or type(antenna) is not int or antenna < 1:
+            return False
+        if epc not in self._valid_epcs:
+            if type(epc) is not str or not _HEX_EPC.fullmatch(epc):
+                return False
+            self._valid_epcs.add(epc)
+        if type(phase) not in _NUMBER_TYPES or not 0.0 <= phase <= self.setup.phase_wrap_rad + PHASE_TOLERANCE_RAD:
+            return False
+        if type(frequency) not in _NUMBER_TYPES or not FREQUENCY_RANGE_HZ[0] <= frequency <= FREQUENCY_RANGE_HZ[1]:
+            return False
+        for key in ("rssi_dbm", "doppler_hz"):
+            value = m.get(key)
+            if value is not None and (type(value) not in _NUMBER_TYPES or not math.isfinite(value)):
+                return False
+        return True
 
     def _check_message(self, topic: str, i: int, m: Any) -> None:
         where = f"{self.path}: message {i} on {topic}"
@@ -246,26 +293,40 @@ class Recording:
             yield TagReads.from_messages(buffer)
 
     def reads(self, epc: str | None = None) -> TagReads:
-        """All reads of ``epc`` (all EPCs when ``None``), in time order.
+        """All reads of ``epc`` (all EPCs when ``None``; EPCs compare without case), in time order.
+
+        The first call decodes every read of the file and keeps them (about 150 bytes a read):
+        resolving the tag and taking its reads, the start of every estimator, is then one pass
+        over the file, not two. :meth:`read_chunks` streams with bounded memory instead.
 
         Raises:
             RecordingError: ``epc`` is given but never read in this recording.
         """
-        chunks = list(self.read_chunks(epc))
-        if not chunks:
-            if epc is not None:
-                known = sorted(self.epc_counts())
-                hint = f"; EPCs read: {', '.join(known[:10])}" if known else "; the recording has no reads"
-                raise RecordingError(f"{self.path}: EPC {epc} is never read{hint}")
-            return TagReads.empty()
-        return TagReads.concatenate(chunks)
+        every, epcs, which = self._every_read()
+        if epc is None:
+            return every
+        wanted = [i for i, e in enumerate(epcs) if e.lower() == epc.lower()]
+        if not wanted:
+            known = sorted(epcs)
+            hint = f"; EPCs read: {', '.join(known[:10])}" if known else "; the recording has no reads"
+            raise RecordingError(f"{self.path}: EPC {epc} is never read{hint}")
+        return every.select(np.isin(which, wanted))
 
     def epc_counts(self) -> dict[str, int]:
-        """EPC -> number of reads."""
-        counts: Counter[str] = Counter()
-        for _, m in self.messages([READS]):
-            counts[m["epc"]] += 1
-        return dict(counts)
+        """EPC -> number of reads, in the order the EPCs are first read."""
+        _, epcs, which = self._every_read()
+        counts = np.bincount(which, minlength=len(epcs))
+        return {epcs[i]: int(counts[i]) for i in np.argsort([self._first_read[e] for e in epcs], kind="stable")}
+
+    def _every_read(self) -> tuple[TagReads, list[str], NDArray[np.int64]]:
+        """Every read, the distinct EPCs and each read's index into them (decoded once)."""
+        if self._reads is None:
+            chunks = list(self.read_chunks())
+            every = TagReads.concatenate(chunks) if chunks else TagReads.empty()
+            epcs, first, which = np.unique(every.epc, return_index=True, return_inverse=True)
+            self._first_read = {str(e): int(i) for e, i in zip(epcs, first)}
+            self._reads = (every, [str(e) for e in epcs], which.astype(np.int64).ravel())
+        return self._reads
 
     def _collect(self, topic: str) -> list[dict[str, Any]]:
         return [m for _, m in self.messages([topic])]
