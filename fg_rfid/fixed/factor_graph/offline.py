@@ -35,11 +35,10 @@ def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult
     """
     opts = tracker_options(**options)
     rec = recording.recording
-    chunks = list(rec.read_chunks())
+    reads = rec.reads()  # every EPC's (reference tags too), decoded when the tag was resolved
     tic = time.perf_counter()
     tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
-    for chunk in chunks:
-        tracker.push(chunk)
+    tracker.push(reads)
     tracker.flush()
     positions = tracker.smoothed()
     runtime = time.perf_counter() - tic
