@@ -58,6 +58,29 @@ DEFAULT_CHUNK_READS = 65536
 PHASE_TOLERANCE_RAD = 1e-9
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """A topic's schema as :meth:`Recording._is_valid` tests it: the fields by kind."""
+
+    required: tuple[str, ...]
+    integers: tuple[str, ...]
+    numbers: tuple[str, ...]
+    optional_numbers: tuple[str, ...]
+    strings: tuple[str, ...]
+    enums: tuple[tuple[str, frozenset[str]], ...]
+
+
+def _plan(topic: str) -> _Plan:
+    _, properties, required = TOPICS[topic]
+
+    def of(kind: Any) -> tuple[str, ...]:
+        return tuple(key for key, spec in properties.items() if spec.get("type") == kind)
+
+    enums = tuple((key, frozenset(spec["enum"])) for key, spec in properties.items() if "enum" in spec)
+    return _Plan(tuple(required), of("integer"), of("number"), of(["number", "null"]), of("string"), enums)
+
+
+_PLANS = {topic: _plan(topic) for topic in TOPICS}
 #: A valid EPC: hexadecimal digits, at least one.
 _HEX_EPC = re.compile(r"[0-9A-Fa-f]+")
 #: The exact types of a JSON number as ``json`` decodes it (``bool`` is not one).
@@ -188,7 +211,7 @@ class Recording:
             i = index[topic]
             index[topic] += 1
             message = self._decode(record.data, topic, i)
-            if topic != READS or not self._read_is_valid(message):
+            if not self._is_valid(topic, message):
                 self._check_message(topic, i, message)
             t = message["t_ns"]
             if t < last_t.get(topic, t):
@@ -211,29 +234,44 @@ class Recording:
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise RecordingError(f"{self.path}: message {i} on {topic} is not JSON") from None
 
-    def _read_is_valid(self, m: Any) -> bool:
-        """Whether a tag read surely passes :meth:`_check_message`: a fast test of the common
-        case (tens of thousands of reads a recording), every other read goes to the checker,
-        which finds and names what is wrong."""
+    def _is_valid(self, topic: str, m: Any) -> bool:
+        """Whether a message surely passes :meth:`_check_message`: a fast test of the common
+        case (tens of thousands of messages a recording); any other message goes to the
+        checker, which finds and names what is wrong."""
         if type(m) is not dict:
             return False
-        t, epc, antenna = m.get("t_ns"), m.get("epc"), m.get("antenna")
-        phase, frequency = m.get("phase_rad"), m.get("frequency_hz")
-        if type(t) is not int or type(antenna) is not int or antenna < 1:
-            return False
-        if epc not in self._valid_epcs:
-            if type(epc) is not str or not _HEX_EPC.fullmatch(epc):
+        plan = _PLANS[topic]
+        for key in plan.required:
+            if key not in m:
                 return False
-            self._valid_epcs.add(epc)
-        if type(phase) not in _NUMBER_TYPES or not 0.0 <= phase <= self.setup.phase_wrap_rad + PHASE_TOLERANCE_RAD:
-            return False
-        if type(frequency) not in _NUMBER_TYPES or not FREQUENCY_RANGE_HZ[0] <= frequency <= FREQUENCY_RANGE_HZ[1]:
-            return False
-        for key in ("rssi_dbm", "doppler_hz"):
+        for key in plan.integers:
+            if key in m and type(m[key]) is not int:
+                return False
+        for key in plan.numbers:
+            value = m.get(key, 0.0)
+            if type(value) not in _NUMBER_TYPES or not math.isfinite(value):
+                return False
+        for key in plan.optional_numbers:
             value = m.get(key)
             if value is not None and (type(value) not in _NUMBER_TYPES or not math.isfinite(value)):
                 return False
-        return True
+        for key in plan.strings:
+            if key in m and type(m[key]) is not str:
+                return False
+        for key, allowed in plan.enums:
+            if key in m and not (type(m[key]) is str and m[key] in allowed):
+                return False
+        return topic != READS or self._read_in_range(m)
+
+    def _read_in_range(self, m: dict[str, Any]) -> bool:
+        """The checks of :meth:`_check_read`, as a test (types already checked)."""
+        epc = m["epc"]
+        if epc not in self._valid_epcs:
+            if not _HEX_EPC.fullmatch(epc):
+                return False
+            self._valid_epcs.add(epc)
+        return (m["antenna"] >= 1 and 0.0 <= m["phase_rad"] <= self.setup.phase_wrap_rad + PHASE_TOLERANCE_RAD
+                and FREQUENCY_RANGE_HZ[0] <= m["frequency_hz"] <= FREQUENCY_RANGE_HZ[1])
 
     def _check_message(self, topic: str, i: int, m: Any) -> None:
         where = f"{self.path}: message {i} on {topic}"
