@@ -495,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
 
-    from fg_rfid.export.tum import TRUTH_RATE_HZ
+    from fg_rfid.export import TRUTH_RATE_HZ
 
     p = sub.add_parser("export", help="export a recording's truth for trajectory scorers", description="Write the truth topics of a recording in other formats: --tum DIR writes /truth/tag_position as one TUM file per EPC (DIR/<EPC>.tum), for evo_ape tum DIR/<EPC>.tum track.tum.")
     p.add_argument("file", help="recording (.mcap)")

@@ -21,10 +21,9 @@ from numpy.typing import ArrayLike
 
 from fg_rfid.errors import ExportError, RecordingError
 from fg_rfid.estimate import TrackResult
+from fg_rfid.export import TRUTH_RATE_HZ
 from fg_rfid.recording import open_recording
 
-#: Rate of the resampled truth: every estimate is within 5 ms of a truth pose.
-TRUTH_RATE_HZ = 100.0
 
 
 def write_tum(path: str | os.PathLike[str], t_ns: ArrayLike, xyz: ArrayLike) -> int:
