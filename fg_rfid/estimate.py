@@ -25,19 +25,29 @@ class ScanEstimate:
     """The estimate available once a SCAN ended, relative to the user at that SCAN.
 
     ``covariance`` is the 2x2 covariance of the target position in the user's frame (user at
-    the origin facing +y), when the method has one.
+    the origin facing +y), when the method has one. ``weak``: the SCAN had fewer reads than a
+    SCAN needs (``fg_rfid.handheld.session.MIN_SCAN_READS``), so the estimate leans on what came
+    before it; ``distance_m`` and ``bearing_deg`` are ``None`` when the method has no estimate
+    at all (null in JSON). The JSON carries ``"weak": true`` only on weak estimates, an optional
+    field added to the contract's document (docs/conventions.md).
     """
 
     scan: int
     t_ns: int
-    distance_m: float
-    bearing_deg: float
+    distance_m: float | None
+    bearing_deg: float | None
     sigma_distance_m: float | None = None
     sigma_bearing_deg: float | None = None
     covariance: np.ndarray | None = None
+    weak: bool = False
+
+    @property
+    def located(self) -> bool:
+        """The estimate has a distance and a bearing (a weak SCAN may leave a method with none)."""
+        return _num(self.distance_m) is not None and _num(self.bearing_deg) is not None
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        doc = {
             "scan": int(self.scan),
             "t_ns": int(self.t_ns),
             "distance_m": _num(self.distance_m),
@@ -45,6 +55,9 @@ class ScanEstimate:
             "sigma_distance_m": _num(self.sigma_distance_m),
             "sigma_bearing_deg": _num(self.sigma_bearing_deg),
         }
+        if self.weak:
+            doc["weak"] = True
+        return doc
 
 
 @dataclass

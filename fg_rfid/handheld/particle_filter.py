@@ -27,6 +27,14 @@ Choices the paper leaves open, documented here and nowhere improved upon:
 - Root of the MOVE quadratic: see :func:`move_step`.
 - A cost of exactly zero would divide by zero in (20); it is floored at the smallest positive
   float. The radius ``a`` is not constrained after jitter (42), as published.
+- Weak SCANs (fewer reads than ``session.MIN_SCAN_READS``): the paper says nothing about them.
+  A SCAN whose largest run holds the ``MIN_FIT_READS`` reads a single-scan fit needs is
+  processed as published, its estimate only flagged weak. With fewer, eq. (21) has next to
+  nothing to weigh by: there is no measurement update, the iteration is prediction only (its
+  TURN and MOVE move the particles, no resampling), and the estimate (25)-(27) is read from the
+  weights the last update left, flagged weak. Before any update the particles are the
+  unweighted prior, which has no heaviest particle: the estimate's distance and bearing are
+  null (and the target too when no SCAN of the walk could update).
 
 The published estimator has no uncertainty. ``sigma_distance_m`` and ``sigma_bearing_deg`` of
 the estimates are the weighted spread (standard deviation under the weights ``h``) of the
@@ -42,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
-from fg_rfid.handheld.scan_ls import SEARCH_BOX
+from fg_rfid.handheld.scan_ls import MIN_FIT_READS, SEARCH_BOX
 from fg_rfid.handheld.session import Move, Scan, Session
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_deg, wrap_to_pi
 
@@ -219,9 +227,41 @@ class ParticleFilter:
         return self.estimate(index, t_ns)
 
     def scan(self, scan: Scan) -> ScanEstimate:
-        """SCAN from a session's :class:`Scan` (its largest run, ``N`` reads evenly spaced)."""
+        """SCAN from a session's :class:`Scan` (its largest run, ``N`` reads evenly spaced).
+
+        A weak SCAN is weighed as published when its largest run has ``MIN_FIT_READS`` reads;
+        with fewer there is no update (:meth:`scan_without_update`). Either way its estimate is
+        flagged weak (see the module's docstring).
+        """
         phase, rot, lam = subsample_scan(scan, self.params.reads_per_scan)
-        return self.scan_measurements(phase, rot, lam, scan_index=scan.index, t_ns=int(scan.t_end_ns))
+        t_ns = int(scan.t_end_ns)
+        if phase.size < MIN_FIT_READS:
+            estimate = self.scan_without_update(scan.index, t_ns)
+        else:
+            estimate = self.scan_measurements(phase, rot, lam, scan_index=scan.index, t_ns=t_ns)
+        estimate.weak = scan.weak or phase.size < MIN_FIT_READS
+        return estimate
+
+    def scan_without_update(self, scan_index: int | None = None, t_ns: int = 0) -> ScanEstimate:
+        """A SCAN with too few reads to weigh by: no measurement update, this iteration is
+        prediction only. The estimate (25)-(27) is read from the weights the last update left
+        (carried through resampling by eq. (43)); before any update its distance and bearing are
+        null, since the unweighted prior has no heaviest particle.
+
+        Args:
+            scan_index: the SCAN's number for the estimate; default the count so far.
+            t_ns: time of the estimate (the SCAN's end).
+        """
+        if self._pending_resample:
+            self.resample()  # the previous iteration ends as published
+        if self.k_first is None:
+            self.k_first, self.heading_first = self.k_xy.copy(), self.heading.copy()
+        index = self.n_scans if scan_index is None else scan_index
+        self.n_scans += 1
+        if self.h is None:
+            return ScanEstimate(scan=int(index), t_ns=int(t_ns), distance_m=None, bearing_deg=None)
+        self.h = self.w / self.w.sum()
+        return self.estimate(index, t_ns)
 
     def turn(self, turn_rad: float) -> None:
         """TURN: ``angle(Vu) = angle(V) + turn + theta_jit`` (eqs. 28-29)."""
@@ -307,7 +347,7 @@ class ParticleFilter:
     def finished(self, estimate: ScanEstimate) -> bool:
         """Algorithm 1's stop: the estimated distance is below the threshold."""
         thr = self.params.distance_threshold_m
-        return thr is not None and estimate.distance_m < thr
+        return thr is not None and estimate.located and estimate.distance_m < thr
 
 
 def _weighted_std(values: NDArray[np.float64], weights: NDArray[np.float64]) -> float:
@@ -316,7 +356,7 @@ def _weighted_std(values: NDArray[np.float64], weights: NDArray[np.float64]) -> 
 
 
 def run_particle_filter(session: Session, params: ParticleFilterOptions = ParticleFilterOptions(),
-                        seed: int = 0) -> tuple[list[ScanEstimate], TargetEstimate]:
+                        seed: int = 0) -> tuple[list[ScanEstimate], TargetEstimate | None]:
     """Runs Algorithm 1 over a whole session; one estimate per SCAN.
 
     Every SCAN is processed (the distance threshold of Algorithm 1 only matters in a closed
@@ -324,7 +364,7 @@ def run_particle_filter(session: Session, params: ParticleFilterOptions = Partic
 
     Returns:
         ``(estimates, target)``: the estimate after every SCAN, relative to the user at it, and
-        the target in the first SCAN's frame.
+        the target in the first SCAN's frame (``None`` when no SCAN could weigh the particles).
     """
     pf = ParticleFilter(params, seed)
     estimates = []
@@ -334,4 +374,4 @@ def run_particle_filter(session: Session, params: ParticleFilterOptions = Partic
             pf.turn(it.turn.turn_rad)
         if it.move is not None:
             pf.move(it.move)
-    return estimates, pf.target_first_scan()
+    return estimates, pf.target_first_scan() if pf.h is not None else None

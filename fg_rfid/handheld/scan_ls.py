@@ -41,6 +41,9 @@ SEARCH_BOX = (-10.0, 10.0, 0.0, 20.0)
 _GRID_BEARINGS_DEG = np.arange(-180.0, 180.0, 3.0)
 _GRID_DISTANCES_M = np.geomspace(0.25, 40.0, 48)
 N_STARTS = 4
+#: The fewest reads in one run that cost (11) can fit a target with: two unknowns plus the
+#: run's offset.
+MIN_FIT_READS = 3
 
 
 @dataclass
@@ -173,8 +176,9 @@ def fit_scan(
     run_ids = np.zeros(phase.size, dtype=np.int64) if run is None else np.asarray(run, dtype=np.int64)
     m = _run_matrix(run_ids)
     counts = m.sum(axis=0)
-    if counts.max(initial=0) < 3:
-        raise EstimationError(f"a scan needs at least 3 reads on one channel to fit a target, it has {phase.size}")
+    if counts.max(initial=0) < MIN_FIT_READS:
+        raise EstimationError(
+            f"a scan needs at least {MIN_FIT_READS} reads on one channel to fit a target, it has {phase.size}")
     # Runs of one read add nothing to (11) (no pairs); keep them, they are harmless.
     k = 4.0 * np.pi / lam
     p_dev = device_positions(rot, radius_m)
@@ -234,7 +238,7 @@ def fit_session_scan(scan: Scan, radius_m: float = DEFAULT_RADIUS_M, **options) 
 
 
 def locate_scans(session: Session, radius_m: float = DEFAULT_RADIUS_M,
-                 **options) -> tuple[list[ScanEstimate], TargetEstimate]:
+                 **options) -> tuple[list[ScanEstimate], TargetEstimate | None]:
     """Method ``scan``: one independent least-squares estimate per SCAN.
 
     Every SCAN is fitted on its own with the assumed radius (default 0.5 m); nothing is carried
@@ -242,15 +246,26 @@ def locate_scans(session: Session, radius_m: float = DEFAULT_RADIUS_M,
     ``first_scan`` frame is the first SCAN's fit: moving it to a later SCAN would need the step
     lengths, which a single-scan method does not estimate.
 
+    A weak SCAN (``Scan.weak``) is fitted as any other when it can be and its estimate flagged
+    weak. A SCAN that cannot be fitted (no run of ``MIN_FIT_READS`` reads, or no finite
+    solution) has nothing a single-scan method could say: its estimate is weak with a null
+    distance and bearing, and when it is the first SCAN the target is null too, since no other
+    SCAN's fit is in the first SCAN's frame.
+
     Returns:
-        ``(estimates, target)``.
+        ``(estimates, target)``; ``target`` is ``None`` when the first SCAN has no fit.
     """
     estimates = []
-    first: ScanFit | None = None
+    fits: list[ScanFit | None] = []
     for scan in session.scans:
-        fit = fit_session_scan(scan, radius_m=radius_m, **options)
-        first = first or fit
+        try:
+            fit: ScanFit | None = fit_session_scan(scan, radius_m=radius_m, **options)
+        except EstimationError:
+            fit = None
+        fits.append(fit)
         estimates.append(ScanEstimate(scan=scan.index, t_ns=int(scan.t_end_ns),
-                                      distance_m=fit.distance_m, bearing_deg=fit.bearing_deg))
-    assert first is not None
-    return estimates, TargetEstimate(x=first.x_m, y=first.y_m, frame="first_scan")
+                                      distance_m=None if fit is None else fit.distance_m,
+                                      bearing_deg=None if fit is None else fit.bearing_deg,
+                                      weak=scan.weak or fit is None))
+    first = fits[0] if fits else None
+    return estimates, None if first is None else TargetEstimate(x=first.x_m, y=first.y_m, frame="first_scan")

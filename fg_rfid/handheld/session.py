@@ -38,8 +38,9 @@ from fg_rfid.recording.schemas import COMMAND, COMMANDS, EVENTS, READS, YAW
 from fg_rfid.recording.types import Commands, TagReads, YawSamples
 from fg_rfid.signal import TWO_PI, unwrap_per_channel, wavelength_m
 
-#: A SCAN with fewer reads of the target than this cannot constrain a position (two unknowns
-#: plus one offset per run, and the pairwise cost needs a spread of rotations); it is an error.
+#: A SCAN with fewer reads of the target than this barely constrains a position (two unknowns
+#: plus one offset per run, and the pairwise cost needs a spread of rotations): it is kept and
+#: marked weak (``Scan.weak``), and every estimator flags its estimate weak.
 MIN_SCAN_READS = 10
 #: Longest silence of one channel that phase unwrapping bridges inside a segment. At a sweep of
 #: about 1 m/s the round-trip phase moves about 35 rad/s, so a gap much longer than this cannot
@@ -99,10 +100,13 @@ class Scan(_Segment):
         rot_rad: device rotation at every read relative to the SCAN's start (eq. 8).
         yaw_start_rad: unwrapped IMU yaw at the start, the user's facing direction in the IMU's
             frame during this SCAN.
+        weak: fewer reads of the target than the session's ``min_scan_reads``: an estimator
+            uses what it can of them and flags its estimate weak.
     """
 
     rot_rad: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     yaw_start_rad: float = 0.0
+    weak: bool = False
 
 
 @dataclass
@@ -292,12 +296,12 @@ def build_session(
         commands: the command markers.
         phase_wrap_rad: the reader's phase wrap, pi or 2 pi.
         epc: the target; ``None`` uses every read (they must be of one tag).
-        min_scan_reads: a SCAN with fewer target reads is an error.
+        min_scan_reads: a SCAN with fewer target reads is weak (``Scan.weak``); it is kept.
         max_gap_s: longest gap of one channel that unwrapping bridges.
 
     Raises:
         SessionError: markers missing, unmatched, nested or unknown; segments out of order; no
-            read of the target; no IMU yaw; a SCAN with fewer than ``min_scan_reads`` reads.
+            read of the target in any SCAN; no IMU yaw.
     """
     if epc is not None:
         mask = np.char.lower(reads.epc.astype(str)) == epc.lower()
@@ -325,23 +329,25 @@ def build_session(
         counters[cmd] += 1
         base = dict(index=k, t_start_ns=t0, t_end_ns=t1, reads=seg_reads, phase_rad=phase, run=run)
         if cmd == "SCAN":
-            if len(seg_reads) < min_scan_reads:
-                raise SessionError(
-                    f"SCAN {k} ({_fmt_t(t0)} to {_fmt_t(t1)}) has {len(seg_reads)} reads of the target, "
-                    f"fewer than {min_scan_reads}: scan closer to the tag or more slowly"
-                )
             yaw0 = float(_yaw_at(yaw, t0))
             # eq. (8): rot_n = theta_n - theta_start, from the unwrapped, interpolated IMU yaw.
-            segments.append(Scan(**base, rot_rad=_yaw_at(yaw, seg_reads.t_ns) - yaw0, yaw_start_rad=yaw0))
+            segments.append(Scan(**base, rot_rad=_yaw_at(yaw, seg_reads.t_ns) - yaw0, yaw_start_rad=yaw0,
+                                 weak=len(seg_reads) < min_scan_reads))
         elif cmd == "TURN":
             segments.append(Turn(**base, turn_rad=float(_yaw_at(yaw, t1) - _yaw_at(yaw, t0))))
         else:
             dphi, f, cov, dr = _move_phase(seg_reads, phase, run, t0, t1)
             segments.append(Move(**base, delta_phase_rad=dphi, move_frequency_hz=f, coverage=cov,
                                  delta_range_m=dr, heading_change_rad=float(_yaw_at(yaw, t1) - _yaw_at(yaw, t0))))
+    iterations = _group(segments)
+    if not any(len(it.scan) for it in iterations):
+        raise SessionError(
+            f"no SCAN has a read of the target ({len(reads)} reads outside the SCANs): "
+            "scan closer to the tag or more slowly"
+        )
     return Session(
         epc=target_epc, phase_wrap_rad=float(phase_wrap_rad), reads=reads, yaw=yaw,
-        segments=segments, iterations=_group(segments),
+        segments=segments, iterations=iterations,
     )
 
 

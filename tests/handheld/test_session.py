@@ -130,14 +130,27 @@ def test_marker_errors(markers, message):
         build_session(reads, yaw, _commands(*markers), epc=EPC)
 
 
-def test_empty_scan_and_too_few_reads():
+def test_weak_and_empty_scans_are_kept_and_marked():
+    # Issue 13: a SCAN with fewer than MIN_SCAN_READS reads is kept, marked weak; it used to be
+    # a SessionError.
     reads, yaw = _syn_arrays()
-    with pytest.raises(SessionError, match=f"fewer than {MIN_SCAN_READS}"):
-        build_session(reads, yaw, _commands((100, "SCAN", "start"), (101, "SCAN", "end")), epc=EPC)
     few = _commands((0, "SCAN", "start"), (0.09, "SCAN", "end"))  # 6 reads at 60 Hz
-    with pytest.raises(SessionError, match="6 reads"):
-        build_session(reads, yaw, few, epc=EPC)
-    assert len(build_session(reads, yaw, few, epc=EPC, min_scan_reads=5).scans[0]) == 6
+    scan = build_session(reads, yaw, few, epc=EPC).scans[0]
+    assert len(scan) == 6 and scan.weak
+    assert not build_session(reads, yaw, few, epc=EPC, min_scan_reads=5).scans[0].weak
+    full = _commands((0, "SCAN", "start"), (4, "SCAN", "end"))
+    assert len(build_session(reads, yaw, full, epc=EPC).scans[0]) >= MIN_SCAN_READS
+    assert not build_session(reads, yaw, full, epc=EPC).scans[0].weak
+    walk = build_session(reads, yaw, _commands((0, "SCAN", "start"), (4, "SCAN", "end"),
+                                               (100, "SCAN", "start"), (101, "SCAN", "end")), epc=EPC)
+    assert [len(s) for s in walk.scans][1] == 0
+    assert [s.weak for s in walk.scans] == [False, True]
+
+
+def test_no_read_in_any_scan_is_a_session_error():
+    reads, yaw = _syn_arrays()
+    with pytest.raises(SessionError, match="no SCAN has a read of the target"):
+        build_session(reads, yaw, _commands((100, "SCAN", "start"), (101, "SCAN", "end")), epc=EPC)
 
 
 def test_no_target_reads_and_no_yaw():

@@ -110,20 +110,24 @@ class HandheldGraph:
     def add_scan(self, scan: Scan, yaw: YawSamples | None = None) -> ScanEstimate:
         """Adds a SCAN, solves, and returns the estimate relative to the user at this SCAN.
 
+        A SCAN without a run of ``min_run_reads`` reads (a weak one, or one with no read at
+        all) adds only its pose, linked to the previous one, and its radius; its estimate is
+        the graph's at that pose, with the graph's own uncertainty, flagged weak (so is any
+        ``Scan.weak`` SCAN's). Until a SCAN can be fitted the bank has not started
+        (:meth:`HypothesisBank.start`) and the estimate's distance and bearing are null.
+
         Args:
             scan: the SCAN (``session.py``).
             yaw: the session's unwrapped IMU yaw; without it the SCAN's own ``rot_rad`` is used
                 (unsmoothed, 2 deg per read assumed).
 
         Raises:
-            EstimationError: the SCAN has no run with enough reads, or the solver fails.
+            EstimationError: the solver fails.
         """
         start = time.perf_counter()
         p = self.options
         first_factor = self.graph.size()
         track = self._yaw_track(yaw)
-        if len(scan) == 0:
-            raise EstimationError(f"SCAN {scan.index} has no reads of the target: nothing to estimate")
         facing, facing_sigma = scan.yaw_start_rad, math.radians(2.0)
         if track is not None:
             lo = self._last_end_ns if self._last_end_ns is not None else scan.t_start_ns - int(1e9)
@@ -135,31 +139,29 @@ class HandheldGraph:
         prev = self._poses[-1] if self._poses else None
         pose = self._new_pose(scan.t_start_ns, facing, facing_sigma)
         radius_key = A(len(self.scans))
-        seg = self._reads(scan, pose, track, scan.rot_rad, moving=False)
-        assert seg is not None
-        no_run = f"SCAN {scan.index} has no channel run with {p.min_run_reads} or more reads: nothing to fit"
+        previous_radius = self.scans[-1].radius_key if self.scans else None
         if prev is None:
-            unwrapped = self._unwrap(seg, pose, radius_key, None)
-            if unwrapped is None:
-                raise EstimationError(no_run)
             self.graph.add_gauge(pose)
+            self.bank.place_gauge(pose, radius_key)
         else:
             self.graph.link(prev, pose, 0.0, p.turn_shift_m, p.turn_shift_m)
-        self.graph.add_radius(radius_key, self.scans[-1].radius_key if self.scans else None)
-        if prev is None:
-            self.bank.start(pose, radius_key, unwrapped[0])
-        else:
             self.bank.extend_pose(prev, pose)
-            self.bank.extend_radius(self.scans[-1].radius_key, radius_key)
-            unwrapped = self._unwrap(seg, pose, radius_key, None)
-            if unwrapped is None:
-                raise EstimationError(no_run)
+            self.bank.extend_radius(previous_radius, radius_key)
+        self.graph.add_radius(radius_key, previous_radius)
+        seg = self._reads(scan, pose, track, scan.rot_rad, moving=False)
+        unwrapped = None if seg is None else self._unwrap(seg, pose, radius_key, None)
+        if unwrapped is not None and not self.bank.started:
+            self.bank.start(pose, unwrapped[0])
         self.scans.append(ScanRecord(scan.index, int(scan.t_end_ns), pose, radius_key, first_factor))
-        self.graph.add_phase(unwrapped, seg, pose, radius_key, p.wobble_m, None, self.bank)
-        self.graph.add_rssi(scan, seg, pose, radius_key, self.bank)
+        if unwrapped is not None:
+            self.graph.add_phase(unwrapped, seg, pose, radius_key, p.wobble_m, None, self.bank)
+        if seg is not None and self.bank.started:
+            self.graph.add_rssi(scan, seg, pose, radius_key, self.bank)
         self._last_end_ns = int(scan.t_end_ns)
-        self._solve()
+        if self.bank.started:
+            self._solve()
         estimate = self.estimate()
+        estimate.weak = scan.weak or unwrapped is None
         self.estimates.append(estimate)
         self.update_times_s.append(time.perf_counter() - start)
         return estimate
@@ -183,7 +185,9 @@ class HandheldGraph:
         self.graph.link(prev, pose, 0.0, p.turn_shift_m, p.turn_shift_m)
         self.bank.extend_pose(prev, pose)
         radius_key = self.scans[-1].radius_key
-        seg = self._reads(turn, prev, track, None, moving=False) if track is not None else None
+        # Before the bank has started there is no hypothesis to unwrap the reads around and
+        # to initialise their offsets from: they are left out.
+        seg = self._reads(turn, prev, track, None, moving=False) if track is not None and self.bank.started else None
         unwrapped = None if seg is None else self._unwrap(seg, prev, radius_key, None)
         if unwrapped is not None:
             self.graph.add_phase(unwrapped, seg, prev, radius_key, p.wobble_m, None, self.bank)
@@ -210,7 +214,8 @@ class HandheldGraph:
         self.graph.link(prev, pose, step_prior, sigma_step, p.walk_lateral_frac * step_prior + p.turn_shift_m)
         self.bank.extend_pose(prev, pose, step_prior)
         radius_key = self.scans[-1].radius_key
-        seg = self._reads(move, prev, track, None, moving=True)
+        # Before the bank has started, the step's reads are left out (see add_turn).
+        seg = self._reads(move, prev, track, None, moving=True) if self.bank.started else None
         unwrapped = None if seg is None else self._unwrap(seg, prev, radius_key, pose)
         if unwrapped is not None:
             self.bank.refine_step(prev, pose, radius_key, unwrapped[0], step_prior)
@@ -254,17 +259,21 @@ class HandheldGraph:
         The hypotheses form a Gaussian mixture; the estimate is the mixture's mean and its
         sigmas the mixture's spread (each hypothesis's marginal plus the spread between them).
         ``sigma_bearing_deg`` includes the uncertainty of the facing itself (the IMU yaw the
-        SCAN started with), which the phase data cannot see.
+        SCAN started with), which the phase data cannot see. Before any SCAN could be fitted
+        the bank has not started: the distance and bearing are null, the estimate weak.
         """
-        if not self.scans or not len(self.bank):
+        if not self.scans:
             raise EstimationError("no SCAN yet: the factor graph has no estimate")
-        return self.readout.scan_estimate(self.scans[-1])
+        record = self.scans[-1]
+        if not self.bank.started:
+            return ScanEstimate(scan=record.index, t_ns=record.t_end_ns, distance_m=None, bearing_deg=None, weak=True)
+        return self.readout.scan_estimate(record)
 
     def target(self) -> TargetEstimate:
         """The smoothed target in the frame of the user at the first SCAN (the mixture's mean
         and covariance; the first facing's own uncertainty included)."""
-        if not len(self.bank):
-            raise EstimationError("no SCAN yet: the factor graph has no estimate")
+        if not self.bank.started:
+            raise EstimationError("no SCAN could be fitted yet: the factor graph has no estimate")
         self.smooth()
         return self.readout.target(self._poses[0])
 
@@ -306,11 +315,12 @@ def locate_factor_graph(recording: Any, epc: str | None = None, **options: Any) 
     Returns:
         ``LocateResult`` (method ``fg``, mode ``handheld``): one estimate per SCAN, each the
         estimate available once that SCAN ended, and the smoothed target in the
-        ``first_scan`` frame; ``runtime_s`` is the estimator's own time.
+        ``first_scan`` frame (``None`` when no SCAN could be fitted); ``runtime_s`` is the
+        estimator's own time.
 
     Raises:
         RecordingError, SessionError: the recording cannot be split into segments.
-        EstimationError: an unknown option, a SCAN without usable reads, or the solver fails.
+        EstimationError: an unknown option, or the solver fails.
     """
     graph_opts = graph_options(options)
     if isinstance(recording, Session):
@@ -323,7 +333,8 @@ def locate_factor_graph(recording: Any, epc: str | None = None, **options: Any) 
         session = session_from_recording(recording, epc)
     start = time.perf_counter()
     graph = run_session(session, graph_opts)
-    target = graph.target()
+    # A walk whose every SCAN was too weak to fit has per-SCAN estimates (null) and no target.
+    target = graph.target() if graph.bank.started else None
     runtime = time.perf_counter() - start
     return LocateResult(method="fg", mode="handheld", epc=session.epc, runtime_s=runtime,
                         estimates=list(graph.estimates), target=target)

@@ -60,6 +60,14 @@ class HypothesisBank:
         self.options = options
         self.target_dim = target_dim
         self.members: list[Hypothesis] = []
+        #: Initial values of the poses and radii added before the bank started (a first SCAN
+        #: too weak to fit), dead-reckoned from the gauge; every hypothesis starts from them.
+        self.pending = gtsam.Values()
+
+    @property
+    def started(self) -> bool:
+        """A SCAN has been fitted and the hypotheses exist."""
+        return bool(self.members)
 
     def __iter__(self) -> Iterator[Hypothesis]:
         return iter(self.members)
@@ -79,9 +87,23 @@ class HypothesisBank:
 
     # -- the first SCAN -------------------------------------------------------------------
 
-    def start(self, pose: UserPose, radius_key: int, reads: ArcReads) -> None:
-        """The hypotheses after the first SCAN: the single-scan fit's bearing at every distance
-        of ``range_hypotheses_m``, each held there by a log-normal range prior."""
+    def place_gauge(self, pose: UserPose, radius_key: int) -> None:
+        """The first SCAN's pose (the gauge: the origin, facing +y) and radius, before any
+        hypothesis exists."""
+        self.pending.insert(pose.key, gtsam.Pose2(0.0, 0.0, math.pi / 2))
+        self.pending.insert(radius_key, np.array([self.options.radius_prior_m[0]]))
+
+    def start(self, pose: UserPose, reads: ArcReads) -> None:
+        """The hypotheses at the first SCAN that has reads to fit (normally the first SCAN):
+        the single-scan fit's bearing at every distance of ``range_hypotheses_m`` from that
+        SCAN's pose, each held there by a log-normal range prior.
+
+        A weak first SCAN without a usable run does not start the bank: its reads cannot say
+        where the tag is, and a bank spread over bearings would lose all but
+        ``max_hypotheses`` of its members to the cap at the first pruning, on no evidence. The
+        bank starts at the first SCAN it can fit instead, from the poses dead-reckoned until
+        then (``pending``), and the earlier SCANs report no estimate.
+        """
         p = self.options
         try:
             fit = fit_scan(reads.phase_rad, reads.rot_rad, 4.0 * np.pi / reads.wavenumber,
@@ -89,18 +111,22 @@ class HypothesisBank:
             bearing = math.radians(fit.bearing_deg)
         except EstimationError:
             bearing = 0.0
+        at = self.pending.atPose2(pose.key)
+        centre_xy = np.array([at.x(), at.y()])
+        # From the user frame (facing +y) to the pose's; the identity at the gauge.
+        turn = at.theta() - math.pi / 2
+        to_world = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]])
         for d in p.range_hypotheses_m:
-            values = gtsam.Values()
-            values.insert(pose.key, gtsam.Pose2(0.0, 0.0, math.pi / 2))
-            values.insert(radius_key, np.array([p.radius_prior_m[0]]))
-            xy = np.array([-d * math.sin(bearing), d * math.cos(bearing)])
+            values = gtsam.Values(self.pending)
+            xy = centre_xy + to_world @ np.array([-d * math.sin(bearing), d * math.cos(bearing)])
             values.insert(TARGET, xy if self.target_dim == 2 else np.array([xy[0], xy[1], p.height_prior_m[0]]))
             # Each hypothesis is a proper prior on the target's position: log-normal in range and
             # uniform in bearing, p(T) = N(log r; log d, s) / (2 pi r^2). Its -log is
             # 0.5 ((log r - log d + 2 s^2) / s)^2 + 2 log d + const: a log-normal factor centred
-            # at d exp(-2 s^2), plus a constant that enters the hypothesis's weight.
+            # at d exp(-2 s^2), plus a constant that enters the hypothesis's weight. The range is
+            # from the starting SCAN's dead-reckoned centre (the origin when it is the first).
             centre = d * math.exp(-2.0 * p.range_sigma_log**2)
-            anchor = LogRangePrior(TARGET, np.zeros(2), centre, p.range_sigma_log, self.target_dim)
+            anchor = LogRangePrior(TARGET, centre_xy, centre, p.range_sigma_log, self.target_dim)
             hypothesis = Hypothesis(values, anchor, d, prior_cost=2.0 * math.log(d))
             hypothesis.graph.add(dense_lm.custom_factor(anchor))
             hypothesis.natives.append(anchor)
@@ -108,17 +134,22 @@ class HypothesisBank:
 
     # -- initial values of new variables --------------------------------------------------
 
+    def _initial_values(self) -> list[gtsam.Values]:
+        """Where new variables' initial values go: every hypothesis's values, or the pending
+        ones before the bank has started."""
+        return [h.values for h in self.members] if self.members else [self.pending]
+
     def extend_pose(self, prev: UserPose, pose: UserPose, forward_m: float = 0.0) -> None:
         """Every hypothesis's new pose: ``forward_m`` ahead of the previous one, turned by the
         IMU's heading change."""
         step = gtsam.Pose2(forward_m, 0.0, pose.yaw_rad - prev.yaw_rad)
-        for h in self.members:
-            h.values.insert(pose.key, h.values.atPose2(prev.key).compose(step))
+        for values in self._initial_values():
+            values.insert(pose.key, values.atPose2(prev.key).compose(step))
 
     def extend_radius(self, prev_key: int, key: int) -> None:
         """Every hypothesis's new SCAN radius: the previous SCAN's."""
-        for h in self.members:
-            h.values.insert(key, np.array([float(h.values.atVector(prev_key)[0])]))
+        for values in self._initial_values():
+            values.insert(key, np.array([float(values.atVector(prev_key)[0])]))
 
     def predicted_phases(self, seg: SegmentReads, anchor: UserPose, radius_key: int,
                          end: UserPose | None) -> list[NDArray[np.float64]]:
