@@ -123,14 +123,20 @@ def _cmd_locate(args: argparse.Namespace) -> None:
 
             report.stage(f"writing {args.out}")
             export_locate(args.file, result, args.out)
+    for line in result.warnings:
+        progress.note(f"fg-rfid locate: warning: {line}")
     if args.json:
         _print_json(result.to_json())
         return
     print(f"{result.method} on {result.mode} recording, EPC {result.epc} ({result.runtime_s:.3f} s)")
     for e in result.estimates:
+        weak = " (weak)" if e.weak else ""
+        if not e.located:
+            print(f"  scan {e.scan}: no estimate{weak}")
+            continue
         sd = "" if e.sigma_distance_m is None else f" +- {e.sigma_distance_m:.2f}"
         sb = "" if e.sigma_bearing_deg is None else f" +- {e.sigma_bearing_deg:.1f}"
-        print(f"  scan {e.scan}: distance {e.distance_m:.2f}{sd} m, bearing {e.bearing_deg:+.1f}{sb} deg")
+        print(f"  scan {e.scan}: distance {e.distance_m:.2f}{sd} m, bearing {e.bearing_deg:+.1f}{sb} deg{weak}")
     if result.target is not None:
         t = result.target
         sx = "" if t.sigma_x is None else f" (sigma {t.sigma_x:.3f}, {t.sigma_y:.3f})"

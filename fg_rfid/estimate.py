@@ -85,7 +85,8 @@ class TargetEstimate:
 
 @dataclass
 class LocateResult:
-    """What ``fg-rfid locate`` prints."""
+    """What ``fg-rfid locate`` prints; ``warnings`` are lines for the user (a weak SCAN's, say),
+    which the command line prints on stderr and the JSON leaves out."""
 
     method: str
     mode: str
@@ -93,6 +94,7 @@ class LocateResult:
     runtime_s: float
     estimates: list[ScanEstimate] = field(default_factory=list)
     target: TargetEstimate | None = None
+    warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return {

@@ -196,7 +196,8 @@ def _handheld_messages(recording: Recording, result: LocateResult) -> list[Estim
     out: list[EstimateMessage] = []
     for e in result.estimates:
         scan = scans.get(e.scan)
-        if scan is None:
+        # A weak SCAN may leave a method with no estimate: no pose to place the user at.
+        if scan is None or not e.located:
             continue
         # user at the first SCAN faces +y: a heading of pi/2 from +x
         facing = math.pi / 2 + (scan.yaw_start_rad - first_yaw)

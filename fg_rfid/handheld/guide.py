@@ -191,8 +191,9 @@ class _Estimator:
 
 
 def _session(world: HandheldWorld) -> Session:
-    # Every SCAN is split, however few reads it holds: the estimator decides what it can use.
-    return session_from_messages(world.messages, world.options.phase_wrap_rad, epc=world.target_epc, min_scan_reads=0)
+    # Every SCAN is kept, however few reads it holds (those under MIN_SCAN_READS marked weak):
+    # the estimator uses what it can and flags its estimate weak.
+    return session_from_messages(world.messages, world.options.phase_wrap_rad, epc=world.target_epc)
 
 
 def guide(scenario: str, seed: int, method: str = "fg", **options: Any) -> GuideResult:
@@ -229,6 +230,10 @@ def guide(scenario: str, seed: int, method: str = "fg", **options: Any) -> Guide
         except (EstimationError, SessionError) as exc:
             # The device has nothing to show (the tag out of the beam, say): the walk ends here.
             result.failure = str(exc)
+            break
+        if not estimate.located:
+            # A weak SCAN before any the estimator could use: no direction to guide the user in.
+            result.failure = f"SCAN {k}: too few reads of the target for an estimate"
             break
         x, y, facing = truth.user_start
         it = GuideIteration(scan=k, estimate=estimate, user_xy=(x, y), user_facing_rad=facing,

@@ -17,8 +17,8 @@ import time
 from typing import Any
 
 from fg_rfid.errors import EstimationError
-from fg_rfid.estimate import LocateResult
-from fg_rfid.handheld.session import Session, session_from_recording
+from fg_rfid.estimate import LocateResult, ScanEstimate
+from fg_rfid.handheld.session import MIN_FIT_READS, Session, session_from_recording
 
 METHODS = ("fg", "pf", "scan")
 
@@ -42,19 +42,37 @@ def locate_session(session: Session, method: str = "fg", **options: Any) -> Loca
     if method == "fg":
         from fg_rfid.handheld.factor_graph import locate_factor_graph
 
-        return locate_factor_graph(session, **options)  # reports its own runtime_s
-    start = time.perf_counter()
-    if method == "pf":
-        from fg_rfid.handheld.particle_filter import run_particle_filter
-
-        estimates, target = run_particle_filter(session, **options)
+        result = locate_factor_graph(session, **options)  # reports its own runtime_s
     else:
-        from fg_rfid.handheld.scan_ls import locate_scans
+        start = time.perf_counter()
+        if method == "pf":
+            from fg_rfid.handheld.particle_filter import run_particle_filter
 
-        estimates, target = locate_scans(session, **options)
-    runtime = time.perf_counter() - start
-    return LocateResult(method=method, mode="handheld", epc=session.epc, runtime_s=runtime,
-                        estimates=estimates, target=target)
+            estimates, target = run_particle_filter(session, **options)
+        else:
+            from fg_rfid.handheld.scan_ls import locate_scans
+
+            estimates, target = locate_scans(session, **options)
+        runtime = time.perf_counter() - start
+        result = LocateResult(method=method, mode="handheld", epc=session.epc, runtime_s=runtime,
+                              estimates=estimates, target=target)
+    result.warnings = weak_scan_warnings(session, result.estimates)
+    return result
+
+
+def weak_scan_warnings(session: Session, estimates: list[ScanEstimate]) -> list[str]:
+    """One line per weak estimate: the SCAN, its reads of the target and why it is weak."""
+    scans = {scan.index: scan for scan in session.scans}
+    lines = []
+    for estimate in estimates:
+        if not estimate.weak:
+            continue
+        scan = scans[estimate.scan]
+        why = (f"fewer than {session.min_scan_reads}" if scan.weak
+               else f"too few in one channel run ({MIN_FIT_READS} needed) to fit")
+        what = "a weak estimate" if estimate.located else "no estimate"
+        lines.append(f"SCAN {scan.index}: {len(scan)} reads of the target, {why}: {what}")
+    return lines
 
 
 def locate(path: str | os.PathLike[str], method: str = "fg", epc: str | None = None, **options: Any) -> LocateResult:

@@ -50,8 +50,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
-from fg_rfid.handheld.scan_ls import MIN_FIT_READS, SEARCH_BOX
-from fg_rfid.handheld.session import Move, Scan, Session
+from fg_rfid.handheld.scan_ls import SEARCH_BOX
+from fg_rfid.handheld.session import MIN_FIT_READS, Move, Scan, Session
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_deg, wrap_to_pi
 
 

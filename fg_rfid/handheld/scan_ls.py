@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
-from fg_rfid.handheld.session import Scan, Session
+from fg_rfid.handheld.session import MIN_FIT_READS, Scan, Session
 from fg_rfid.signal import wrap_deg
 
 #: Assumed radius of the SCAN arc. The paper's simulations use a true radius of 0.5 m, an
@@ -41,9 +41,6 @@ SEARCH_BOX = (-10.0, 10.0, 0.0, 20.0)
 _GRID_BEARINGS_DEG = np.arange(-180.0, 180.0, 3.0)
 _GRID_DISTANCES_M = np.geomspace(0.25, 40.0, 48)
 N_STARTS = 4
-#: The fewest reads in one run that cost (11) can fit a target with: two unknowns plus the
-#: run's offset.
-MIN_FIT_READS = 3
 
 
 @dataclass

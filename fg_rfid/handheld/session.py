@@ -42,6 +42,9 @@ from fg_rfid.signal import TWO_PI, unwrap_per_channel, wavelength_m
 #: plus one offset per run, and the pairwise cost needs a spread of rotations): it is kept and
 #: marked weak (``Scan.weak``), and every estimator flags its estimate weak.
 MIN_SCAN_READS = 10
+#: The fewest reads in one run that a single-scan fit ([P1] cost (11)) can place a target with:
+#: two unknowns plus the run's offset. A SCAN without such a run gives a method nothing to fit.
+MIN_FIT_READS = 3
 #: Longest silence of one channel that phase unwrapping bridges inside a segment. At a sweep of
 #: about 1 m/s the round-trip phase moves about 35 rad/s, so a gap much longer than this cannot
 #: be unwrapped even with a 2 pi reader; the two sides become separate runs.
@@ -157,6 +160,7 @@ class Session:
         yaw: the IMU yaw, unwrapped.
         segments: every segment in time order.
         iterations: the segments grouped as Algorithm 1 runs them.
+        min_scan_reads: a SCAN with fewer reads of the target is weak (``Scan.weak``).
     """
 
     epc: str
@@ -165,6 +169,7 @@ class Session:
     yaw: YawSamples
     segments: list[Scan | Turn | Move]
     iterations: list[Iteration]
+    min_scan_reads: int = MIN_SCAN_READS
 
     @property
     def scans(self) -> list[Scan]:
@@ -347,7 +352,7 @@ def build_session(
         )
     return Session(
         epc=target_epc, phase_wrap_rad=float(phase_wrap_rad), reads=reads, yaw=yaw,
-        segments=segments, iterations=iterations,
+        segments=segments, iterations=iterations, min_scan_reads=int(min_scan_reads),
     )
 
 

@@ -103,15 +103,19 @@ def test_robust_loss_resists_a_stretch_of_outliers() -> None:
     assert abs(a.bearing_deg - b.bearing_deg) < max(1.0, 0.5 * a.sigma_bearing_deg)
 
 
-def test_no_scan_and_empty_scan_are_clear_errors() -> None:
+def test_no_scan_is_a_clear_error_and_an_empty_scan_has_no_estimate() -> None:
     _, session = _walk()
     with pytest.raises(SessionError, match="no SCAN"):
         run_session(replace(session, iterations=[]))
     scan = session.scans[0]
     empty = replace(scan, reads=scan.reads.select(np.zeros(len(scan), dtype=bool)),
                     phase_rad=np.zeros(0), run=np.zeros(0, dtype=np.int64), rot_rad=np.zeros(0))
-    with pytest.raises(EstimationError, match="no reads of the target"):
-        HandheldGraph().add_scan(empty, session.yaw)
+    # Issue 13: an empty first SCAN used to raise; it is a weak SCAN with no estimate yet.
+    graph = HandheldGraph()
+    estimate = graph.add_scan(empty, session.yaw)
+    assert estimate.weak and not estimate.located and estimate.to_json()["distance_m"] is None
+    with pytest.raises(EstimationError, match="no SCAN could be fitted"):
+        graph.target()
     with pytest.raises(SessionError, match="before the first SCAN"):
         HandheldGraph().add_turn(session.turns[0], session.yaw)
     with pytest.raises(EstimationError, match="unknown factor-graph option"):

@@ -33,7 +33,11 @@ def test_the_first_scan_spans_the_range_grid_at_the_fitted_bearing() -> None:
                      run=scan.run, sigma_rad=np.ones(len(scan)))
     options = HandheldGraphOptions()
     bank = HypothesisBank(options, target_dim=2)
-    bank.start(UserPose(X(0), int(scan.t_start_ns), 0.0, 0.01), A(0), reads)
+    pose = UserPose(X(0), int(scan.t_start_ns), 0.0, 0.01)
+    bank.place_gauge(pose, A(0))
+    assert not bank.started
+    bank.start(pose, reads)
+    assert bank.started
     assert len(bank) == len(options.range_hypotheses_m)
     true_bearing = math.degrees(math.atan2(1.0, 3.0))  # to the left: positive
     for h, d in zip(bank, options.range_hypotheses_m):
