@@ -171,11 +171,11 @@ def fit_scan(
     rot = np.asarray(rot_rad, dtype=float)
     lam = np.broadcast_to(np.asarray(wavelength_m, dtype=float), phase.shape)
     run_ids = np.zeros(phase.size, dtype=np.int64) if run is None else np.asarray(run, dtype=np.int64)
-    m = _run_matrix(run_ids)
-    counts = m.sum(axis=0)
-    if counts.max(initial=0) < MIN_FIT_READS:
+    if phase.size == 0 or np.unique(run_ids, return_counts=True)[1].max() < MIN_FIT_READS:
         raise EstimationError(
             f"a scan needs at least {MIN_FIT_READS} reads on one channel to fit a target, it has {phase.size}")
+    m = _run_matrix(run_ids)
+    counts = m.sum(axis=0)
     # Runs of one read add nothing to (11) (no pairs); keep them, they are harmless.
     k = 4.0 * np.pi / lam
     p_dev = device_positions(rot, radius_m)
