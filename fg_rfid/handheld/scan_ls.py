@@ -127,8 +127,10 @@ def _solver(n: int, runs: int) -> ca.Function:
     phase, k, px, py = (ca.SX.sym(name, n) for name in ("phase", "k", "px", "py"))
     m = ca.SX.sym("m", n, runs)
     counts = ca.SX.sym("counts", runs)
-    # eq. (13): predicted round-trip phase (4 pi / lambda) |T - P_i|; e_i its residual.
-    d = ca.sqrt((x[0] - px) ** 2 + (x[1] - py) ** 2)
+    # eq. (13): predicted round-trip phase (4 pi / lambda) |T - P_i|; e_i its residual. The
+    # 1e-12 m^2 keeps the range's gradient finite when a degenerate fit of a few reads puts the
+    # target on the arc itself (ipopt then warns of NaN on stderr); a range of 0.1 m moves 5e-12 m.
+    d = ca.sqrt((x[0] - px) ** 2 + (x[1] - py) ** 2 + 1e-12)
     e = phase - k * d
     means = ca.mtimes(m.T, e) / counts
     centred = e - ca.mtimes(m, means)
