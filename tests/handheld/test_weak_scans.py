@@ -145,3 +145,16 @@ def test_locate_cli_warns_once_per_weak_scan(tmp_path) -> None:
     proc = run_cli("locate", empty, "--method", "scan")
     assert proc.returncode == 2
     assert "no SCAN has a read of the target" in assert_clean_error(proc)
+
+
+def test_estimates_written_back_skip_a_scan_without_an_estimate(tmp_path) -> None:
+    from fg_rfid.export.foxglove import USER, locate_messages
+    from fg_rfid.handheld.locate import locate
+    from fg_rfid.recording import open_recording
+
+    syn = _walk()
+    path = write_synthetic(tmp_path / "first-empty.mcap", replace(syn, reads=_thin(syn, {0: 0})))
+    result = locate(path, method="pf", seed=3)
+    assert not result.estimates[0].located and result.target is not None
+    users = [m for m in locate_messages(open_recording(path), result) if m.topic == USER]
+    assert [m.t_ns for m in users] == [e.t_ns for e in result.estimates[1:]]
