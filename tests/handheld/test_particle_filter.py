@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -224,3 +226,25 @@ def test_streaming_api_matches_batch():
 def test_resampling_needs_a_scan_first():
     with pytest.raises(EstimationError, match="no SCAN yet"):
         ParticleFilter(ParticleFilterOptions(n_particles=10)).resample()
+
+
+def test_a_scan_without_a_fittable_run_is_prediction_only():
+    # Issue 13: the paper says nothing of weak SCANs; one without a run of MIN_FIT_READS reads
+    # weighs nothing (no measurement update) and reports from the weights the last update left.
+    syn = synthetic_handheld(turns_deg=(10.0,), steps_m=(1.0,))
+    scans = build_session(syn.reads, syn.yaw, syn.commands, epc=EPC).scans
+    two = np.arange(2)
+    sparse = replace(scans[1], reads=scans[1].reads.select(two), phase_rad=scans[1].phase_rad[two],
+                     run=scans[1].run[two], rot_rad=scans[1].rot_rad[two], weak=True)
+    pf = ParticleFilter(ParticleFilterOptions(n_particles=300), seed=1)
+    first = pf.scan(replace(sparse, index=0))
+    assert first.weak and not first.located and pf.h is None and pf.k_first is not None
+    updated = pf.scan(scans[0])
+    assert not updated.weak and updated.located
+    pf.resample()
+    k_xy, w = pf.k_xy.copy(), pf.w.copy()
+    weak = pf.scan(sparse)
+    assert weak.weak and weak.located
+    np.testing.assert_array_equal(pf.k_xy, k_xy)  # no update, no resampling
+    np.testing.assert_allclose(pf.h, w / w.sum())
+    assert weak.to_json() == {**pf.estimate(1, int(sparse.t_end_ns)).to_json(), "weak": True}
