@@ -14,7 +14,10 @@ a channel's coherence makes its term the modulus of its phasor sum):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter
 
@@ -30,6 +33,8 @@ GRID_BLOCK_CELLS = 4_000_000
 MAX_GRID_POINTS = 250_000
 #: Strongest reads whose boresight frames the beam search.
 STRONGEST_READS = 5
+#: Coarse local maxima of the beam search refined per peak asked for.
+RANGE_CANDIDATES_PER_PEAK = 4
 
 
 
@@ -102,6 +107,35 @@ def read_amplitude(rssi_dbm: FloatArray, port: IntArray) -> FloatArray:
     return out
 
 
+@njit(cache=True)
+def _beam_coherence(
+    points: FloatArray, phasor: NDArray[np.complex128], wavenumber: FloatArray, channel: IntArray, n_channels: int,
+    xyz: FloatArray, boresight_x: FloatArray, boresight_y: FloatArray, floor: float,
+) -> FloatArray:
+    # One fused loop: a read whose beam misses the point (gain 0: most reads of the other
+    # passes) costs a dot product, not a complex exponential.
+    out = np.empty(points.shape[0])
+    sums = np.empty(n_channels, dtype=np.complex128)
+    for q in range(points.shape[0]):
+        sums[:] = 0.0
+        for i in range(xyz.shape[0]):
+            dx = points[q, 0] - xyz[i, 0]
+            dy = points[q, 1] - xyz[i, 1]
+            horizontal = math.sqrt(dx * dx + dy * dy)
+            cos_off = (dx * boresight_x[i] + dy * boresight_y[i]) / max(horizontal, 1e-9)
+            gain = min((cos_off - floor) / (1.0 - floor), 1.0)
+            if gain <= 0.0:
+                continue
+            dz = points[q, 2] - xyz[i, 2]
+            angle = -wavenumber[i] * math.sqrt(horizontal * horizontal + dz * dz)
+            sums[channel[i]] += gain * phasor[i] * complex(math.cos(angle), math.sin(angle))
+        total = 0.0
+        for c in range(n_channels):
+            total += abs(sums[c])
+        out[q] = total
+    return out
+
+
 def beam_coherence(
     points: FloatArray,
     phasor: NDArray[np.complex128],
@@ -114,22 +148,14 @@ def beam_coherence(
     """``sum_c |sum_i w_i b_i(p) exp(-j k_i d_i(p)) z_i|`` at each of ``points`` ``(N, 3)``.
 
     ``phasor`` is each read's ``w_i exp(j phase_i)``; ``b_i`` the beam gain of read ``i``'s
-    antenna towards ``p``.
+    antenna towards ``p`` (:func:`beam_gain`).
     """
-    a = track.xyz
-    bx, by = np.cos(track.boresight_rad), np.sin(track.boresight_rad)
-    one_hot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(complex)
-    out = np.empty(points.shape[0])
-    block = max(1, GRID_BLOCK_CELLS // max(1, a.shape[0]))
-    for start in range(0, points.shape[0], block):
-        p = points[start : start + block]
-        dx = p[:, 0:1] - a[None, :, 0]
-        dy = p[:, 1:2] - a[None, :, 1]
-        d = np.sqrt(dx**2 + dy**2 + (p[:, 2:3] - a[None, :, 2]) ** 2)
-        cos_off = (dx * bx[None, :] + dy * by[None, :]) / np.maximum(np.hypot(dx, dy), 1e-9)
-        terms = beam_gain(cos_off, half_width_rad) * phasor[None, :] * np.exp(-1j * wavenumber[None, :] * d)
-        out[start : start + block] = np.abs(terms @ one_hot).sum(axis=1)
-    return out
+    return _beam_coherence(
+        np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(phasor, dtype=np.complex128),
+        np.ascontiguousarray(wavenumber, dtype=float), np.ascontiguousarray(channel, dtype=np.int64), int(n_channels),
+        np.ascontiguousarray(track.xyz, dtype=float), np.cos(track.boresight_rad), np.sin(track.boresight_rad),
+        float(np.cos(half_width_rad)),
+    )
 
 
 def beam_search(
@@ -146,30 +172,58 @@ def beam_search(
     heights_m: FloatArray,
     n_peaks: int,
     window_m: float,
+    range_coarsening: int = 3,
 ) -> list[FloatArray]:
     """The ``n_peaks`` best points ``(3,)`` of :func:`beam_coherence` in the strongest reads' beam.
 
     The grid lies in the frame of the strongest reads' antenna (their mean position and
     boresight): ``range_m`` along the boresight, ``+-along_m`` across it, at ``heights_m``;
     the peaks are local maxima within ``window_m`` of each other, at any height.
+
+    Coarse to fine: the reads' bearings to a tag in the beam span up to twice the beam's half
+    width across the boresight but only ``1 - cos(half width)`` along it, so the coherence's
+    lobes are several times wider along the boresight than across it. The grid is first
+    searched ``range_coarsening`` times coarser along the boresight (``step_m`` across), and
+    each of the best ``RANGE_CANDIDATES_PER_PEAK * n_peaks`` local maxima is refined on the
+    fine grid between its coarse neighbours.
     """
     strongest = np.argsort(-np.abs(phasor))[:STRONGEST_READS]
     origin = np.mean(track.xyz[strongest, :2], axis=0)
     facing = float(np.angle(np.exp(1j * track.boresight_rad[strongest]).sum()))
     forward = np.array([np.cos(facing), np.sin(facing)])
     left = np.array([-forward[1], forward[0]])
-    u = np.arange(range_m[0], range_m[1] + 0.5 * step_m, step_m)
+
+    def coherence_at(u: FloatArray, v: FloatArray, z: FloatArray) -> FloatArray:
+        points = np.column_stack([origin[0] + u * forward[0] + v * left[0], origin[1] + u * forward[1] + v * left[1], z])
+        return beam_coherence(points, phasor, wavenumber, channel, n_channels, track, half_width_rad)
+
+    coarse = max(1, int(range_coarsening)) * step_m
+    u = np.arange(range_m[0], range_m[1] + 0.5 * step_m, coarse)
     v = np.arange(-along_m, along_m + 0.5 * step_m, step_m)
-    U, V = np.meshgrid(u, v, indexing="ij")
-    plane = origin[None, :] + U.reshape(-1, 1) * forward[None, :] + V.reshape(-1, 1) * left[None, :]
-    levels = []
-    for z in heights_m:
-        points = np.column_stack([plane, np.full(plane.shape[0], z)])
-        levels.append(beam_coherence(points, phasor, wavenumber, channel, n_channels, track, half_width_rad))
-    cost = np.stack(levels).reshape(len(heights_m), u.size, v.size)
-    size = max(3, int(round(window_m / step_m)) | 1)
-    is_peak = cost == maximum_filter(cost, size=(len(heights_m) * 2 + 1, size, size), mode="nearest")
+    H, U, V = np.meshgrid(heights_m, u, v, indexing="ij")
+    cost = coherence_at(U.ravel(), V.ravel(), H.ravel()).reshape(H.shape)
+    size_u = max(3, int(round(window_m / coarse)) | 1)
+    size_v = max(3, int(round(window_m / step_m)) | 1)
+    is_peak = cost == maximum_filter(cost, size=(len(heights_m) * 2 + 1, size_u, size_v), mode="nearest")
     idx = np.flatnonzero(is_peak.ravel())
-    idx = idx[np.argsort(-cost.ravel()[idx])][:n_peaks]
-    h, i, j = np.unravel_index(idx, cost.shape)
-    return [np.array([*(origin + u[a] * forward + v[b] * left), heights_m[c]]) for c, a, b in zip(h, i, j)]
+    idx = idx[np.argsort(-cost.ravel()[idx])][: RANGE_CANDIDATES_PER_PEAK * n_peaks]
+    # Refine: every fine range step between the coarse neighbours, one fine step either side across.
+    du = np.arange(1 - coarse / step_m, coarse / step_m - 0.5, 1.0) * step_m
+    dv = np.array([-step_m, 0.0, step_m])
+    DU, DV = (a.ravel() for a in np.meshgrid(du, dv, indexing="ij"))
+    fine_u = (U.ravel()[idx, None] + DU[None, :]).ravel()
+    fine_v = (V.ravel()[idx, None] + DV[None, :]).ravel()
+    fine_z = np.repeat(H.ravel()[idx], DU.size)
+    fine = coherence_at(fine_u, fine_v, fine_z).reshape(idx.size, DU.size)
+    best = np.argmax(fine, axis=1)
+    rows = np.arange(idx.size)
+    refined = np.column_stack([fine_u.reshape(fine.shape)[rows, best], fine_v.reshape(fine.shape)[rows, best]])
+    value, height = fine[rows, best], fine_z.reshape(fine.shape)[rows, best]
+    peaks: list[int] = []
+    for c in np.argsort(-value):
+        # Two candidates refined onto one lobe are one peak.
+        if all(np.max(np.abs(refined[c] - refined[p])) >= 0.5 * window_m for p in peaks):
+            peaks.append(int(c))
+        if len(peaks) == n_peaks:
+            break
+    return [np.array([*(origin + refined[c, 0] * forward + refined[c, 1] * left), height[c]]) for c in peaks]

@@ -12,7 +12,7 @@ taken at path length ``s_i`` along the antenna's trajectory::
   metres of extra path change the multipath phase by a fraction of a radian across them), and
   that varies smoothly along the path. It is a stationary first-order Gauss-Markov
   (Ornstein-Uhlenbeck) process along ``s``, shared by the channels of one antenna port: states
-  at knots every ``knot_spacing_m`` joined by a chain of priors (``fg_rfid.factors``). The
+  at knots every ``knot_spacing_m`` joined by a chain of priors (``fg_rfid.factors.gauss_markov``). The
   estimate is then the generalised least-squares one under correlated errors, and its
   covariance counts that correlation instead of treating thousands of reads as independent.
   On the AdaRF rail recordings this is what makes the difference (median error 0.09 m without
@@ -46,11 +46,17 @@ strongest reads' beam gives the seeds (``fg_rfid.known_trajectory.coherence.beam
 otherwise (a rail) a grid search over the setup's ``area`` of the phase coherence
 ``sum_c |sum_cells S exp(-j k d)|`` (the channel offsets eliminated analytically), where
 ``area`` settles the mirror ambiguity of a straight aperture; (2) with a boresight, the reads
-taken with the seed outside the beam are dropped; (3) GTSAM Levenberg-Marquardt from the best
-few seeds, keeping the lowest cost inside the area; (4) the noise estimated and the graph
-re-solved, twice; (5) the tag's marginal covariance from ``gtsam.Marginals``; (6) with a
-boresight, the other side of the pass as a second hypothesis
+taken with the seed outside the beam are dropped; (3) Levenberg-Marquardt from the best few
+seeds, keeping the lowest cost inside the area; (4) the noise estimated and the graph
+re-solved, twice; (5) the tag's marginal covariance from the information matrix at the
+optimum; (6) with a boresight, the other side of the pass as a second hypothesis
 (``fg_rfid.known_trajectory.mirror``).
+
+Solver: the graph is a GTSAM one (its factors wrap ``fg_rfid.known_trajectory.residuals``),
+solved by the dense Levenberg-Marquardt of ``fg_rfid.dense_lm``, which evaluates every look in
+one vectorised call instead of one Python callback per look and iteration, and whose
+information matrix gives the marginals (a few dozen unknowns: the tag, one offset per channel
+and, with multipath, one state per knot).
 
 Height: an antenna on a straight line only sees a tag's distance from that line, so a rail
 cannot tell a tag's height from its distance: a Point3 tag is unobservable along the circle
@@ -72,8 +78,9 @@ from numpy.typing import NDArray
 from scipy.optimize import brentq
 from scipy.stats import chi2
 
+from fg_rfid import dense_lm
+from fg_rfid.dense_lm import DenseSolution, NativeFactor, ValueReader, custom_factor
 from fg_rfid.errors import EstimationError
-from fg_rfid.factors import make_gauss_markov_factor, make_phase_factor
 from fg_rfid.known_trajectory.coherence import (
     beam_search,
     coherence_grid,
@@ -90,7 +97,8 @@ from fg_rfid.known_trajectory.mirror import (
     side_log_odds,
     straight_line,
 )
-from fg_rfid.known_trajectory.options import MIN_CELL_SIGMA_RAD, KnownTrajectoryOptions, NoiseLevels, RobustKernel
+from fg_rfid.known_trajectory.options import MIN_CELL_SIGMA_RAD, KnownTrajectoryOptions, NoiseLevels
+from fg_rfid.known_trajectory.residuals import LookFactor, MultipathPrior
 from fg_rfid.known_trajectory.track import AntennaTrack
 from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
@@ -139,50 +147,35 @@ def _cell_sigmas(size: FloatArray, noise: NoiseLevels) -> FloatArray:
     return np.maximum(np.sqrt(noise.cell_rad**2 + noise.read_rad**2 / size), MIN_CELL_SIGMA_RAD)
 
 
-def _look_noise(size: FloatArray, noise: NoiseLevels, options: KnownTrajectoryOptions) -> gtsam.noiseModel.Base:
-    base = gtsam.noiseModel.Diagonal.Sigmas(_cell_sigmas(size, noise))
-    if options.robust is RobustKernel.NONE:
-        return base
-    threshold = float(np.sqrt(chi2.ppf(options.robust_quantile, size.size)))
-    mest = gtsam.noiseModel.mEstimator
-    kernel = (mest.Huber if options.robust is RobustKernel.HUBER else mest.Cauchy).Create(threshold)
-    return gtsam.noiseModel.Robust.Create(kernel, base)
-
-
 @dataclass
 class _Graph:
+    """The graph (GTSAM's, for its keys and error) and the native factors the dense solver
+    evaluates directly, one entry per factor of ``graph`` (``None`` for GTSAM's own)."""
+
     graph: gtsam.NonlinearFactorGraph
-    look_factors: list[gtsam.CustomFactor]
-    look_noise: list[gtsam.noiseModel.Base]
-    chain_factors: list[gtsam.CustomFactor]
+    natives: list[NativeFactor | None]
+    looks: LookFactor
+    multipath: MultipathPrior | None
     noise: NoiseLevels
 
 
 def _build_graph(looks: Looks, noise: NoiseLevels, options: KnownTrajectoryOptions) -> _Graph:
     dim = 3 if options.free_z else 2
+    n_cells = np.bincount(looks.cell_look, minlength=looks.n_looks)
+    threshold = np.sqrt(chi2.ppf(options.robust_quantile, n_cells))
+    look_factor = LookFactor(
+        looks, T(0), O(0), U(0), dim, noise.multipath_rad if options.multipath else 0.0,
+        _cell_sigmas(looks.cell_size, noise), threshold, options.robust,
+    )
     graph = gtsam.NonlinearFactorGraph()
-    look_factors, look_noise = [], []
-    for j, reads in enumerate(looks.reads):
-        present = np.unique(looks.read_channel[j])
-        keys = [O(int(c)) for c in present]
-        coefficients: list[float | FloatArray] = [(looks.read_channel[j] == c).astype(float) for c in present]
-        if options.multipath:
-            # m(s) = multipath_rad * u(s), with u a unit Gauss-Markov chain.
-            keys.append(U(j))
-            coefficients.append(noise.multipath_rad)
-        model = _look_noise(looks.cell_size[j], noise, options)
-        factor = make_phase_factor(T(0), keys, reads, model, coefficients, dim, cell=looks.read_cell[j])
-        graph.add(factor)
-        look_factors.append(factor)
-        look_noise.append(model)
-    chain_factors = []
+    graph.add(custom_factor(look_factor))
+    natives: list[NativeFactor | None] = [look_factor]
+    prior = None
     if options.multipath:
-        for port in np.unique(looks.knot_port):
-            knots = np.flatnonzero(looks.knot_port == port)
-            knots = knots[np.argsort(looks.knot_s[knots])]
-            decay = np.exp(-np.diff(looks.knot_s[knots]) / options.multipath_length_m)
-            chain_factors.append(make_gauss_markov_factor([U(int(j)) for j in knots], decay))
-            graph.add(chain_factors[-1])
+        # m(s) = multipath_rad * u(s), with u a unit Gauss-Markov chain per antenna port.
+        prior = MultipathPrior(looks, U(0), options.multipath_length_m)
+        graph.add(custom_factor(prior))
+        natives.append(prior)
     if options.free_z:
         loose = 1e3  # no information on x and y: only the height has a prior
         sigmas = np.array([loose, loose, options.z_prior_sigma_m])
@@ -191,7 +184,8 @@ def _build_graph(looks: Looks, noise: NoiseLevels, options: KnownTrajectoryOptio
                 T(0), gtsam.Point3(0.0, 0.0, looks.tag_z_m), gtsam.noiseModel.Diagonal.Sigmas(sigmas)
             )
         )
-    return _Graph(graph, look_factors, look_noise, chain_factors, noise)
+        natives.append(None)
+    return _Graph(graph, natives, look_factor, prior, noise)
 
 
 def _initial_values(looks: Looks, start: FloatArray, options: KnownTrajectoryOptions) -> gtsam.Values:
@@ -205,21 +199,23 @@ def _initial_values(looks: Looks, start: FloatArray, options: KnownTrajectoryOpt
     a = looks.cell_antenna_xyz
     d = np.sqrt((start[0] - a[:, 0]) ** 2 + (start[1] - a[:, 1]) ** 2 + (z - a[:, 2]) ** 2)
     rotated = looks.cell_phasor * np.exp(-1j * looks.cell_wavenumber * d)
-    for c in range(len(looks.channels)):
-        # The offset that maximises channel c's coherence at the start point.
-        values.insert(O(c), float(np.angle(rotated[looks.cell_channel == c].sum())))
+    # The offset that maximises each channel's coherence at the start point.
+    per_channel = np.bincount(looks.cell_channel, rotated.real, len(looks.channels)) + 1j * np.bincount(
+        looks.cell_channel, rotated.imag, len(looks.channels)
+    )
+    values.insert(O(0), np.angle(per_channel))
     if options.multipath:
-        for j in range(looks.knot_s.size):
-            values.insert(U(j), 0.0)
+        values.insert(U(0), np.zeros(looks.n_looks))
     return values
 
 
-def _solve(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int) -> gtsam.Values:
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-7)
-    params.setAbsoluteErrorTol(1e-9)
-    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+def _solve(g: _Graph, values: gtsam.Values, max_iterations: int) -> DenseSolution:
+    try:
+        return dense_lm.solve(
+            g.graph, values, max_iterations, relative_tolerance=1e-7, absolute_tolerance=1e-9, natives=g.natives
+        )
+    except RuntimeError as exc:
+        raise EstimationError(f"the phase residuals are not finite at the start ({exc})") from None
 
 
 def _tag(values: gtsam.Values, options: KnownTrajectoryOptions) -> FloatArray:
@@ -236,17 +232,15 @@ def _read_sigma(looks: Looks, tag: FloatArray | None) -> float:
     (at ``tag``; before the first solve, with ``tag=None``, the raw phases, which is the same
     when the antenna stands still during a cell).
     """
-    squares, dof = 0.0, 0.0
-    for reads, cell, size in zip(looks.reads, looks.read_cell, looks.cell_size):
-        r = reads.phase_rad
-        if tag is not None:
-            p = np.append(tag, looks.tag_z_m)[:3]
-            r = r - reads.wavenumber_rad_m * np.linalg.norm(p - reads.antenna_xyz, axis=1)
-        z = np.exp(1j * r)
-        mean = np.angle(np.bincount(cell, z.real, size.size) + 1j * np.bincount(cell, z.imag, size.size))
-        squares += float(np.sum(wrap_to_pi(r - mean[cell]) ** 2))
-        dof += float(np.sum(size - 1.0))
-    return float(np.sqrt(squares / dof)) if dof > 0 else 0.0
+    r = looks.read_phase
+    if tag is not None:
+        p = np.append(tag, looks.tag_z_m)[:3]
+        r = r - looks.read_wavenumber * np.linalg.norm(p - looks.read_antenna_xyz, axis=1)
+    z = np.exp(1j * r)
+    cell, n = looks.read_cell, looks.n_cells
+    mean = np.angle(np.bincount(cell, z.real, n) + 1j * np.bincount(cell, z.imag, n))
+    dof = float(np.sum(looks.cell_size - 1.0))
+    return float(np.sqrt(np.sum(wrap_to_pi(r - mean[cell]) ** 2) / dof)) if dof > 0 else 0.0
 
 
 def _cell_sigma(g: _Graph, looks: Looks, values: gtsam.Values, read_rad: float, n_params: float) -> float:
@@ -256,21 +250,16 @@ def _cell_sigma(g: _Graph, looks: Looks, values: gtsam.Values, read_rad: float, 
     look wrecked by a fade does not inflate the noise), less the parameters, the multipath
     states counted by how much the data moved them (:func:`_multipath_evidence`).
     """
-    squares: list[FloatArray] = []
-    weights: list[float] = []
-    for factor, model, size in zip(g.look_factors, g.look_noise, looks.cell_size):
-        r = factor.unwhitenedError(values)
-        norm = float(np.linalg.norm(r / _cell_sigmas(size, g.noise)))
-        weights.append(float(model.robust().weight(norm)) if isinstance(model, gtsam.noiseModel.Robust) else 1.0)
-        squares.append(r**2)
-    dof = sum(w * q.size for w, q in zip(weights, squares)) - n_params
+    reader = ValueReader(values)
+    r, _ = g.looks.cell_residuals(reader)
+    weight = g.looks.look_weights(reader)[looks.cell_look]
+    dof = float(np.sum(weight)) - n_params
     if dof <= 0:
         return g.noise.cell_rad
+    squares = weight * r**2
 
     def excess(log_sigma: float) -> float:
-        s2 = np.exp(2.0 * log_sigma)
-        chi2_sum = sum(w * float(np.sum(q / (s2 + read_rad**2 / n))) for w, q, n in zip(weights, squares, looks.cell_size))
-        return chi2_sum - dof
+        return float(np.sum(squares / (np.exp(2.0 * log_sigma) + read_rad**2 / looks.cell_size))) - dof
 
     lo, hi = np.log(MIN_CELL_SIGMA_RAD / 10.0), np.log(10.0)
     if excess(lo) <= 0.0:
@@ -288,52 +277,48 @@ def _cell_correlation(g: _Graph, looks: Looks, values: gtsam.Values) -> float:
     would then count that error many times over. Pooled over channels, each pair weighted by
     its looks' robust weights, clipped to ``[0, 0.9]``.
     """
-    residual: dict[tuple[int, int], tuple[float, float]] = {}
-    for j, (factor, model, size) in enumerate(zip(g.look_factors, g.look_noise, looks.cell_size)):
-        r = factor.unwhitenedError(values)
-        sigma = _cell_sigmas(size, g.noise)
-        w = float(model.robust().weight(np.linalg.norm(r / sigma))) if isinstance(model, gtsam.noiseModel.Robust) else 1.0
-        channel_of_cell = np.zeros(size.size, dtype=np.int64)
-        channel_of_cell[looks.read_cell[j]] = looks.read_channel[j]
-        for c, rc, sc in zip(channel_of_cell, r, sigma):
-            residual[(j, int(c))] = (rc / sc, w)
+    reader = ValueReader(values)
+    r, _ = g.looks.cell_residuals(reader)
+    normalised = r / g.looks.cell_sigma
+    weight = g.looks.look_weights(reader)
+    cell_at = np.full((looks.n_looks, len(looks.channels)), -1)
+    cell_at[looks.cell_look, looks.cell_channel] = np.arange(looks.n_cells)
     lagged, total = 0.0, 0.0
     for port in np.unique(looks.knot_port):
         knots = np.flatnonzero(looks.knot_port == port)
         knots = knots[np.argsort(looks.knot_s[knots])]
-        for a, b in zip(knots[:-1], knots[1:]):
-            for c in range(len(looks.channels)):
-                if (a, c) in residual and (b, c) in residual:
-                    (ra, wa), (rb, wb) = residual[(a, c)], residual[(b, c)]
-                    lagged += wa * wb * ra * rb
-                    total += 0.5 * wa * wb * (ra * ra + rb * rb)
+        a, b = cell_at[knots[:-1]], cell_at[knots[1:]]  # (pairs, channels)
+        both = (a >= 0) & (b >= 0)
+        wab = (weight[knots[:-1], None] * weight[knots[1:], None] * np.ones_like(a))[both]
+        ra, rb = normalised[a[both]], normalised[b[both]]
+        lagged += float(np.sum(wab * ra * rb))
+        total += float(np.sum(0.5 * wab * (ra * ra + rb * rb)))
     return float(np.clip(lagged / total, 0.0, 0.9)) if total > 0 else 0.0
 
 
-def _multipath_evidence(g: _Graph, values: gtsam.Values) -> tuple[float, float]:
+def _multipath_evidence(g: _Graph, solution: DenseSolution) -> tuple[float, float]:
     """``(u' K^-1 u, J - tr(K^-1 Sigma_u))`` of the unit multipath states, over all chains.
 
-    ``K`` is the chain's prior covariance and ``Sigma_u`` the states' posterior covariance; the
+    ``K`` is the chains' prior covariance and ``Sigma_u`` the states' posterior covariance; the
     second number is how many of the ``J`` states the data determine (MacKay's gamma), and
     ``sigma_m^2 * u' K^-1 u / gamma`` is the evidence fixed point for the multipath variance.
     """
-    marginals = gtsam.Marginals(g.graph, values)
-    quadratic, determined = 0.0, 0.0
-    for chain in g.chain_factors:
-        keys = chain.keys()
-        A, _ = chain.linearize(values).jacobian()  # whitened: A' A = K^-1
-        posterior = marginals.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
-        quadratic += 2.0 * chain.error(values)
-        determined += len(keys) - float(np.trace(A.T @ A @ posterior))
-    return quadratic, determined
+    assert g.multipath is not None
+    u = np.asarray(solution.values.atVector(U(0)), dtype=float)
+    A = g.multipath.whitened  # A' A = K^-1
+    try:
+        posterior = solution.covariance([U(0)])
+    except RuntimeError as exc:
+        raise EstimationError(f"these reads do not determine the multipath states ({exc})") from None
+    quadratic = float(np.sum((A @ u) ** 2))
+    return quadratic, float(u.size - np.trace(A.T @ A @ posterior))
 
 
-def _rescaled_states(values: gtsam.Values, looks: Looks, old: NoiseLevels, new: NoiseLevels) -> gtsam.Values:
+def _rescaled_states(values: gtsam.Values, old: NoiseLevels, new: NoiseLevels) -> gtsam.Values:
     """``values`` with the unit multipath states rescaled so that ``m(s)`` stays where it was."""
     out = gtsam.Values(values)
     if old.multipath_rad > 0 and new.multipath_rad > 0:
-        for j in range(looks.knot_s.size):
-            out.update(U(j), out.atDouble(U(j)) * old.multipath_rad / new.multipath_rad)
+        out.update(U(0), np.asarray(out.atVector(U(0))) * old.multipath_rad / new.multipath_rad)
     return out
 
 
@@ -342,7 +327,6 @@ def _inside(area: dict[str, float], p: FloatArray, margin: float) -> bool:
         area["x_min"] - margin <= p[0] <= area["x_max"] + margin
         and area["y_min"] - margin <= p[1] <= area["y_max"] + margin
     )
-
 
 
 # -- the estimator ----------------------------------------------------------------------------------
@@ -384,68 +368,66 @@ def _seeds(
 
 def _graph_solution(
     looks: Looks, starts: list[FloatArray], area: dict[str, float], options: KnownTrajectoryOptions, n_params: int
-) -> tuple[_Graph, gtsam.Values]:
+) -> tuple[_Graph, DenseSolution]:
     """Steps 3 and 4: the best start's optimum, with the noise estimated from its residuals."""
     multipath_rad = options.initial_multipath_rad if options.multipath else 0.0
     noise = NoiseLevels(options.initial_cell_sigma_rad, _read_sigma(looks, None), multipath_rad)
     g = _build_graph(looks, noise, options)
     candidates = []
     for start in starts:
-        solved = _solve(g.graph, _initial_values(looks, start, options), options.start_iterations)
-        candidates.append((g.graph.error(solved), solved))
+        candidates.append(_solve(g, _initial_values(looks, start, options), options.start_iterations))
     margin = 0.1 * max(area["x_max"] - area["x_min"], area["y_max"] - area["y_min"])
-    inside = [c for c in candidates if _inside(area, _tag(c[1], options), margin)]
-    result = min(inside or candidates, key=lambda c: c[0])[1]
+    inside = [c for c in candidates if _inside(area, _tag(c.values, options), margin)]
+    result = min(inside or candidates, key=lambda c: c.error)
 
     for _ in range(options.noise_iterations):
-        read_rad = _read_sigma(looks, _tag(result, options))
+        read_rad = _read_sigma(looks, _tag(result.values, options))
         multipath_rad, determined = 0.0, 0.0
         if options.multipath:
             quadratic, determined = _multipath_evidence(g, result)
             ratio = np.sqrt(quadratic / determined) if determined > 1e-9 else 0.0
             multipath_rad = max(g.noise.multipath_rad * ratio, MIN_CELL_SIGMA_RAD)
         # Correlated cells weigh as fewer independent ones: AR(1) long-run variance.
-        rho = _cell_correlation(g, looks, result)
-        cell_rad = _cell_sigma(g, looks, result, read_rad, n_params + determined) * np.sqrt((1 + rho) / (1 - rho))
+        rho = _cell_correlation(g, looks, result.values)
+        cell_rad = _cell_sigma(g, looks, result.values, read_rad, n_params + determined) * np.sqrt((1 + rho) / (1 - rho))
         new = NoiseLevels(cell_rad, read_rad, float(multipath_rad), rho)
-        result = _rescaled_states(result, looks, g.noise, new)
+        rescaled = _rescaled_states(result.values, g.noise, new)
         g = _build_graph(looks, new, options)
-        result = _solve(g.graph, result, options.max_iterations)
+        result = _solve(g, rescaled, options.max_iterations)
     return g, result
 
 
-def _marginal(g: _Graph, values: gtsam.Values) -> FloatArray:
+def _marginal(solution: DenseSolution) -> FloatArray:
     try:
-        return np.asarray(gtsam.Marginals(g.graph, values).marginalCovariance(T(0)), dtype=float)
+        return solution.covariance([T(0)])
     except RuntimeError as exc:
         raise EstimationError(f"these reads do not determine the tag's position ({exc})") from None
 
 
 def _other_side(
     g: _Graph,
-    values: gtsam.Values,
+    solution: DenseSolution,
     looks: Looks,
-    r: TagReads,
     track: AntennaTrack,
     options: KnownTrajectoryOptions,
-) -> tuple[SideHypothesis, FloatArray, gtsam.Values] | None:
+) -> tuple[SideHypothesis, FloatArray, DenseSolution] | None:
     """The mirror image across a straight pass, scored by phase and beam, with its covariance
-    and the graph's values at its optimum."""
+    and the graph's optimum there."""
     centre, direction, rms = straight_line(track.xyz[:, :2])
     if rms > STRAIGHT_RMS_M:
         return None
-    position = _tag(values, options)
+    position = _tag(solution.values, options)
     start = mirror_across(position, centre, direction)
-    mirrored = _solve(g.graph, _initial_values(looks, start, options), options.max_iterations)
+    mirrored = _solve(g, _initial_values(looks, start, options), options.max_iterations)
     # Graph error is -log likelihood (up to a constant), so its difference is a log-odds.
-    phase_odds = float(g.graph.error(mirrored) - g.graph.error(values))
-    other = _tag(mirrored, options)
+    phase_odds = float(mirrored.error - solution.error)
+    other = _tag(mirrored.values, options)
     half_width = np.radians(options.beam_half_width_deg)
     beam_odds = side_log_odds(position, other, track, half_width, options.back_gain_db)
     odds = phase_odds + beam_odds
     probability = float(1.0 / (1.0 + np.exp(np.clip(odds, -700.0, 700.0))))
     try:
-        covariance = _marginal(g, mirrored) + options.systematic_sigma_m**2 * np.eye(other.size)
+        covariance = _marginal(mirrored) + options.systematic_sigma_m**2 * np.eye(other.size)
     except EstimationError:
         covariance = np.zeros((other.size, other.size))
     return SideHypothesis(other, probability, phase_odds, beam_odds), covariance, mirrored
@@ -474,6 +456,25 @@ def fit_known_trajectory(
     Raises:
         EstimationError: no usable reads, no aperture, too few measurements, or no area.
     """
+    r, track = usable_reads(reads, poses, antennas)
+    return fit_tracked_reads(r, track, area, phase_wrap_rad=phase_wrap_rad, options=options)
+
+
+def fit_tracked_reads(
+    r: TagReads,
+    track: AntennaTrack,
+    area: dict[str, float] | None,
+    *,
+    phase_wrap_rad: float = TWO_PI,
+    options: KnownTrajectoryOptions | None = None,
+) -> KnownTrajectoryFit:
+    """:func:`fit_known_trajectory` on reads already put against their antenna
+    (``fg_rfid.known_trajectory.looks.usable_reads``): ``locate --all-tags`` interpolates the
+    trajectory once for every tag's reads.
+
+    Raises:
+        EstimationError: no reads, no aperture, too few measurements, or no area.
+    """
     options = options or KnownTrajectoryOptions()
     area = options.area or area
     if area is None:
@@ -481,7 +482,6 @@ def fit_known_trajectory(
             "the recording's setup gives no area: say where the tag can be (KnownTrajectoryOptions.area); "
             "it also tells the two sides of a straight trajectory apart"
         )
-    r, track = usable_reads(reads, poses, antennas)
     if track.has_boresight:
         keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
         r, track = r.select(keep), track.select(keep)
@@ -503,11 +503,11 @@ def fit_known_trajectory(
         )
     g, result = _graph_solution(looks, starts, area, options, n_params)
     systematic = options.systematic_sigma_m**2 * np.eye(3 if free_z else 2)
-    covariance = _marginal(g, result) + systematic
-    position = _tag(result, options)
+    covariance = _marginal(result) + systematic
+    position = _tag(result.values, options)
     other_side, ambiguous = None, False
     if track.has_boresight:
-        found = _other_side(g, result, looks, r, track, options)
+        found = _other_side(g, result, looks, track, options)
         if found is not None:
             other_side, other_covariance, mirrored = found
             if other_side.probability > 0.5:
@@ -522,18 +522,15 @@ def fit_known_trajectory(
             ambiguous = other_side.probability > options.ambiguous_probability
             if ambiguous:
                 covariance = mixture_covariance(position, covariance, other_side.position, other_covariance, other_side.probability)
-    downweighted = 0
-    for factor, model, size in zip(g.look_factors, g.look_noise, looks.cell_size):
-        if isinstance(model, gtsam.noiseModel.Robust):
-            norm = float(np.linalg.norm(factor.unwhitenedError(result) / _cell_sigmas(size, g.noise)))
-            downweighted += int(model.robust().weight(norm) < 1.0)
+    downweighted = int(np.count_nonzero(g.looks.look_weights(ValueReader(result.values)) < 1.0))
+    offsets = np.asarray(result.values.atVector(O(0)), dtype=float)
     return KnownTrajectoryFit(
         position=position,
         covariance=covariance,
         noise=g.noise,
-        offsets_rad={ch: float(wrap_to_pi(result.atDouble(O(c)))) for c, ch in enumerate(looks.channels)},
+        offsets_rad={ch: float(wrap_to_pi(offsets[c])) for c, ch in enumerate(looks.channels)},
         starts=starts,
-        cost=float(g.graph.error(result)),
+        cost=float(result.error),
         n_reads=looks.n_reads,
         n_cells=looks.n_cells,
         downweighted_looks=downweighted,

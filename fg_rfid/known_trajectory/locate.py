@@ -1,8 +1,9 @@
 """``fg-rfid locate`` on known_trajectory recordings: one tag, or every tag in one pass.
 
 The file is read once (``Recording.reads()`` streams every read, ``device_poses()`` the
-trajectory) and each EPC's reads are handed to :func:`fit_known_trajectory`; ``runtime_s`` is
-the estimators' own time, without reading the file.
+trajectory), the trajectory is interpolated once at every read, and each EPC's reads are
+handed to the estimator (``fit_tracked_reads``); ``runtime_s`` is the estimators' own time
+(the shared interpolation included), without reading the file.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import numpy as np
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import LocateResult, TargetEstimate, _num
-from fg_rfid.known_trajectory.graph import KnownTrajectoryFit, fit_known_trajectory
+from fg_rfid.known_trajectory.graph import KnownTrajectoryFit, fit_known_trajectory, fit_tracked_reads
+from fg_rfid.known_trajectory.looks import NO_READ_IN_SPAN, usable_reads
 from fg_rfid.known_trajectory.options import KnownTrajectoryOptions
 from fg_rfid.recording import Recording, open_recording
 
@@ -147,22 +149,34 @@ def locate_all_tags(
     reads = recording.reads()
     poses = recording.device_poses()
     references = {str(t.get("epc")) for t in setup.reference_tags or []}
-    order = np.argsort(reads.epc, kind="stable")
-    epcs, first = np.unique(reads.epc[order], return_index=True)
-    bounds = [*first[1:], order.size]
-    targets, total = [], 0.0
-    for epc, lo, hi in zip(epcs, first, bounds):
-        if str(epc) in references:
-            continue
+    started = time.perf_counter()
+    try:
+        # The trajectory is interpolated once, at every read of every tag.
+        usable, track = usable_reads(reads, poses, setup.antennas)
+        shared_error = None
+    except EstimationError as exc:
+        usable, track, shared_error = reads.select(np.zeros(len(reads), dtype=bool)), None, str(exc)
+    shared = time.perf_counter() - started
+    epcs = sorted(set(np.unique(reads.epc).tolist()) - references)
+    order = np.argsort(usable.epc, kind="stable")
+    keys = usable.epc[order]
+    targets, total = [], shared
+    for epc in epcs:
         started = time.perf_counter()
-        try:
-            fit: KnownTrajectoryFit | None = fit_known_trajectory(
-                reads.select(np.sort(order[lo:hi])), poses, setup.area,
-                phase_wrap_rad=setup.phase_wrap_rad, antennas=setup.antennas, options=options,
-            )
-            error = None
-        except EstimationError as exc:
-            fit, error = None, str(exc)
+        mine = np.sort(order[np.searchsorted(keys, epc, "left") : np.searchsorted(keys, epc, "right")])
+        fit: KnownTrajectoryFit | None = None
+        if track is None:
+            error = shared_error
+        elif mine.size == 0:
+            error = NO_READ_IN_SPAN
+        else:
+            try:
+                fit = fit_tracked_reads(
+                    usable.select(mine), track.select(mine), setup.area, phase_wrap_rad=setup.phase_wrap_rad, options=options
+                )
+                error = None
+            except EstimationError as exc:
+                error = str(exc)
         runtime = time.perf_counter() - started
         total += runtime
         targets.append(TagTarget(str(epc), fit, runtime, error))

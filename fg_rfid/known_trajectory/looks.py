@@ -20,13 +20,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.errors import EstimationError
-from fg_rfid.factors import PhaseReads
 from fg_rfid.known_trajectory.track import AntennaTrack, antenna_track
 from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+NO_READ_IN_SPAN = (
+    "none of the tag's reads lies within the time span of /device/pose: the antenna position of every read is unknown"
+)
 
 
 @dataclass
@@ -37,10 +40,12 @@ class Looks:
     doubled, and its wavenumber with it), so the factors see one convention.
     """
 
-    reads: list[PhaseReads]  # per look
-    read_cell: list[IntArray]  # per look: the look-local cell of each read
-    read_channel: list[IntArray]  # per look: channel of each read
-    cell_size: list[FloatArray]  # per look: reads in each of its cells
+    read_phase: FloatArray  # (n,) each read's phase, scaled to a 2 pi wrap
+    read_wavenumber: FloatArray  # (n,) its round-trip wavenumber, scaled with it
+    read_antenna_xyz: FloatArray  # (n, 3) its antenna's phase centre
+    read_cell: IntArray  # (n,) its cell
+    cell_look: IntArray  # (C,) look (= knot) of every cell, non-decreasing: a look's cells are one run
+    cell_size: FloatArray  # (C,) reads in every cell
     cell_channel: IntArray  # (C,) channel of every cell, all looks
     cell_phasor: NDArray[np.complex128]  # (C,) sum of exp(j phase) over the cell's reads
     cell_wavenumber: FloatArray  # (C,)
@@ -56,6 +61,15 @@ class Looks:
     @property
     def n_cells(self) -> int:
         return int(self.cell_channel.size)
+
+    @property
+    def n_looks(self) -> int:
+        return int(self.knot_s.size)
+
+    @property
+    def look_start(self) -> IntArray:
+        """``(J + 1,)``: look ``j``'s cells are ``look_start[j] : look_start[j + 1]``."""
+        return np.searchsorted(self.cell_look, np.arange(self.n_looks + 1)).astype(np.int64)
 
 
 def usable_reads(
@@ -73,10 +87,7 @@ def usable_reads(
     usable = (reads.t_ns >= poses.t_ns[0]) & (reads.t_ns <= poses.t_ns[-1]) & np.isfinite(reads.phase_rad)
     usable &= np.isfinite(reads.frequency_hz) & (reads.frequency_hz > 0)
     if not np.any(usable):
-        raise EstimationError(
-            "none of the tag's reads lies within the time span of /device/pose: the antenna position "
-            "of every read is unknown"
-        )
+        raise EstimationError(NO_READ_IN_SPAN)
     r = reads.select(usable)
     return r, antenna_track(r, poses, antennas)
 
@@ -123,27 +134,18 @@ def group_looks(
     cell = cell.ravel()
     n_cells = cell_keys.shape[0]
     size = np.bincount(cell, minlength=n_cells).astype(float)
-    first_cell = np.searchsorted(cell_keys[:, 0], np.arange(n_knots))
     z = tag_z_m if tag_z_m is not None else float(np.mean(antenna_xyz[:, 2]))
-    order = np.argsort(knot, kind="stable")
-    bounds = np.searchsorted(knot[order], np.arange(n_knots + 1))
-    look_reads, look_cell, look_channel, look_size = [], [], [], []
-    for j in range(n_knots):
-        idx = order[bounds[j] : bounds[j + 1]]
-        local = cell[idx] - first_cell[j]
-        look_reads.append(PhaseReads(phase[idx], k[idx], antenna_xyz[idx], tag_z_m=z))
-        look_cell.append(local)
-        look_channel.append(channel[idx])
-        look_size.append(size[first_cell[j] : first_cell[j] + local.max() + 1])
 
     def cell_mean(values: FloatArray) -> FloatArray:
         return np.bincount(cell, values, n_cells) / size
 
     return Looks(
-        reads=look_reads,
-        read_cell=look_cell,
-        read_channel=look_channel,
-        cell_size=look_size,
+        read_phase=phase,
+        read_wavenumber=k,
+        read_antenna_xyz=antenna_xyz,
+        read_cell=cell,
+        cell_look=cell_keys[:, 0].astype(np.int64),
+        cell_size=size,
         cell_channel=cell_keys[:, 1].astype(np.int64),
         cell_phasor=np.bincount(cell, np.cos(phase), n_cells) + 1j * np.bincount(cell, np.sin(phase), n_cells),
         cell_wavenumber=cell_mean(k),
