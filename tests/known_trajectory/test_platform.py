@@ -11,9 +11,10 @@ import pytest
 from fg_rfid.cli import main
 from fg_rfid.errors import RecordingError
 from fg_rfid.known_trajectory import fit_known_trajectory, locate_all_tags
+from fg_rfid.known_trajectory.looks import NO_READ_IN_SPAN
 from fg_rfid.known_trajectory.platform import merge_platform
 from fg_rfid.known_trajectory.track import antenna_track
-from fg_rfid.recording import open_recording
+from fg_rfid.recording import TagReads, open_recording
 from tests.known_trajectory.simulated import straight_pass, write_pass
 
 HEIGHTS_M = (1.5, 1.0, 0.5)
@@ -95,3 +96,25 @@ def test_all_tags_lists_a_tag_it_cannot_locate(tmp_path: Path) -> None:
     result = locate_all_tags(path)
     assert len(result.targets) == 1 and result.targets[0].fit is None
     assert result.to_json()["targets"][0]["x"] is None and "aperture" in result.targets[0].error
+
+
+def test_all_tags_interpolates_once_and_fits_each_tag_as_alone(tmp_path: Path) -> None:
+    near, poses = straight_pass(41, np.array([2.0, -1.0]), boresight_rad=-np.pi / 2)
+    far, _ = straight_pass(42, np.array([3.0, -1.4]), boresight_rad=-np.pi / 2)
+    late, _ = straight_pass(43, np.array([1.0, -1.0]), boresight_rad=-np.pi / 2)
+    far.epc[:] = "E201"
+    late.epc[:] = "E202"
+    late.t_ns[:] += int(poses.t_ns[-1]) + 1  # read after the trajectory ends: no antenna position
+    reads = TagReads.concatenate([near, far, late])
+    path = write_pass(tmp_path / "three.mcap", reads.select(np.argsort(reads.t_ns, kind="stable")), poses)
+    result = locate_all_tags(path)
+    assert [t.epc for t in result.targets] == ["E200", "E201", "E202"]
+    recording = open_recording(path)
+    setup = recording.setup
+    for target in result.targets[:2]:
+        alone = fit_known_trajectory(
+            recording.reads(target.epc), recording.device_poses(), setup.area, phase_wrap_rad=setup.phase_wrap_rad
+        )
+        assert target.fit is not None
+        np.testing.assert_allclose(target.fit.position, alone.position, atol=1e-9)
+    assert result.targets[2].fit is None and result.targets[2].error == NO_READ_IN_SPAN
