@@ -13,7 +13,7 @@ pass (and of those, how many with a 2-sigma ellipse that excludes the truth), th
 error, the estimator's time per tag, and two baselines on the same tags and reads:
 
 - **coherence search**: the beam-weighted phase-coherence peak the graph starts from
-  (antenna facing direction and strong reads, a 2 cm grid);
+  (antenna facing direction and strong reads, 2 cm across the boresight, 6 cm along it, then refined);
 - **plain least squares**: wrapped phase residuals of the same reads, one offset per antenna,
   no multipath model and no robust loss (scipy), started from the same peak.
 
@@ -62,6 +62,7 @@ INSIDE_2SIGMA = float(chi2.ppf(0.954500, 2))
 CANDIDATES: dict[str, KnownTrajectoryOptions] = {
     "beam 70 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1),
     "beam 50 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
+    "beam 50 deg, multipath": KnownTrajectoryOptions(knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
 }
 
 Drive = tuple[TagReads, DevicePoses, Setup]
@@ -217,7 +218,8 @@ def _cm(value: float) -> str:
     return f"{100 * value:.1f}"
 
 
-def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall_s: float, tuning: dict) -> str:
+def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall_s: float, tuning: dict,
+             load: tuple[float, float]) -> str:
     lines = [
         "# Known trajectory on a robot: leave one experiment out",
         "",
@@ -262,6 +264,8 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall
         f"- {cpu_name()}, cpu_count {os.cpu_count()} (shared with other jobs while this ran)",
         f"- {platform.platform()}, Python {platform.python_version()}, numpy {np.__version__}, gtsam {metadata.version('gtsam')}",
         f"- time per tag is the estimator's own (file reading and merging excluded); whole run {wall_s:.0f} s",
+        f"- load average (1 min, `uptime`) {load[0]:.1f} at the start of the run and {load[1]:.1f} at its end, on 2 cores:"
+        " with more than two runnable jobs the wall time per tag grows in proportion",
         "",
     ]
     return "\n".join(lines)
@@ -280,6 +284,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     truth = json.loads(truth_path.read_text())
     started = time.perf_counter()
+    load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as work:
         drives = load_drives(args.data, Path(work))
     results = {name: run(drives, truth, options, DRIVES, args.tags, args.workers) for name, options in CANDIDATES.items()}
@@ -294,7 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.perf_counter() - started
     command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "README.md").write_text(markdown(report, chosen, command, wall, tuning))
+    (args.out / "README.md").write_text(markdown(report, chosen, command, wall, tuning, (load_start, os.getloadavg()[0])))
     document = {
         "held_out": report,
         "chosen": chosen,
