@@ -23,6 +23,7 @@ from scipy.ndimage import maximum_filter
 
 from fg_rfid.known_trajectory.looks import Looks
 from fg_rfid.known_trajectory.track import AntennaTrack
+from fg_rfid.signal import TWO_PI
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -107,31 +108,41 @@ def read_amplitude(rssi_dbm: FloatArray, port: IntArray) -> FloatArray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _beam_coherence(
-    points: FloatArray, phasor: NDArray[np.complex128], wavenumber: FloatArray, channel: IntArray, n_channels: int,
-    xyz: FloatArray, boresight_x: FloatArray, boresight_y: FloatArray, floor: float,
+    points: FloatArray, phasor_re: FloatArray, phasor_im: FloatArray, wavenumber: FloatArray, channel: IntArray,
+    n_channels: int, xyz: FloatArray, boresight_x: FloatArray, boresight_y: FloatArray, floor: float,
 ) -> FloatArray:
-    # One fused loop: a read whose beam misses the point (gain 0: most reads of the other
-    # passes) costs a dot product, not a complex exponential.
+    # One fused loop: a read whose beam misses the point (gain 0) costs a dot product, not a
+    # complex exponential. The phase is reduced modulo 2 pi in double precision and its cosine
+    # and sine taken in single precision (1e-7 rad: far below the phase noise, and the search
+    # only ranks points), which halves the cost of the trigonometry.
     out = np.empty(points.shape[0])
-    sums = np.empty(n_channels, dtype=np.complex128)
+    sum_re = np.empty(n_channels)
+    sum_im = np.empty(n_channels)
+    scale = 1.0 / (1.0 - floor)
     for q in range(points.shape[0]):
-        sums[:] = 0.0
+        sum_re[:] = 0.0
+        sum_im[:] = 0.0
         for i in range(xyz.shape[0]):
             dx = points[q, 0] - xyz[i, 0]
             dy = points[q, 1] - xyz[i, 1]
-            horizontal = math.sqrt(dx * dx + dy * dy)
-            cos_off = (dx * boresight_x[i] + dy * boresight_y[i]) / max(horizontal, 1e-9)
-            gain = min((cos_off - floor) / (1.0 - floor), 1.0)
+            horizontal2 = dx * dx + dy * dy
+            cos_off = (dx * boresight_x[i] + dy * boresight_y[i]) / max(math.sqrt(horizontal2), 1e-9)
+            gain = min((cos_off - floor) * scale, 1.0)
             if gain <= 0.0:
                 continue
             dz = points[q, 2] - xyz[i, 2]
-            angle = -wavenumber[i] * math.sqrt(horizontal * horizontal + dz * dz)
-            sums[channel[i]] += gain * phasor[i] * complex(math.cos(angle), math.sin(angle))
+            angle = wavenumber[i] * math.sqrt(horizontal2 + dz * dz)
+            reduced = np.float32(angle - TWO_PI * math.floor(angle / TWO_PI))
+            # gain * z_i * exp(-j angle)
+            c, s = gain * math.cos(reduced), -gain * math.sin(reduced)
+            k = channel[i]
+            sum_re[k] += phasor_re[i] * c - phasor_im[i] * s
+            sum_im[k] += phasor_re[i] * s + phasor_im[i] * c
         total = 0.0
-        for c in range(n_channels):
-            total += abs(sums[c])
+        for k in range(n_channels):
+            total += math.sqrt(sum_re[k] * sum_re[k] + sum_im[k] * sum_im[k])
         out[q] = total
     return out
 
@@ -151,8 +162,8 @@ def beam_coherence(
     antenna towards ``p`` (:func:`beam_gain`).
     """
     return _beam_coherence(
-        np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(phasor, dtype=np.complex128),
-        np.ascontiguousarray(wavenumber, dtype=float), np.ascontiguousarray(channel, dtype=np.int64), int(n_channels),
+        np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(phasor.real, dtype=float),
+        np.ascontiguousarray(phasor.imag, dtype=float), np.ascontiguousarray(wavenumber, dtype=float), np.ascontiguousarray(channel, dtype=np.int64), int(n_channels),
         np.ascontiguousarray(track.xyz, dtype=float), np.cos(track.boresight_rad), np.sin(track.boresight_rad),
         float(np.cos(half_width_rad)),
     )

@@ -33,7 +33,8 @@ def test_beam_coherence_is_its_definition() -> None:
     cos_off = (dx * np.cos(track.boresight_rad) + dy * np.sin(track.boresight_rad)) / np.hypot(dx, dy)
     terms = beam_gain(cos_off, half_width) * phasor[None, :] * np.exp(-1j * k[None, :] * d)
     expected = np.abs(terms[:, channel == 0].sum(axis=1)) + np.abs(terms[:, channel == 1].sum(axis=1))
-    np.testing.assert_allclose(beam_coherence(points, phasor, k, channel, 2, track, half_width), expected, rtol=1e-10)
+    # Single-precision cosines and sines: a few parts in 10^7 (a wrong phase or gain is off by far more).
+    np.testing.assert_allclose(beam_coherence(points, phasor, k, channel, 2, track, half_width), expected, rtol=1e-5, atol=1e-9)
 
 
 @pytest.mark.parametrize("seed", [3, 4])
