@@ -2,9 +2,9 @@
 
 - **Start-up**: the wall time of ``python -c pass``, ``fg-rfid --version`` and ``fg-rfid info``
   on the bundled recordings; for ``locate`` and ``track``, the command's wall time against the
-  estimator's own time (the library call, in a process that has already imported it): what the
-  command adds is the difference (imports, argument parsing, printing). Each the median of
-  ``--repeats`` runs, after one run that fills the compiled-kernel cache.
+  estimator's own time (the ``runtime_s`` it reports): what the command adds is the difference
+  (interpreter start, imports, reading the file, printing). Each the median of ``--repeats``
+  runs, after one run that fills the compiled-kernel cache.
 - **Tracker**: the fixed-antenna factor graph (``track``, the default ``fg``) on realistic
   recordings (random antenna offsets, ETSI hopping, a reference tag, two scatterers, pair
   dropouts: the stress matrix's base, ``comparisons.stress.FIXED_BASE``) of 90 s on report
@@ -74,15 +74,6 @@ def _wall(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, st
     return wall, done.stdout
 
 
-_ESTIMATOR = """
-import sys, time
-from {module} import {function}
-tic = time.perf_counter()
-{function}(sys.argv[1])
-print(time.perf_counter() - tic)
-"""
-
-
 def startup(repeats: int) -> dict[str, Any]:
     """Start-up and command overhead (see the module doc)."""
     cli = _cli()
@@ -97,17 +88,15 @@ def startup(repeats: int) -> dict[str, Any]:
     for name, argv in commands.items():
         _wall(argv)
         out["commands"][name] = float(np.median([_wall(argv)[0] for _ in range(repeats)]))
-    for name, module, function, argv in (
-        ("locate", "fg_rfid.handheld.locate", "locate", cli + ["locate", handheld, "--json"]),
-        ("track", "fg_rfid.fixed.track", "track", cli + ["track", fixed, "--json"]),
-    ):
-        code = _ESTIMATOR.format(module=module, function=function)
-        path = argv[2]
+    for name, argv in (("locate", cli + ["locate", handheld, "--json"]), ("track", cli + ["track", fixed, "--json"])):
         _wall(argv)  # fills the compiled-kernel cache
-        walls = [_wall(argv)[0] for _ in range(repeats)]
-        own = [float(_wall([sys.executable, "-c", code, path])[1].split()[-1]) for _ in range(repeats)]
+        runs = [_wall(argv) for _ in range(repeats)]
+        walls = [wall for wall, _ in runs]
+        # The estimator's own time is what it reports (``runtime_s``): the rest of the command's
+        # wall time is start-up, imports, reading the file and printing.
+        own = [float(json.loads(stdout)["runtime_s"]) for _, stdout in runs]
         out["estimators"][name] = {"command_s": float(np.median(walls)), "estimator_s": float(np.median(own)),
-                                   "overhead_s": float(np.median(walls) - np.median(own))}
+                                   "overhead_s": float(np.median(np.subtract(walls, own)))}
     return out
 
 
