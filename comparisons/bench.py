@@ -151,6 +151,8 @@ def handheld_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         n = max(len(result.estimates), 1)
         for est in result.estimates:
+            if not est.located:  # a weak SCAN no method could fit: no figure to score
+                continue
             truth = sim.truth.scans[est.scan]
             bound = bounds[est.scan]
             dist_err = est.distance_m - truth.distance_m

@@ -83,6 +83,8 @@ def run_one(task: tuple[str, int, str, int]) -> dict[str, Any]:
     pf_estimates, _ = run_particle_filter(session, seed=seed)
     for name, estimates in (("fg", fg_estimates), ("pf", pf_estimates)):
         for est, truth in zip(estimates, sim.truth.scans):
+            if not est.located:  # a weak SCAN that could not be fitted: no figure to score
+                continue
             out[name].append({
                 "scan": est.scan, "true_distance_m": truth.distance_m, "true_bearing_deg": truth.bearing_deg,
                 "distance_m": est.distance_m, "bearing_deg": est.bearing_deg,

@@ -53,6 +53,8 @@ def run_one(task: tuple[str, int, str]) -> list[dict]:
     runtime = time.perf_counter() - start
     rows = []
     for est, truth in zip(estimates, sim.truth.scans, strict=True):
+        if not est.located:  # a weak SCAN before any update: no figure to score
+            continue
         rows.append({
             "scenario": scenario, "seed": seed, "prior": prior, "scan": est.scan,
             "true_distance_m": truth.distance_m, "true_bearing_deg": truth.bearing_deg,

@@ -240,12 +240,19 @@ def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, An
             continue
         within_d, within_b = [], []
         for est in result.estimates:
+            if not est.located:
+                continue
             truth = sim.truth.scans[est.scan]
             if est.sigma_distance_m is not None:
                 within_d.append(bool(abs(est.distance_m - truth.distance_m) <= est.sigma_distance_m))
             if est.sigma_bearing_deg is not None:
                 within_b.append(bool(abs(wrap_deg(est.bearing_deg - truth.bearing_deg)) <= est.sigma_bearing_deg))
         final = result.estimates[-1]
+        if not final.located:
+            # The walk's last SCAN could not be fitted (a weak SCAN of the scan baseline, or a
+            # walk no SCAN of which the method could use): the walk has no final estimate.
+            records.append({**head, "method": method, "failed": f"no estimate at the final SCAN {final.scan} (weak)"})
+            continue
         truth = sim.truth.scans[final.scan]
         records.append(
             {
@@ -253,7 +260,7 @@ def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, An
                 "method": method,
                 "scans": len(sim.truth.scans),
                 "estimates": len(result.estimates),
-                "weak_estimates": sum(bool(getattr(e, "weak", False)) for e in result.estimates),
+                "weak_estimates": sum(e.weak for e in result.estimates),
                 "final_scan": int(final.scan),
                 "final_distance_error_m": float(final.distance_m - truth.distance_m),
                 "final_bearing_error_deg": float(wrap_deg(final.bearing_deg - truth.bearing_deg)),
