@@ -41,23 +41,30 @@ IntArray = NDArray[np.int64]
 
 def robust_scale(norm: FloatArray, threshold: FloatArray, kernel: RobustKernel) -> tuple[FloatArray, FloatArray]:
     """``(s, ds/dx)`` of the robust scale ``s(x) = f(x) / x`` at each look's whitened norm ``x``
-    (see the module docstring); ``s = 1`` where the loss is quadratic."""
-    x = np.maximum(norm, 1e-300)
-    c = threshold
+    (see the module docstring); ``s = 1`` where the loss is quadratic (a look the multipath
+    state fits exactly has ``x = 0``)."""
+    x = np.asarray(norm, dtype=float)
+    c = np.broadcast_to(threshold, x.shape)
+    s, ds = np.ones_like(x), np.zeros_like(x)
     if kernel is RobustKernel.NONE:
-        return np.ones_like(x), np.zeros_like(x)
+        return s, ds
     if kernel is RobustKernel.HUBER:
-        outer = x > c
-        f = np.sqrt(np.where(outer, 2.0 * c * x - c * c, x * x))
-        df = np.where(outer, c / f, 1.0)
+        on = x > c
+        f = np.sqrt(2.0 * c[on] * x[on] - c[on] ** 2)
+        df = c[on] / f
     else:
         z = (x / c) ** 2
+        # Below this, s = sqrt(log1p(z) / z) = 1 - z / 4 + ..., so ds/dx = -x / (2 c^2).
         small = z < 1e-8
-        log1p = np.where(small, z, np.log1p(z))
-        f = np.where(small, x, c * np.sqrt(log1p))
-        df = np.where(small, 1.0, x / (c * (1.0 + z) * np.sqrt(np.where(small, 1.0, log1p))))
-    s = f / x
-    return s, (df - s) / x
+        s[small] = 1.0 - 0.25 * z[small]
+        ds[small] = -0.5 * x[small] / c[small] ** 2
+        on = ~small
+        log1p = np.log1p(z[on])
+        f = c[on] * np.sqrt(log1p)
+        df = x[on] / (c[on] * (1.0 + z[on]) * np.sqrt(log1p))
+    s[on] = f / x[on]
+    ds[on] = (df - s[on]) / x[on]
+    return s, ds
 
 
 def robust_weight(norm: FloatArray, threshold: FloatArray, kernel: RobustKernel) -> FloatArray:
@@ -143,7 +150,8 @@ class LookFactor:
         lk = self.looks
         r, j_tag = self.cell_residuals(values, jacobian)
         e = r / self.cell_sigma
-        scale, dscale = robust_scale(self.look_norms(r), self.threshold, self.kernel)
+        norms = self.look_norms(r)
+        scale, dscale = robust_scale(norms, self.threshold, self.kernel)
         out = scale[lk.cell_look] * e
         if not jacobian:
             return out, None
@@ -155,11 +163,11 @@ class LookFactor:
         whitened[cells, self.dim + lk.cell_channel] = -1.0 / self.cell_sigma
         if self.multipath_rad > 0:
             whitened[cells, self.dim + n_channels + lk.cell_look] = -self.multipath_rad / self.cell_sigma
-        norms = np.maximum(self.look_norms(r), 1e-300)
-        # d (s(x) e) = s de + e s'(x) (e' de) / x, look by look.
+        # d (s(x) e) = s de + e s'(x) (e' de) / x, look by look (s' = 0 near x = 0).
+        per_norm = np.divide(dscale, norms, out=np.zeros_like(norms), where=norms > 0)
         gradient = np.add.reduceat(e[:, None] * whitened, lk.look_start[:-1], axis=0)
         out_jac = scale[lk.cell_look, None] * whitened
-        out_jac += (e * (dscale / norms)[lk.cell_look])[:, None] * gradient[lk.cell_look]
+        out_jac += (e * per_norm[lk.cell_look])[:, None] * gradient[lk.cell_look]
         return out, out_jac
 
 

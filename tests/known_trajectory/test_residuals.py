@@ -103,3 +103,24 @@ def test_robust_scale_and_weight() -> None:
     np.testing.assert_allclose(ds, (robust_scale(x + h, c, RobustKernel.HUBER)[0] - s) / h, rtol=1e-4, atol=1e-9)
     np.testing.assert_allclose(robust_weight(x, c, RobustKernel.HUBER), [1.0, 1.0, 2.0 / 3.0, 0.2])
     np.testing.assert_allclose(robust_weight(x, c, RobustKernel.CAUCHY), 1.0 / (1.0 + (x / c) ** 2))
+
+
+@pytest.mark.parametrize("kernel", [RobustKernel.HUBER, RobustKernel.CAUCHY])
+def test_a_look_fitted_exactly_keeps_a_finite_jacobian(kernel: RobustKernel) -> None:
+    # A look of one cell is fitted exactly by its multipath state: its norm is 0.
+    s, ds = robust_scale(np.array([0.0, 1e-200, 1e-3]), np.full(3, 2.0), kernel)
+    np.testing.assert_allclose(s, 1.0, atol=1e-6)
+    assert np.all(np.isfinite(ds))
+    looks = _looks()
+    factor = LookFactor(looks, T(0), O(0), U(0), 2, 0.3, np.full(looks.n_cells, 0.1),
+                        np.sqrt(chi2.ppf(0.95, np.bincount(looks.cell_look))), kernel)
+    values = _values(2, np.array([1.0]), np.zeros(looks.n_looks))
+    r, _ = factor.cell_residuals(ValueReader(values))
+    # Put look 0's states where its residual vanishes (one cell: the state absorbs it).
+    assert looks.look_start[1] == 1  # one channel: one cell per look
+    states = np.zeros(looks.n_looks)
+    states[0] = float(r[0]) / 0.3
+    values = _values(2, np.array([1.0]), states)
+    out, jac = factor.evaluate(ValueReader(values), True)
+    assert abs(out[0]) < 1e-9
+    assert np.all(np.isfinite(out)) and jac is not None and np.all(np.isfinite(jac))
