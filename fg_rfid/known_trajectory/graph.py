@@ -309,7 +309,7 @@ def _multipath_evidence(g: _Graph, solution: DenseSolution) -> tuple[float, floa
     try:
         posterior = solution.covariance([U(0)])
     except RuntimeError as exc:
-        raise EstimationError(f"these reads do not determine the multipath states ({exc})") from None
+        raise EstimationError(f"these reads do not determine the tag's position and the offsets ({exc})") from None
     quadratic = float(np.sum((A @ u) ** 2))
     return quadratic, float(u.size - np.trace(A.T @ A @ posterior))
 
