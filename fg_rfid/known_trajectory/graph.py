@@ -104,7 +104,6 @@ from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 @dataclass
