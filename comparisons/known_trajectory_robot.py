@@ -17,6 +17,11 @@ error, the estimator's time per tag, and two baselines on the same tags and read
 - **plain least squares**: wrapped phase residuals of the same reads, one offset per antenna,
   no multipath model and no robust loss (scipy), started from the same peak.
 
+Two diagnostics say where the height error comes from: the height error against the
+horizontal one beside the graph's own sigma_z against its horizontal sigma (the geometry), and
+the phase at the true positions (:func:`truth_phase_statistics`: whether the truth, the
+trajectory and a constant offset between the antennas explain the reads).
+
 Run: ``python -m comparisons.known_trajectory_robot [--data DIR] [--out DIR] [--tags N]``.
 """
 
@@ -140,6 +145,39 @@ def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, 
     )
 
 
+def phase_at_truth(reads: TagReads, poses: DevicePoses, setup: Setup, truth: list[float],
+                   options: KnownTrajectoryOptions) -> dict[int, complex]:
+    """Each antenna port's mean phasor ``mean exp(j (phase - k d))`` of the reads the estimator
+    keeps, at the tag's true position: its modulus says how well the truth and the trajectory
+    explain the phase (1 if perfectly), its angle is the port's offset there."""
+    r, track = usable_reads(reads, poses, setup.antennas)
+    keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
+    keep &= track.off_boresight_rad(np.asarray(truth)) <= np.radians(options.beam_half_width_deg)
+    phase, k = scaled_phase(r.select(keep), setup.phase_wrap_rad)
+    z = np.exp(1j * (phase - k * np.linalg.norm(track.xyz[keep] - np.asarray(truth)[None, :], axis=1)))
+    ports = r.antenna[keep]
+    return {int(p): complex(np.mean(z[ports == p])) for p in np.unique(ports)}
+
+
+def truth_phase_statistics(drive: Drive, truth: dict[str, list[float]], options: KnownTrajectoryOptions) -> dict[str, float]:
+    """Over a drive's tags, at the true positions: the median modulus of each port's mean phasor,
+    and how well the ports' offset differences (to the lowest port) repeat from tag to tag (the
+    resultant length of ``exp(j (o_p - o_1))``: 1 if they were a constant of the platform)."""
+    reads, poses, setup = drive
+    moduli, differences = [], []
+    for epc, xyz in sorted(truth.items()):
+        try:
+            ports = phase_at_truth(reads.select(reads.epc == epc), poses, setup, [float(v) for v in xyz], options)
+        except EstimationError:
+            continue
+        moduli.extend(abs(v) for v in ports.values())
+        if len(ports) == len(ANTENNAS):
+            first, *others = (ports[p] for p in sorted(ports))
+            differences.append([np.exp(1j * (np.angle(o) - np.angle(first))) for o in others])
+    resultant = np.abs(np.mean(np.array(differences), axis=0)) if differences else np.array([np.nan])
+    return {"port_coherence_median": float(np.median(moduli)), "offset_difference_resultant_max": float(np.max(resultant))}
+
+
 def inside_fraction(results: Sequence[TagResult], systematic_m: float) -> float:
     """Tags whose truth lies inside the 1-sigma ellipse once ``systematic_m`` is added in each axis."""
     return float(np.mean([r.mahalanobis2(systematic_m) <= INSIDE_1SIGMA for r in results if r.error is None]))
@@ -170,6 +208,9 @@ def statistics(results: Sequence[TagResult], systematic_m: float = 0.0) -> dict[
         return np.array([np.hypot(getattr(r, attr)[0] - r.truth[0], getattr(r, attr)[1] - r.truth[1]) for r in ok])
 
     coherence, ls = planar("coherence"), planar("least_squares")
+    # The graph's own sigma of the height against its largest horizontal one: the geometry's share.
+    covariance = [np.asarray(r.covariance) for r in ok]
+    sigma_ratio = [np.sqrt(c[2, 2] / np.linalg.eigvalsh(c[:2, :2])[-1]) for c in covariance if np.all(np.isfinite(c))]
     return {
         "tags": len(results),
         "failed": len(results) - len(ok),
@@ -182,6 +223,8 @@ def statistics(results: Sequence[TagResult], systematic_m: float = 0.0) -> dict[
         "wrong_side_excluded": int(sum(r.wrong_side and r.mahalanobis2(systematic_m) > INSIDE_2SIGMA for r in ok)),
         "ambiguous": int(sum(r.ambiguous for r in ok)),
         "height_median_m": float(np.nanmedian(height)) if np.any(np.isfinite(height)) else float("nan"),
+        "height_over_planar": float(np.nanmedian(height) / np.median(errors)) if np.any(np.isfinite(height)) else float("nan"),
+        "sigma_z_over_sigma_h": float(np.median(sigma_ratio)) if sigma_ratio else float("nan"),
         "runtime_s": float(np.mean([r.runtime_s for r in ok])),
         "coherence_median_m": float(np.median(coherence)),
         "coherence_p90_m": float(np.percentile(coherence, 90)),
@@ -247,6 +290,21 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall
         )
     lines += [
         "",
+        "Height against the horizontal error (median over median) and the graph's own sigma_z against its largest",
+        "horizontal sigma (median over tags); the phase at the true positions (the held-out setting's reads): the",
+        "median modulus of each antenna's mean phasor, and the largest resultant length of the antennas' offset",
+        "differences over the tags (1 if the offsets between antennas were a constant of the platform):",
+        "",
+        "| held out | height / horizontal error | sigma_z / sigma_h | phasor modulus at truth | offset-difference resultant |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for drive, s in report.items():
+        lines.append(
+            f"| {drive} | {s['height_over_planar']:.2f} | {s['sigma_z_over_sigma_h']:.2f} | {s['port_coherence_median']:.2f} "
+            f"| {s['offset_difference_resultant_max']:.2f} |"
+        )
+    lines += [
+        "",
         "Targets (issue 17): median <= 12 cm, p90 <= 40 cm, inside 1-sigma 55-85 %, no wrong side with a",
         "sigma that excludes the right one, height median <= 15 cm with all three antennas.",
         "",
@@ -295,7 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
         systematic = calibrate_systematic([r for r in results[chosen[drive]] if r.drive == other])
         held_out[drive] = [r for r in results[chosen[drive]] if r.drive == drive]
-        report[drive] = statistics(held_out[drive], systematic)
+        report[drive] = statistics(held_out[drive], systematic) | truth_phase_statistics(
+            drives[drive], truth[f"cc{drive}_first.mcap"], CANDIDATES[chosen[drive]]
+        )
     wall = time.perf_counter() - started
     command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
     args.out.mkdir(parents=True, exist_ok=True)
