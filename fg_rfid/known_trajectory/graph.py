@@ -104,7 +104,6 @@ from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 @dataclass
@@ -309,7 +308,7 @@ def _multipath_evidence(g: _Graph, solution: DenseSolution) -> tuple[float, floa
     try:
         posterior = solution.covariance([U(0)])
     except RuntimeError as exc:
-        raise EstimationError(f"these reads do not determine the multipath states ({exc})") from None
+        raise EstimationError(f"these reads do not determine the tag's position and the offsets ({exc})") from None
     quadratic = float(np.sum((A @ u) ** 2))
     return quadratic, float(u.size - np.trace(A.T @ A @ posterior))
 
