@@ -228,7 +228,7 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
     from fg_rfid.fixed.inputs import open_fixed
     from fg_rfid.fixed.streaming import track_live
 
-    fixed = open_fixed(args.file, args.epc, args.model)
+    fixed = open_fixed(args.file, args.epc, args.model, train_missing=False)
     epc = fixed.epc
     first = fixed.recording.read_chunks(chunk_size=1)
     t0_ns = int(next(first).t_ns[0])
@@ -359,20 +359,45 @@ def _plot_track(path: str, result: Any, png: str) -> None:
 
 
 def _cmd_train_nn(args: argparse.Namespace) -> None:
-    from fg_rfid.geometry import geometry_named
-    from nn_init.cache import trainer
+    from nn_init.cache import cache_path, trainer
 
-    train_model = trainer()
-    geometry = geometry_named(args.geometry)
+    geometry = _training_geometry(args.geometry)
+    out = args.out or str(cache_path(geometry))
     kwargs = {"seed": args.seed, "target_mean_error_m": args.target_error, "max_epochs": args.max_epochs}
     if args.grid_step is not None:
         kwargs["grid_step_m"] = args.grid_step
+    if args.background:
+        from nn_init.background import start_training
+
+        job = start_training(geometry, out, kwargs)
+        state = "already training" if job.already_running else "training in the background"
+        if args.json:
+            _print_json({"out": str(job.out), "geometry_fingerprint": geometry.fingerprint(), "pid": job.pid,
+                         "log": str(job.log), "already_running": job.already_running})
+        else:
+            print(f"{state} (pid {job.pid}) into {job.out}; progress in {job.log}")
+        return
+    train_model = trainer()
     shown = progress.bars_wanted() or progress.verbosity() == progress.VERBOSE
-    report = train_model(geometry, args.out, progress=shown, **kwargs)
+    report = train_model(geometry, out, progress=shown, **kwargs)
     if args.json:
-        _print_json({"out": str(args.out), "geometry_fingerprint": geometry.fingerprint(), **report.to_json()})
+        _print_json({"out": out, "geometry_fingerprint": geometry.fingerprint(), **report.to_json()})
     else:
-        print(f"wrote {args.out} (geometry {geometry.fingerprint()}): {report}")
+        print(f"wrote {out} (geometry {geometry.fingerprint()}): {report}")
+
+
+def _training_geometry(source: str) -> Any:
+    """``train-nn``'s geometry: a fixed-mode recording's (``.mcap``), else a name or a file."""
+    if source.lower().endswith(".mcap"):
+        from fg_rfid.fixed.inputs import recording_geometry
+        from fg_rfid.recording import open_recording
+
+        recording = open_recording(source)
+        recording.require_mode("fixed")
+        return recording_geometry(recording)
+    from fg_rfid.geometry import geometry_named
+
+    return geometry_named(source)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -483,7 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="recording (.mcap)")
     p.add_argument("--method", choices=("fg", "nn-kf"), default="fg", help="fg: iSAM2 factor graph (default); nn-kf: the published NN + Kalman pipeline")
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
-    p.add_argument("--model", default=None, help="a trained hyperbola network (default: cached for the recording's geometry, trained on first use)")
+    p.add_argument("--model", default=None, help="a trained hyperbola network (default: the shipped or cached one for the recording's geometry; without one, "
+                   "fg starts from the exact hyperbola solution and nn-kf trains the network first)")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw the track (against the truth, when the recording has it) with 1-sigma ellipses")
     p.add_argument("--live", action="store_true", help="replay the recording at its own pace and print each position as it is estimated: t_s x y sigma_x sigma_y (fg only; with --json on stderr)")
     p.add_argument("--speed", type=_positive_float, default=None, metavar="X", help="replay speed of --live (default 1: as recorded; 10: ten times faster)")
@@ -515,12 +541,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_guide)
 
     p = sub.add_parser("train-nn", help="train the hyperbola network", description="Train the hyperbola network (paper 2, Fig. 6) for an antenna geometry.")
-    p.add_argument("geometry", help="a geometry TOML/JSON file, or A, B, C, D for paper 2's arrangements")
-    p.add_argument("--out", required=True, help="the model file to write (.npz)")
+    p.add_argument("geometry", help="a fixed-mode recording (.mcap: its setup's geometry), a geometry TOML/JSON file, or A, B, C, D for paper 2's arrangements")
+    p.add_argument("--out", default=None, help="the model file to write (.npz; default: the model cache, where track finds it)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-error", type=float, default=0.02, metavar="M", help="train until the mean grid error is below this (default 0.02 m)")
     p.add_argument("--max-epochs", type=int, default=None)
     p.add_argument("--grid-step", type=float, default=None, metavar="M", help="training grid spacing")
+    p.add_argument("--background", action="store_true", help="train in a detached process and return at once (progress in a .log file beside the model; one training per file)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_train_nn)
 

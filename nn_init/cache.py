@@ -3,8 +3,12 @@
 Models are files named ``<fingerprint>.npz`` (``nn_init.model.geometry_fingerprint``). They
 are looked up, in this order, in the models shipped inside the package (``fg_rfid/data/models/``,
 package data of the wheel) and in the user's cache directory, ``$FG_RFID_CACHE`` or else
-``~/.cache/fg_rfid/models``. A geometry with no model gets one trained (``nn_init.train``,
-which needs torch, the ``train`` extra) and written to the user's cache, so the next run finds it.
+``~/.cache/fg_rfid/models``. ``cached_model`` only looks; ``model_for`` trains a model when there
+is none (``nn_init.train``, which needs torch, the ``train`` extra) and writes it to the user's
+cache, so the next run finds it; ``nn_init.background`` does the same in a detached process.
+
+Every write is atomic (``HyperbolaModel.save``: a temporary file, then a rename), so a
+crash or Ctrl-C during training or saving leaves the previous file, or none, never half a file.
 """
 
 from __future__ import annotations
@@ -14,6 +18,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 import fg_rfid
 from fg_rfid.errors import GeometryError, TrainingUnavailableError
@@ -56,6 +62,68 @@ def model_path(geometry: Geometry) -> Path | None:
     return None
 
 
+def cache_path(geometry: Geometry) -> Path:
+    """Where the user's cache keeps (or will keep) the model of ``geometry``."""
+    return user_cache_dir() / f"{geometry_fingerprint(geometry)}.npz"
+
+
+def cached_model(geometry: Geometry) -> HyperbolaModel | None:
+    """The shipped or cached model of ``geometry``, or ``None`` when there is none; trains nothing.
+
+    A file in the user's cache that does not load (corrupt, or for another geometry) is
+    reported on stderr and counts as none; a bad shipped file raises.
+
+    Raises:
+        GeometryError: the shipped model of the geometry does not load.
+    """
+    path = model_path(geometry)
+    if path is None:
+        return None
+    try:
+        model = HyperbolaModel.load(path)
+        model.check_geometry(geometry)
+        return model
+    except GeometryError as exc:  # ModelFileError included
+        if path.parent == SHIPPED_MODELS_DIR:
+            raise
+        print(f"fg_rfid: ignoring the cached model: {exc}", file=sys.stderr)
+        return None
+
+
+def known_models() -> list[HyperbolaModel]:
+    """Every shipped and cached network that loads, shipped first."""
+    models = []
+    for directory in (SHIPPED_MODELS_DIR, user_cache_dir()):
+        for path in sorted(directory.glob("*.npz")) if directory.is_dir() else ():
+            try:
+                models.append(HyperbolaModel.load(path))
+            except GeometryError:  # ModelFileError included: not ours to judge here
+                continue
+    return models
+
+
+def nearest_network(geometry: Geometry, step_m: float = 0.1) -> tuple[HyperbolaModel, float] | None:
+    """The known network that fits ``geometry`` best as it is, to warm-start its training.
+
+    Every shipped or cached network with as many pairs gets ``geometry``'s normalisation
+    (``HyperbolaModel.renormalised``) and is scored by its mean error on a grid ``step_m``
+    apart; a network of ``geometry`` itself is left out (it would need no training).
+
+    Returns:
+        ``(network, mean error in m)``, or ``None`` when no network has as many pairs.
+    """
+    best: tuple[HyperbolaModel, float] | None = None
+    fingerprint = geometry_fingerprint(geometry)
+    for model in known_models():
+        if len(model.geometry.pairs) != len(geometry.pairs) or model.fingerprint == fingerprint:
+            continue
+        _, errors = model.renormalised(geometry, step_m).grid_errors(step_m)
+        error = float(np.mean(errors))
+        if best is None or error < best[1]:
+            best = (model, error)
+    return best
+
+
 def model_for(geometry: Geometry, progress: bool = True) -> HyperbolaModel:
     """The trained hyperbola model of ``geometry``; trains and caches one when there is none.
 
@@ -70,17 +138,10 @@ def model_for(geometry: Geometry, progress: bool = True) -> HyperbolaModel:
         GeometryError: the shipped model of the geometry does not load.
         TrainingUnavailableError: a model must be trained and torch is not installed.
     """
-    path = model_path(geometry)
-    if path is not None:
-        try:
-            model = HyperbolaModel.load(path)
-            model.check_geometry(geometry)
-            return model
-        except GeometryError as exc:  # ModelFileError included
-            if path.parent == SHIPPED_MODELS_DIR:
-                raise
-            print(f"fg_rfid: ignoring the cached model: {exc}", file=sys.stderr)
-    out = user_cache_dir() / f"{geometry_fingerprint(geometry)}.npz"
+    model = cached_model(geometry)
+    if model is not None:
+        return model
+    out = cache_path(geometry)
     try:
         train_model = trainer()
     except TrainingUnavailableError:

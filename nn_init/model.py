@@ -55,6 +55,9 @@ class TrainingReport:
     ``history`` holds ``(epoch, held-out mean error in m, elapsed s)`` at every check, the
     held-out points being the centres of the training grid's cells. ``twin_fraction`` is the
     share of the area where the geometry itself is ambiguous (``nn_init.ambiguity``).
+    ``optimiser`` is ``nn_init.train.Schedule.optimiser`` (files written before it was recorded
+    were trained with RMSProp), ``warm_start`` the fingerprint of the network training started
+    from, if any.
     """
 
     epochs: int
@@ -71,6 +74,8 @@ class TrainingReport:
     eval_points: int
     seed: int
     twin_fraction: float
+    optimiser: str = "rmsprop"
+    warm_start: str | None = None
     history: tuple[tuple[int, float, float], ...] = field(default=(), repr=False)
 
     def to_json(self) -> dict:
@@ -155,6 +160,30 @@ def area_grid(area: Area, step_m: float, *, cell_centres: bool = False) -> NDArr
         ys = (ys[:-1] + ys[1:]) / 2.0
     gx, gy = np.meshgrid(xs, ys)
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def network_normalisation(geometry: Geometry, step_m: float) -> dict[str, NDArray[np.float64]]:
+    """The inputs' and outputs' normalisation of a network for ``geometry`` (``HyperbolaModel``).
+
+    Every pair's phase difference is mapped from its range over a grid ``step_m`` apart to
+    [-1, 1], the area to [-1, 1] in x and y.
+
+    Raises:
+        GeometryError: a pair's phase difference is the same over the whole area.
+    """
+    points = area_grid(geometry.area, step_m)
+    dphi = geometry.phase_differences(points[:, 0], points[:, 1])
+    lo, hi = dphi.min(axis=0), dphi.max(axis=0)
+    if np.any(hi - lo <= 1e-9):
+        flat = [geometry.pairs[j] for j in np.flatnonzero(hi - lo <= 1e-9)]
+        raise GeometryError(f"antenna pair(s) {flat} show the same phase difference everywhere in the area; move them")
+    area = geometry.area
+    return dict(
+        input_offset=(hi + lo) / 2.0,
+        input_scale=2.0 / (hi - lo),
+        output_offset=np.array([(area.x_min + area.x_max) / 2.0, (area.y_min + area.y_max) / 2.0]),
+        output_scale=np.array([(area.x_max - area.x_min) / 2.0, (area.y_max - area.y_min) / 2.0]),
+    )
 
 
 def max_phase_difference_rad(geometry: Geometry) -> NDArray[np.float64]:
@@ -343,6 +372,11 @@ class HyperbolaModel:
             consistent=np.all(residual <= allowed, axis=1).reshape(m, n),
         )
 
+    def renormalised(self, geometry: Geometry, step_m: float) -> HyperbolaModel:
+        """The same weights with ``geometry``'s normalisation (``network_normalisation``): a
+        warm start for ``geometry``'s training."""
+        return HyperbolaModel(self.weights, self.biases, geometry=geometry, **network_normalisation(geometry, step_m))
+
     def grid_errors(self, step_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Grid points of the area and the model's error ``||A_est - A_real||`` at each (III-A)."""
         points = area_grid(self._geometry.area, step_m)
@@ -377,9 +411,19 @@ class HyperbolaModel:
         buffer = io.BytesIO()
         np.savez_compressed(buffer, meta=np.array(json.dumps(meta)), **arrays)
         path.parent.mkdir(parents=True, exist_ok=True)
+        # Written beside the target and renamed over it (atomic on POSIX and Windows), so a
+        # reader, a crash or a Ctrl-C sees the previous file or the whole new one; the data is
+        # flushed to disk before the rename, else a power cut could rename an empty file in.
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(buffer.getvalue())
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as handle:
+                handle.write(buffer.getvalue())
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod

@@ -3,10 +3,19 @@
 Data: the theoretical unwrapped phase differences (eq. 7) on a regular grid of the area, the
 targets the grid points themselves; no validation split, since the network only has to fit
 this one function (section II-C). Loss: the mean Euclidean distance between estimated and
-true position (eq. 12). Optimiser: RMSProp. Training stops once the mean error on held-out
-points, the centres of the grid's cells (the points farthest from every training point),
-is below the target (section III-A: ``mu_error < 0.02 m``), or after ``max_epochs``; the
-best network seen is kept.
+true position (eq. 12). Training stops once the mean error on held-out points, the centres of
+the grid's cells (the points farthest from every training point), is below the target (section
+III-A: ``mu_error < 0.02 m``), or after ``max_epochs``; the best network seen is kept.
+
+Optimiser. The paper uses RMSProp (``PAPER``); the default is Adam (``FAST``), with the same
+network, data, loss and stopping rule: on arrangement D it reaches the 2 cm held-out target in
+about half the gradient steps (``comparisons/results/nn/fast.md``), which is what a new
+installation waits for. The shipped network was trained with ``PAPER``.
+
+Warm start. ``fit(..., warm_start=model)`` starts from another geometry's trained weights
+instead of random ones (the inputs and outputs keep this geometry's normalisation, so the
+network starts from "the same shape of map, stretched to this area"); ``nearest_network``
+picks, among the shipped and cached networks, the one that already fits this geometry best.
 
 Grid density. The paper uses a 1 x 1 mm grid. We measured instead (``python -m
 comparisons.nn_training``, table in ``comparisons/results/nn/README.md``): on a 1 x 1 m area
@@ -19,15 +28,14 @@ accuracy, not the density of the data, and a denser grid only makes every epoch 
 held-out check longer. The default is 20 mm, the coarser of the two best steps (45 451 points
 for 3 x 6 m).
 
-Learning rate: RMSProp at 2e-3, halved whenever ``LR_PATIENCE_CHECKS`` held-out checks in a
-row bring no 1 % improvement, down to ``MIN_LEARNING_RATE``. At a constant rate the error
-stalls around 5-10 cm, jumping from epoch to epoch; lowering the rate lets it settle below
-1 cm, and tying the lowering to the held-out error (not to a step count) fits areas of any
-size.
+Learning rate: halved whenever ``Schedule.patience_checks`` held-out checks in a row bring no
+1 % improvement, down to ``MIN_LEARNING_RATE``. At a constant rate the error stalls around 5-10
+cm, jumping from epoch to epoch; lowering the rate lets it settle below 1 cm, and tying the
+lowering to the held-out error (not to a step count) fits areas of any size.
 
-Determinism: the same seed, grid and thread count give the same weights. Training runs on
-``num_threads`` torch threads (default 1, also for determinism) and restores the previous
-setting afterwards.
+Determinism: the same seed, schedule, grid, warm start and thread count give the same weights.
+Training runs on ``num_threads`` torch threads (default 1, also for determinism) and restores
+the previous setting afterwards.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ import copy
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -45,20 +54,52 @@ import torch
 from fg_rfid.errors import GeometryError
 from fg_rfid.geometry import Geometry
 from nn_init.ambiguity import find_twins
-from nn_init.model import HIDDEN_LAYER_WIDTHS, ErrorStats, HyperbolaModel, TrainingReport, area_grid
+from nn_init.model import (
+    HIDDEN_LAYER_WIDTHS,
+    ErrorStats,
+    HyperbolaModel,
+    TrainingReport,
+    area_grid,
+    network_normalisation,
+)
 
 DEFAULT_GRID_STEP_M = 0.02
 #: Spacing of the dense grid the final statistics are computed on.
 DEFAULT_EVAL_STEP_M = 0.005
 BATCH_SIZE = 512
-LEARNING_RATE = 2e-3
 MIN_LEARNING_RATE = 1e-5
-#: The rate halves after this many held-out checks without a 1 % improvement.
-LR_PATIENCE_CHECKS = 4
 #: Without ``max_epochs``, training stops after this many gradient steps at the latest.
 DEFAULT_MAX_STEPS = 80_000
-#: Held-out checks happen about this many gradient steps apart.
-CHECK_EVERY_STEPS = 250
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The optimiser and how its learning rate falls.
+
+    Attributes:
+        optimiser: ``rmsprop`` ([P2] section II-C) or ``adam``.
+        learning_rate: the initial rate.
+        check_every_steps: held-out checks happen about this many gradient steps apart.
+        patience_checks: the rate halves after this many checks without a 1 % improvement.
+    """
+
+    optimiser: str
+    learning_rate: float
+    check_every_steps: int
+    patience_checks: int
+
+    def make(self, parameters) -> torch.optim.Optimizer:
+        if self.optimiser == "adam":
+            return torch.optim.Adam(parameters, lr=self.learning_rate)
+        if self.optimiser == "rmsprop":
+            return torch.optim.RMSprop(parameters, lr=self.learning_rate)
+        raise GeometryError(f"unknown optimiser {self.optimiser!r}: use adam or rmsprop")
+
+
+#: The paper's optimiser, as the shipped network was trained.
+PAPER = Schedule("rmsprop", 2e-3, 250, 4)
+#: The default: Adam, checked and cooled more often (the figures in comparisons/results/nn/fast.md).
+FAST = Schedule("adam", 2e-3, 100, 4)
 
 
 class HyperbolaNet(torch.nn.Module):
@@ -99,11 +140,27 @@ def torch_network(model: HyperbolaModel) -> HyperbolaNet:
     net = HyperbolaNet(
         len(model.geometry.pairs), model.input_offset, model.input_scale, model.output_offset, model.output_scale
     )
-    with torch.no_grad():
-        for layer, w, b in zip(net.linear_layers(), model.weights, model.biases):
-            layer.weight.copy_(torch.from_numpy(w))
-            layer.bias.copy_(torch.from_numpy(b))
+    _copy_weights(model, net)
     return net
+
+
+def _copy_weights(model: HyperbolaModel, net: HyperbolaNet) -> None:
+    """``model``'s weights into ``net`` (``net`` keeps its own normalisation).
+
+    Raises:
+        GeometryError: the layers' shapes differ (another number of pairs).
+    """
+    layers = net.linear_layers()
+    shapes = [tuple(w.shape) for w in model.weights]
+    if shapes != [tuple(layer.weight.shape) for layer in layers]:
+        raise GeometryError(
+            f"cannot warm-start from the network of {model.geometry.name!r}: its layers {shapes} differ from "
+            f"this geometry's (another number of antenna pairs)"
+        )
+    with torch.no_grad():
+        for layer, w, b in zip(layers, model.weights, model.biases):
+            layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
+            layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
 
 
 def distance_loss(estimate: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
@@ -123,18 +180,24 @@ def train_model(
     max_epochs: int | None = None,
     grid_step_m: float = DEFAULT_GRID_STEP_M,
     progress: bool = True,
+    schedule: Schedule = FAST,
+    warm_start: HyperbolaModel | None = None,
+    num_threads: int = 1,
 ) -> TrainingReport:
     """Trains a hyperbola network for ``geometry`` and saves it to ``out_path`` (``.npz``).
 
     Args:
         geometry: the installation (antennas, pairs, area, tag height, frequency).
-        out_path: where to write the model.
+        out_path: where to write the model (atomically: a crash or Ctrl-C leaves no partial file).
         seed: the seed of the initial weights and the batch order.
         target_mean_error_m: stop once the held-out mean error is below this.
         max_epochs: stop after this many epochs at the latest; ``None`` allows
             ``DEFAULT_MAX_STEPS`` gradient steps.
         grid_step_m: spacing of the training grid.
         progress: show progress on stderr.
+        schedule: the optimiser and its learning rate (``FAST``, or the paper's ``PAPER``).
+        warm_start: a trained network (of any geometry with as many pairs) to start from.
+        num_threads: torch threads.
 
     Returns:
         The training report, also stored in the model file.
@@ -146,6 +209,9 @@ def train_model(
         max_epochs=max_epochs,
         grid_step_m=grid_step_m,
         progress=progress,
+        schedule=schedule,
+        warm_start=warm_start,
+        num_threads=num_threads,
     )
     model.save(out_path)
     assert model.report is not None
@@ -164,6 +230,8 @@ def fit(
     num_threads: int = 1,
     progress: bool = True,
     stream: TextIO | None = None,
+    schedule: Schedule = FAST,
+    warm_start: HyperbolaModel | None = None,
 ) -> HyperbolaModel:
     """Trains a hyperbola network for ``geometry`` and returns it with its report.
 
@@ -173,21 +241,11 @@ def fit(
         num_threads: torch threads while training.
         stream: where progress goes (stderr by default).
     """
+    normalisation = network_normalisation(geometry, grid_step_m)
     points = area_grid(geometry.area, grid_step_m)
     held_out = area_grid(geometry.area, grid_step_m, cell_centres=True)
     dphi = geometry.phase_differences(points[:, 0], points[:, 1])
     dphi_held_out = geometry.phase_differences(held_out[:, 0], held_out[:, 1])
-    lo, hi = dphi.min(axis=0), dphi.max(axis=0)
-    if np.any(hi - lo <= 1e-9):
-        flat = [geometry.pairs[j] for j in np.flatnonzero(hi - lo <= 1e-9)]
-        raise GeometryError(f"antenna pair(s) {flat} show the same phase difference everywhere in the area; move them")
-    area = geometry.area
-    normalisation = dict(
-        input_offset=(hi + lo) / 2.0,
-        input_scale=2.0 / (hi - lo),
-        output_offset=np.array([(area.x_min + area.x_max) / 2.0, (area.y_min + area.y_max) / 2.0]),
-        output_scale=np.array([(area.x_max - area.x_min) / 2.0, (area.y_max - area.y_min) / 2.0]),
-    )
 
     steps_per_epoch = math.ceil(len(points) / BATCH_SIZE)
     if max_epochs is None:
@@ -201,16 +259,18 @@ def fit(
         with torch.random.fork_rng():
             torch.manual_seed(seed)
             net = HyperbolaNet(len(geometry.pairs), **normalisation)
+        if warm_start is not None:
+            _copy_weights(warm_start, net)
         batches = torch.Generator().manual_seed(seed)
         inputs = net.normalise(torch.as_tensor(dphi, dtype=torch.float32))
         targets = torch.as_tensor(points, dtype=torch.float32)
         inputs_held_out = net.normalise(torch.as_tensor(dphi_held_out, dtype=torch.float32))
         targets_held_out = torch.as_tensor(held_out, dtype=torch.float32)
-        optimiser = torch.optim.RMSprop(net.parameters(), lr=LEARNING_RATE)
+        optimiser = schedule.make(net.parameters())
 
         start = time.perf_counter()
         history: list[tuple[int, float, float]] = []
-        schedule = _Plateau(optimiser)
+        plateau = _Plateau(optimiser, schedule.patience_checks)
         best_state, step, epoch, last_check = copy.deepcopy(net.state_dict()), 0, 0, 0
         reached = False
         while epoch < max_epochs and not reached:
@@ -223,16 +283,16 @@ def fit(
             epoch += 1
             elapsed = time.perf_counter() - start
             out_of_time = max_time_s is not None and elapsed >= max_time_s
-            if step - last_check < CHECK_EVERY_STEPS and epoch < max_epochs and not out_of_time:
+            if step - last_check < schedule.check_every_steps and epoch < max_epochs and not out_of_time:
                 continue
             last_check = step
             with torch.no_grad():
                 estimate = net.forward_normalised(inputs_held_out)
                 error = float(torch.linalg.vector_norm(estimate - targets_held_out, dim=1).mean())
             history.append((epoch, error, elapsed))
-            if error < schedule.best_error:
+            if error < plateau.best_error:
                 best_state = copy.deepcopy(net.state_dict())
-            schedule.observe(error)
+            plateau.observe(error)
             reached = error < target_mean_error_m
             if bar is not None:
                 bar.update(epoch, error, elapsed)
@@ -268,6 +328,8 @@ def fit(
         eval_points=len(eval_points),
         seed=seed,
         twin_fraction=twins.fraction,
+        optimiser=schedule.optimiser,
+        warm_start=None if warm_start is None else warm_start.fingerprint,
         history=tuple(history),
     )
     if bar is not None:
@@ -278,15 +340,16 @@ def fit(
 class _Plateau:
     """Halves the optimiser's learning rate when the held-out error stops improving."""
 
-    def __init__(self, optimiser: torch.optim.Optimizer) -> None:
+    def __init__(self, optimiser: torch.optim.Optimizer, patience_checks: int) -> None:
         self.optimiser = optimiser
+        self.patience_checks = patience_checks
         self.best_error = math.inf
         self.stalled = 0
 
     def observe(self, error_m: float) -> None:
         self.stalled = 0 if error_m < 0.99 * self.best_error else self.stalled + 1
         self.best_error = min(self.best_error, error_m)
-        if self.stalled >= LR_PATIENCE_CHECKS:
+        if self.stalled >= self.patience_checks:
             for group in self.optimiser.param_groups:
                 group["lr"] = max(0.5 * group["lr"], MIN_LEARNING_RATE)
             self.stalled = 0

@@ -1,5 +1,13 @@
 """What every fixed-antenna tracker starts from: the recording, opened and validated once, its
-tag, its installation and the hyperbola network that maps distance differences to positions."""
+tag, its installation and the hyperbola network that maps distance differences to positions.
+
+A geometry with no network yet (a new installation) need not wait for one to be trained: with
+``train_missing=False`` the map is ``ExactHyperbolaSolver``, which solves the pairs' hyperbola
+equations ([P2] eq. 9-10) by Gauss-Newton instead of looking the answer up in a network. It is
+what the network approximates, to the network's own error (1.4 cm mean for arrangement D,
+``comparisons/results/nn``), so a tracker that only starts from the map (``fg``) loses nothing;
+``comparisons/results/nn/fast.md`` measures it.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +18,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from fg_rfid.progress import note
 from fg_rfid.errors import GeometryError
 from fg_rfid.recording import Recording, open_recording
 from fg_rfid.geometry import Geometry, geometry_from_setup
+
+#: Geometries whose exact-solver stand-in this process has announced (the note is said once).
+_ANNOUNCED: set[str] = set()
 
 
 class HyperbolaMap(Protocol):
@@ -84,23 +96,32 @@ def check_model_geometry(model: Any, geometry: Geometry) -> None:
         )
 
 
-def resolve_model(model: Any, geometry: Geometry, progress: bool = True) -> HyperbolaMap:
+def resolve_model(model: Any, geometry: Geometry, progress: bool = True, *, train_missing: bool = True) -> HyperbolaMap:
     """The hyperbola network to use: a loaded one, one from a file, or the cached one.
 
     Args:
-        model: ``None`` (the cache's network for ``geometry``, trained first when there is
-            none, with progress on stderr), a path to a saved network, or a loaded network
-            (anything with ``predict_distance_differences``).
+        model: ``None`` (the shipped or cached network for ``geometry``), a path to a saved
+            network, or a loaded network (anything with ``predict_distance_differences``).
         geometry: the recording's installation.
         progress: show training progress on stderr.
+        train_missing: with ``model=None`` and no network for ``geometry``: train one first
+            (``nn_init.cache.model_for``, minutes, with progress on stderr), or, when false,
+            return the exact hyperbola solver at once, with a note on stderr once per process
+            and geometry (at the command line's normal verbosity).
 
     Raises:
         GeometryError: the file is not a network, or one for another geometry.
+        TrainingUnavailableError: a network must be trained and torch is not installed.
     """
     if model is None:
-        from nn_init.cache import model_for
+        from nn_init.cache import cached_model, model_for
 
-        return model_for(geometry, progress=progress)
+        if train_missing:
+            return model_for(geometry, progress=progress)
+        found = cached_model(geometry)
+        if found is not None:
+            return found
+        return _exact_stand_in(geometry)
     if isinstance(model, (str, os.PathLike)):
         from nn_init.model import HyperbolaModel
 
@@ -109,9 +130,24 @@ def resolve_model(model: Any, geometry: Geometry, progress: bool = True) -> Hype
     return model
 
 
+def _exact_stand_in(geometry: Geometry) -> HyperbolaMap:
+    """``ExactHyperbolaSolver`` for a geometry without a network, announced once."""
+    from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver
+
+    fingerprint = geometry.fingerprint()
+    if fingerprint not in _ANNOUNCED:
+        _ANNOUNCED.add(fingerprint)
+        note(
+            f"fg-rfid: no hyperbola network for geometry {geometry.name!r} ({fingerprint}) yet: the tracker starts "
+            "from the exact hyperbola solution instead (same accuracy, docs/cli.md); `fg-rfid train-nn RECORDING` "
+            "trains the network into the cache (add --background to return at once)"
+        )
+    return ExactHyperbolaSolver(geometry)
+
+
 def open_fixed(
     recording: Recording | str | os.PathLike[str], epc: str | None = None, model: Any = None,
-    *, progress: bool = True,
+    *, progress: bool = True, train_missing: bool = True,
 ) -> FixedRecording:
     """Opens and validates a fixed-mode recording and resolves its tag and network, once.
 
@@ -120,6 +156,8 @@ def open_fixed(
         epc: the tag; ``None`` takes the setup's ``target_epc``, else the only EPC read.
         model: the hyperbola network, as :func:`resolve_model` takes it.
         progress: show training progress on stderr when the cached network is trained first.
+        train_missing: without a network for the geometry, train one first (true) or use the
+            exact hyperbola solver (:func:`resolve_model`).
 
     Raises:
         RecordingError: not a fixed-mode recording, or the EPC is never read.
@@ -129,4 +167,6 @@ def open_fixed(
     rec.require_mode("fixed")
     chosen = rec.resolve_epc(epc)
     geometry = recording_geometry(rec)
-    return FixedRecording(rec, chosen, geometry, resolve_model(model, geometry, progress=progress))
+    return FixedRecording(
+        rec, chosen, geometry, resolve_model(model, geometry, progress=progress, train_missing=train_missing)
+    )

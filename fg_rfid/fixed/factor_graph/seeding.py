@@ -31,53 +31,81 @@ from fg_rfid.geometry import Geometry
 class ExactHyperbolaSolver:
     """The intersection of the pairs' hyperbolas by least squares (stand-in for the network).
 
-    For every row of distance differences, Gauss-Newton on ``dd_k(x, y) - dd_k`` ([P2] eq.
-    9-10) from a grid of starts over the area; the best solution is returned, whether it
-    explains the input or not (callers check that, as they do for the network).
+    For every row of distance differences, the points of a grid over the area (``GRID_STEP_M``
+    apart, the area grown by ``MARGIN_M``) whose distance differences come nearest to the row
+    start damped Gauss-Newton on ``dd_k(x, y) - dd_k`` ([P2] eq. 9-10): from a grid point
+    near the solution it converges in a few steps, also near the antennas, where the
+    hyperbolas bend sharply and starts far away diverge. The iterates are held within the grown
+    area; of the solutions that explain the row alike, the one inside the area is returned (a
+    pair's mirror image behind its antennas' wall solves the equations too). The best solution
+    is returned whether it explains the input or not (callers check that, as they do for the
+    network).
+
+    All rows and starts are iterated together, with the 2 x 2 normal equations solved in
+    closed form (``comparisons/results/nn/fast.md`` has its cost and accuracy).
     """
 
-    def __init__(self, geometry: Geometry, starts_per_axis: int = 4, iterations: int = 12):
+    #: Spacing of the grid the starts are picked from, and how far it reaches past the area.
+    GRID_STEP_M = 0.1
+    MARGIN_M = 0.5
+    #: Weight of the squared distance outside the area against the squared residual (m^2):
+    #: small enough that a solution 5 cm outside still beats a start that converged 1 cm off.
+    OUTSIDE_WEIGHT = 0.1
+
+    def __init__(self, geometry: Geometry, starts: int = 8, iterations: int = 10):
         self.geometry = geometry
         a = geometry.area
-        gx = np.linspace(a.x_min, a.x_max, starts_per_axis + 2)[1:-1]
-        gy = np.linspace(a.y_min, a.y_max, starts_per_axis + 2)[1:-1]
-        self._starts = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
+        self._area_lo, self._area_hi = np.array([a.x_min, a.y_min]), np.array([a.x_max, a.y_max])
+        self._lo, self._hi = self._area_lo - self.MARGIN_M, self._area_hi + self.MARGIN_M
+        self._starts = starts
         self._iterations = iterations
         self._a = np.array([geometry.antenna_position(p) for p, _ in geometry.pairs])
         self._b = np.array([geometry.antenna_position(q) for _, q in geometry.pairs])
+        axes = [np.arange(lo, hi + 1e-9, self.GRID_STEP_M) for lo, hi in zip(self._lo, self._hi)]
+        self._grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+        self._grid_dd = geometry.distance_differences(self._grid[:, 0], self._grid[:, 1])
 
     def predict_distance_differences(self, dd: NDArray[np.float64]) -> NDArray[np.float64]:
         """Positions (n, 2) for distance differences (n, pairs)."""
         dd = np.atleast_2d(np.asarray(dd, dtype=float))
-        n, s = dd.shape[0], self._starts.shape[0]
-        xy = np.broadcast_to(self._starts[None], (n, s, 2)).copy()
+        n = dd.shape[0]
         z = self.geometry.tag_height_m
+        miss = dd[:, None, :] - self._grid_dd[None]
+        gap = np.einsum("ngp,ngp->ng", miss, miss)
+        nearest = np.argpartition(gap, self._starts - 1, axis=1)[:, : self._starts]
+        xy = self._grid[nearest]
         target = dd[:, None, :]
         for _ in range(self._iterations):
-            r, jac = self._residual(xy, z, target)
-            jtj = np.einsum("nspi,nspj->nsij", jac, jac) + 1e-9 * np.eye(2)
-            jtr = np.einsum("nspi,nsp->nsi", jac, r)
-            xy = xy - np.linalg.solve(jtj, jtr[..., None])[..., 0]
-        r, _ = self._residual(xy, z, target)
+            r, jx, jy = self._residual(xy, z, target)
+            a, b, c = (jx * jx).sum(-1), (jx * jy).sum(-1), (jy * jy).sum(-1)
+            gx, gy = (jx * r).sum(-1), (jy * r).sum(-1)
+            # Levenberg-Marquardt damping relative to the curvature: on a pair's axis (J
+            # singular) the step stays finite instead of jumping across the room.
+            mu = 1e-6 * (a + c) + 1e-12
+            a, c = a + mu, c + mu
+            det = a * c - b * b
+            xy[..., 0] -= (c * gx - b * gy) / det
+            xy[..., 1] -= (a * gy - b * gx) / det
+            np.clip(xy, self._lo, self._hi, out=xy)
+        r, _, _ = self._residual(xy, z, target)
         cost = np.einsum("nsp,nsp->ns", r, r)
-        a = self.geometry.area
-        outside = ~a.contains(xy[..., 0], xy[..., 1], margin_m=1.0)
-        best = np.argmin(cost + 1e3 * outside, axis=1)
-        return xy[np.arange(n), best]
+        outside = np.maximum(np.maximum(self._area_lo - xy, xy - self._area_hi), 0.0)
+        score = cost + self.OUTSIDE_WEIGHT * np.einsum("nsi,nsi->ns", outside, outside)
+        return xy[np.arange(n), np.argmin(score, axis=1)]
 
     def predict(self, dphi: NDArray[np.float64]) -> NDArray[np.float64]:
         """Positions from unwrapped phase differences at the geometry's frequency ([P2] eq. 8)."""
         return self.predict_distance_differences(np.asarray(dphi) * self.geometry.wavelength_m / (4.0 * np.pi))
 
-    def _residual(self, xy: NDArray, z: float, target: NDArray) -> tuple[NDArray, NDArray]:
-        """``dd(xy) - target`` for every pair and its Jacobian in x, y."""
-        pts = np.concatenate([xy, np.full(xy.shape[:-1] + (1,), z)], axis=-1)
-        va = pts[..., None, :] - self._a
-        vb = pts[..., None, :] - self._b
-        da = np.linalg.norm(va, axis=-1)
-        db = np.linalg.norm(vb, axis=-1)
-        jac = va[..., :2] / da[..., None] - vb[..., :2] / db[..., None]
-        return da - db - target, jac
+    def _residual(self, xy: NDArray, z: float, target: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """``dd(xy) - target`` for every pair and its derivatives in x and y."""
+        ax, ay, az = (self._a[:, i] for i in range(3))
+        bx, by, bz = (self._b[:, i] for i in range(3))
+        x, y = xy[..., 0:1], xy[..., 1:2]
+        vax, vay, vbx, vby = x - ax, y - ay, x - bx, y - by
+        da = np.sqrt(vax * vax + vay * vay + (z - az) ** 2)
+        db = np.sqrt(vbx * vbx + vby * vby + (z - bz) ** 2)
+        return da - db - target, vax / da - vbx / db, vay / da - vby / db
 
 
 def hypothesis_centres(
@@ -112,15 +140,15 @@ def hypothesis_centres(
     last = aligned.trust_interval == aligned.trust_interval[-1]
     if np.count_nonzero(last) < MIN_ALIGNED:
         return []
-    area = geometry.area
-    centres = []
-    for combo in itertools.product(*[candidate_shifts(d.dd_m[last], d.step_m[last], d.bound_m) for d in diffs]):
-        dd = np.array([[np.median(d.candidate(j)[last]) for d, j in zip(diffs, combo)]])
-        xy = np.asarray(model.predict_distance_differences(dd), dtype=float)
-        explained = np.abs(geometry.distance_differences(xy[:, 0], xy[:, 1]) - dd).max() < SEED_DD_TOLERANCE_M
-        if explained and area.contains(xy[:, 0], xy[:, 1], margin_m=area_margin_m)[0]:
-            centres.append(xy[0])
-    return centres
+    combos = itertools.product(*[candidate_shifts(d.dd_m[last], d.step_m[last], d.bound_m) for d in diffs])
+    dd = np.array([[np.median(d.candidate(j)[last]) for d, j in zip(diffs, combo)] for combo in combos])
+    if not dd.size:
+        return []
+    # every combination in one call: the map's cost is mostly per call, not per row
+    xy = np.asarray(model.predict_distance_differences(dd), dtype=float)
+    explained = np.abs(geometry.distance_differences(xy[:, 0], xy[:, 1]) - dd).max(axis=1) < SEED_DD_TOLERANCE_M
+    inside = geometry.area.contains(xy[:, 0], xy[:, 1], margin_m=area_margin_m)
+    return list(xy[explained & inside])
 
 
 def dwell_velocity(

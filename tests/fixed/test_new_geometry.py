@@ -1,0 +1,70 @@
+"""A geometry without a hyperbola network: ``fg`` tracks at once, ``nn-kf`` trains first."""
+
+import numpy as np
+import pytest
+
+from fg_rfid import progress
+from fg_rfid.errors import TrainingUnavailableError
+from fg_rfid.fixed import inputs
+from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
+from fg_rfid.fixed.inputs import open_fixed
+from fg_rfid.fixed.track import track
+from fg_rfid.sim.fixed import simulate_fixed
+from fg_rfid.geometry import arrangement
+from nn_init import cache
+from nn_init.model import HyperbolaModel
+
+
+@pytest.fixture()
+def unseen(tmp_path, monkeypatch):
+    """A recording of arrangement C, for which no network ships, and an empty model cache in
+    which any training is refused: ``(path, simulation)``."""
+    import nn_init.train
+
+    monkeypatch.setenv("FG_RFID_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(inputs, "_ANNOUNCED", set())
+
+    def refuse(*args, **kwargs):
+        raise TrainingUnavailableError("training was asked for")
+
+    monkeypatch.setattr(nn_init.train, "train_model", refuse)
+    path = tmp_path / "c.mcap"
+    sim = simulate_fixed("straight", 3, path, arrangement="C", duration_s=8.0)
+    assert cache.model_path(sim.truth.geometry) is None
+    return path, sim
+
+
+def test_fg_tracks_an_unseen_geometry_without_a_network(unseen, capsys):
+    path, sim = unseen
+    progress.set_verbosity(progress.NORMAL)
+    try:
+        fixed = open_fixed(path, train_missing=False)
+        open_fixed(path, train_missing=False)
+        result = track(path)
+    finally:
+        progress.set_verbosity(progress.QUIET)
+    assert isinstance(fixed.model, ExactHyperbolaSolver)
+    t, xy = result.as_arrays()
+    assert len(t) > 40
+    error = np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
+    assert np.median(error) < 0.1
+    notes = [line for line in capsys.readouterr().err.splitlines() if "no hyperbola network" in line]
+    assert len(notes) == 1 and "train-nn" in notes[0]
+    assert not (path.parent / "cache").exists()
+
+
+def test_nn_kf_trains_the_network_first(unseen):
+    path, _ = unseen
+    with pytest.raises(TrainingUnavailableError, match="training was asked for"):
+        track(path, method="nn-kf")
+
+
+def test_fg_takes_the_network_once_it_is_cached(unseen):
+    path, sim = unseen
+    geometry = sim.truth.geometry
+    # any network of the geometry will do: which map is taken is the point, not its accuracy
+    shipped = HyperbolaModel.load(cache.model_path(arrangement("D")))
+    network = shipped.renormalised(geometry, 0.1)
+    network.save(cache.cache_path(geometry))
+    fixed = open_fixed(path, train_missing=False)
+    assert isinstance(fixed.model, HyperbolaModel) and fixed.model.fingerprint == geometry.fingerprint()
