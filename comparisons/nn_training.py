@@ -10,13 +10,24 @@ Run ``python -m comparisons.nn_training [--quick] [--out DIR]``. It writes, into
 - ``error_vs_epochs.png``: held-out mean error against epochs for every arrangement;
 - ``README.md``: the tables, the shipped models' figures, the machine and the times.
 
+These figures are [P2]'s, so they are trained with the paper's RMSProp (``nn_init.train.PAPER``).
+
 ``--quick`` trains every network for a few epochs only (under two minutes); its numbers show
 that the pipeline works, not how accurate the networks get.
+
+``--part fast`` runs instead what a new installation waits for, and writes ``fast.md`` (and
+``fast.json``) beside the README: the default training (``nn_init.train.FAST``: Adam) against
+the paper's RMSProp (``PAPER``) on arrangement D, cold and warm-started
+(``nn_init.cache.nearest_network``) on two geometries that ship no network; the cost and
+accuracy of ``ExactHyperbolaSolver`` against the network per call; and the factor-graph
+tracker seeded by the exact solver against the network on the fixed bench's recordings
+(``comparisons.fixed_fg.ROWS``, arrangement D, seeds ``SEED_RUNS``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -35,15 +46,15 @@ import torch  # noqa: E402
 from comparisons.machine import cpu_name  # noqa: E402
 from fg_rfid.geometry import Area, Geometry, arrangement  # noqa: E402
 from nn_init.model import HyperbolaModel, area_grid  # noqa: E402
-from nn_init.train import BATCH_SIZE, DEFAULT_GRID_STEP_M, fit  # noqa: E402
+from nn_init.train import BATCH_SIZE, DEFAULT_GRID_STEP_M, FAST, PAPER, Schedule, fit  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MODELS_DIR = REPO / "fg_rfid" / "data" / "models"
 MAP_STEP_M = 0.01
 SHIPPED_COMMAND = (
     "python -c \"from fg_rfid.geometry import arrangement; from nn_init.model import geometry_fingerprint; "
-    "from nn_init.train import train_model; g = arrangement('D'); "
-    "print(train_model(g, f'fg_rfid/data/models/{geometry_fingerprint(g)}.npz', max_epochs=500))\""
+    "from nn_init.train import PAPER, train_model; g = arrangement('D'); "
+    "print(train_model(g, f'fg_rfid/data/models/{geometry_fingerprint(g)}.npz', max_epochs=500, schedule=PAPER))\""
 )
 
 
@@ -74,7 +85,7 @@ def density_study(plan: Plan) -> list[dict]:
             points = len(area_grid(geometry.area, step))
             epochs = max(1, round(plan.density_budget_steps / math.ceil(points / BATCH_SIZE)))
             model = fit(geometry, seed=seed, grid_step_m=step, max_epochs=epochs, target_mean_error_m=0.0,
-                        eval_step_m=0.0025, progress=False)
+                        eval_step_m=0.0025, progress=False, schedule=PAPER)
             train_points = area_grid(geometry.area, step)
             dphi = geometry.phase_differences(train_points[:, 0], train_points[:, 1])
             train_error = np.linalg.norm(model.predict(dphi) - train_points, axis=1).mean()
@@ -90,7 +101,7 @@ def density_study(plan: Plan) -> list[dict]:
 def train_arrangements(plan: Plan) -> dict[str, HyperbolaModel]:
     return {
         name: fit(arrangement(name), max_epochs=plan.epochs_d if name == "D" else plan.epochs_a_to_c,
-                  eval_step_m=plan.eval_step_m)
+                  eval_step_m=plan.eval_step_m, schedule=PAPER)
         for name in "ABCD"
     }
 
@@ -207,7 +218,8 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         lines.append(_stats_row(f"{model.geometry.name} (`{path.name}`)", model))
     lines += [
         "",
-        "Reproduce the shipped model (same weights for the same torch version, one thread):",
+        "Reproduce the shipped model (same weights for the same torch version, one thread; it was trained with the "
+        "paper's RMSProp, `nn_init.train.PAPER`, before the faster default of [fast.md](fast.md)):",
         "",
         "```",
         SHIPPED_COMMAND,
@@ -287,7 +299,8 @@ def run(out: Path, quick: bool = False) -> Path:
     plot_maps({f"{name}, {m.report.epochs} epochs": m for name, m in models.items()}, out / "arrangements.png")
     plot_error_vs_epochs(models, out / "error_vs_epochs.png")
     fig7 = {
-        f"{e} epochs": fit(arrangement("D"), max_epochs=e, target_mean_error_m=0.0, eval_step_m=plan.eval_step_m)
+        f"{e} epochs": fit(arrangement("D"), max_epochs=e, target_mean_error_m=0.0, eval_step_m=plan.eval_step_m,
+                           schedule=PAPER)
         for e in plan.fig7_epochs
     }
     fig7[f"{models['D'].report.epochs} epochs"] = models["D"]
@@ -296,14 +309,192 @@ def run(out: Path, quick: bool = False) -> Path:
     return out / "README.md"
 
 
+#: Fast-training runs: (label, geometry, schedule, warm-start from the nearest known network).
+#: ``D, antennas at 1.3 m`` and ``C`` ship no network: new installations.
+FAST_RUNS: tuple[tuple[str, Geometry, Schedule, bool], ...] = (
+    ("D, paper (RMSProp)", arrangement("D"), PAPER, False),
+    ("D, fast (Adam)", arrangement("D"), FAST, False),
+    ("D, antennas at 1.3 m, fast", arrangement("D", antenna_height_m=1.3), FAST, False),
+    ("D, antennas at 1.3 m, fast, warm start", arrangement("D", antenna_height_m=1.3), FAST, True),
+    ("C, fast", arrangement("C"), FAST, False),
+    ("C, fast, warm start", arrangement("C"), FAST, True),
+)
+#: A run that has not reached the target by then stops (reported as not reached).
+FAST_MAX_TIME_S = 240.0
+#: Seeds of the tracker comparison (reporting only: nothing was tuned on them).
+SEED_RUNS = (1, 2, 3)
+
+
+def fast_training(quick: bool) -> list[dict]:
+    """Every ``FAST_RUNS`` entry: training time to the 2 cm held-out target and the 5 mm grid error."""
+    from nn_init.cache import nearest_network
+
+    rows = []
+    for label, geometry, schedule, warm in FAST_RUNS:
+        start = time.perf_counter()
+        warm_start, warm_error = nearest_network(geometry) if warm else (None, None)
+        model = fit(geometry, schedule=schedule, warm_start=warm_start, progress=False,
+                    max_time_s=10.0 if quick else FAST_MAX_TIME_S)
+        r = model.report
+        rows.append(dict(
+            label=label, geometry=geometry.name, fingerprint=geometry.fingerprint(), optimiser=schedule.optimiser,
+            warm_start=None if warm_start is None else warm_start.geometry.name,
+            warm_start_error_m=warm_error, steps=r.history[-1][0] * math.ceil(r.training_points / BATCH_SIZE),
+            epochs=r.epochs, training_s=r.wall_time_s, total_s=time.perf_counter() - start,
+            mean_m=r.mean_error_m, p95_m=r.p95_error_m, max_m=r.max_error_m, reached=r.reached_target,
+            held_out_m=min(h[1] for h in r.history),
+        ))
+        print(f"fast: {label}: {r.mean_error_m * 100:.2f} cm in {r.wall_time_s:.0f} s", file=sys.stderr)
+    return rows
+
+
+def solver_cost(repeat_s: float) -> list[dict]:
+    """Time per call and error of the exact solver and of the shipped network, arrangement D."""
+    from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
+    from nn_init.cache import cached_model
+
+    geometry = arrangement("D")
+    maps = {"ExactHyperbolaSolver": ExactHyperbolaSolver(geometry), "network (shipped)": cached_model(geometry)}
+    rng = np.random.default_rng(0)
+    xy = np.column_stack([rng.uniform(0, 3, 20000), rng.uniform(0, 6, 20000)])
+    dd = geometry.distance_differences(xy[:, 0], xy[:, 1])
+    rows = []
+    for name, hyperbola_map in maps.items():
+        errors = np.linalg.norm(hyperbola_map.predict_distance_differences(dd) - xy, axis=1)
+        row = dict(map=name, mean_m=float(errors.mean()), p99_m=float(np.percentile(errors, 99)),
+                   over_5cm=float(np.mean(errors > 0.05)))
+        for n in (1, 8):
+            calls, tic = 0, time.perf_counter()
+            while time.perf_counter() - tic < repeat_s:
+                hyperbola_map.predict_distance_differences(dd[:n])
+                calls += 1
+            row[f"call_{n}_ms"] = (time.perf_counter() - tic) / calls * 1e3
+        rows.append(row)
+    return rows
+
+
+def seed_comparison(quick: bool) -> list[dict]:
+    """fg on the fixed bench's recordings, seeded by the network and by the exact solver."""
+    import tempfile
+
+    from comparisons.fixed_fg import ROWS
+    from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
+    from fg_rfid.fixed.track import track
+    from fg_rfid.sim.fixed import simulate_fixed
+    from nn_init.cache import cached_model
+
+    network = cached_model(arrangement("D"))
+    rows = []
+    for label, path_name, options in ROWS[:2] if quick else ROWS:
+        for seed in SEED_RUNS[:1] if quick else SEED_RUNS:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "run.mcap"
+                sim = simulate_fixed(path_name, seed, path, **({"duration_s": 10.0} if quick else {}), **options)
+                solver = ExactHyperbolaSolver(sim.truth.geometry)
+                for name, seed_map in (("network", network), ("exact", solver)):
+                    result = track(path, model=seed_map)
+                    t, xy = result.as_arrays()
+                    error = np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
+                    rows.append(dict(row=label, seed=seed, map=name, mean_m=float(error.mean()),
+                                     p95_m=float(np.percentile(error, 95)), runtime_s=float(result.runtime_s),
+                                     positions=int(t.size)))
+            print(f"seed: {label} seed {seed} done", file=sys.stderr)
+    return rows
+
+
+def write_fast(out: Path, quick: bool, training: list[dict], cost: list[dict], seeds: list[dict],
+               total_s: float, load: tuple[tuple[float, float, float], tuple[float, float, float]]) -> None:
+    """``fast.md`` and ``fast.json``."""
+    (out / "fast.json").write_text(json.dumps(dict(training=training, solver=cost, seeds=seeds, total_s=total_s,
+                                                   load_before=load[0], load_after=load[1]), indent=1))
+    lines = [
+        "# A new installation: the tracker at once, the network in minutes",
+        "",
+        f"Generated by `python -m comparisons.nn_training --part fast{' --quick' if quick else ''}` in "
+        f"{total_s / 60:.1f} min. {'QUICK RUN: short runs, the figures are not representative.' if quick else ''}",
+        "",
+        f"- platform: {platform.platform()}, Python {platform.python_version()}, torch {torch.__version__}",
+        f"- CPU: {cpu_name()}, {os.cpu_count()} logical CPUs; training on 1 torch thread (on this shared machine two "
+        "threads were slower at batch 512, the other core being busy)",
+        f"- load average before / after: {load[0][0]:.1f} / {load[1][0]:.1f} (1 min; the machine is shared with other "
+        "jobs, so times vary by a factor 2-3 between runs; gradient steps do not)",
+        "",
+        "## Training to the 2 cm target",
+        "",
+        "Every run trains the network of [P2] Fig. 6 on the default 20 mm grid until the held-out mean (cell centres) "
+        f"is below 2 cm, or for {FAST_MAX_TIME_S:.0f} s; the errors are on the 5 mm grid. `steps`: gradient steps of "
+        f"batch {BATCH_SIZE} until the best check. `total`: what the user waits for, with the warm start's choice and "
+        "the 5 mm grid statistics.",
+        "",
+        "| run | warm start (its error before training) | steps | training (s) | total (s) | mean (cm) | p95 (cm) | "
+        "max (cm) | mean < 2 cm |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in training:
+        warm = "-" if r["warm_start"] is None else f"{r['warm_start']} ({r['warm_start_error_m'] * 100:.0f} cm)"
+        lines.append(f"| {r['label']} | {warm} | {r['steps']} | {r['training_s']:.0f} | {r['total_s']:.0f} | "
+                     f"{r['mean_m'] * 100:.2f} | {r['p95_m'] * 100:.2f} | {r['max_m'] * 100:.1f} | "
+                     f"{'yes' if r['reached'] else 'no'} |")
+    lines += [
+        "",
+        "## The exact solver against the network, per call",
+        "",
+        "20 000 random points of arrangement D's area, noise-free distance differences; time per call of one and of "
+        "eight rows (`hypothesis_centres` maps all of an acquisition's whole-wrap candidates in one call).",
+        "",
+        "| map | mean error (cm) | p99 (cm) | share > 5 cm | 1 row (ms) | 8 rows (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in cost:
+        lines.append(f"| {r['map']} | {r['mean_m'] * 100:.3f} | {r['p99_m'] * 100:.2f} | {r['over_5cm']:.2%} | "
+                     f"{r['call_1_ms']:.2f} | {r['call_8_ms']:.2f} |")
+    lines += [
+        "",
+        "## The tracker seeded by the exact solver or by the network",
+        "",
+        "`fg-rfid track` (`fg`) on the fixed bench's recordings (`comparisons.fixed_fg.ROWS`, arrangement D, seeds "
+        f"{', '.join(map(str, SEED_RUNS[:1] if quick else SEED_RUNS))}), once with the shipped network and once with "
+        "`ExactHyperbolaSolver` as the seed map; error = [P2] eq. 13, averaged over seeds.",
+        "",
+        "| recording | mean error, network (cm) | mean error, exact (cm) | p95, network (cm) | p95, exact (cm) | "
+        "runtime, network (s) | runtime, exact (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label in dict.fromkeys(r["row"] for r in seeds):
+        by = {m: [r for r in seeds if r["row"] == label and r["map"] == m] for m in ("network", "exact")}
+
+        def mean(m: str, key: str) -> float:
+            return float(np.mean([r[key] for r in by[m]]))
+
+        lines.append(f"| {label} | {mean('network', 'mean_m') * 100:.2f} | {mean('exact', 'mean_m') * 100:.2f} | "
+                     f"{mean('network', 'p95_m') * 100:.2f} | {mean('exact', 'p95_m') * 100:.2f} | "
+                     f"{mean('network', 'runtime_s'):.1f} | {mean('exact', 'runtime_s'):.1f} |")
+    (out / "fast.md").write_text("\n".join(lines) + "\n")
+
+
+def run_fast(out: Path, quick: bool = False) -> Path:
+    """The new-installation figures; returns the ``fast.md`` it wrote."""
+    out.mkdir(parents=True, exist_ok=True)
+    load_before = os.getloadavg()
+    start = time.perf_counter()
+    cost = solver_cost(0.2 if quick else 2.0)
+    seeds = seed_comparison(quick)
+    training = fast_training(quick)
+    write_fast(out, quick, training, cost, seeds, time.perf_counter() - start, (load_before, os.getloadavg()))
+    return out / "fast.md"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m comparisons.nn_training", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a few epochs only (under two minutes)")
+    parser.add_argument("--part", choices=("paper", "fast"), default="paper",
+                        help="paper: the grid, arrangement and epoch figures (README.md); fast: a new installation "
+                        "(fast.md)")
     parser.add_argument("--out", type=Path, help="output directory (default comparisons/results/nn, "
                         "or comparisons/results/tmp/nn with --quick)")
     args = parser.parse_args(argv)
     out = args.out or REPO / "comparisons" / "results" / ("tmp/nn" if args.quick else "nn")
-    print(run(out, quick=args.quick))
+    print((run_fast if args.part == "fast" else run)(out, quick=args.quick))
     return 0
 
 

@@ -369,7 +369,7 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
     if args.background:
         from nn_init.background import start_training
 
-        job = start_training(geometry, out, kwargs)
+        job = start_training(geometry, out, kwargs, cold=args.cold)
         state = "already training" if job.already_running else "training in the background"
         if args.json:
             _print_json({"out": str(job.out), "geometry_fingerprint": geometry.fingerprint(), "pid": job.pid,
@@ -378,6 +378,13 @@ def _cmd_train_nn(args: argparse.Namespace) -> None:
             print(f"{state} (pid {job.pid}) into {job.out}; progress in {job.log}")
         return
     train_model = trainer()
+    if not args.cold:
+        from nn_init.cache import warm_start_for
+
+        kwargs["warm_start"] = warm_start_for(geometry)
+        if kwargs["warm_start"] is not None:
+            progress.note(f"fg-rfid train-nn: starting from the network of {kwargs['warm_start'].geometry.name!r} "
+                          "(the nearest known one; --cold starts from random weights)")
     shown = progress.bars_wanted() or progress.verbosity() == progress.VERBOSE
     report = train_model(geometry, out, progress=shown, **kwargs)
     if args.json:
@@ -547,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-error", type=float, default=0.02, metavar="M", help="train until the mean grid error is below this (default 0.02 m)")
     p.add_argument("--max-epochs", type=int, default=None)
     p.add_argument("--grid-step", type=float, default=None, metavar="M", help="training grid spacing")
+    p.add_argument("--cold", action="store_true", help="start from random weights (default: from the nearest shipped or cached network, which needs fewer steps)")
     p.add_argument("--background", action="store_true", help="train in a detached process and return at once (progress in a .log file beside the model; one training per file)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_train_nn)

@@ -70,14 +70,16 @@ def running_training(out: Path) -> int | None:
 
 
 def start_training(
-    geometry: Geometry, out: str | os.PathLike[str] | None = None, options: dict[str, Any] | None = None
+    geometry: Geometry, out: str | os.PathLike[str] | None = None, options: dict[str, Any] | None = None,
+    *, cold: bool = False,
 ) -> BackgroundTraining:
     """Starts training ``geometry``'s network, detached; returns at once.
 
     Args:
         geometry: the installation.
         out: the model file; default the user's cache (``nn_init.cache.cache_path``).
-        options: keyword arguments of ``nn_init.train.train_model`` (JSON types).
+        options: keyword arguments of ``nn_init.train.train_model`` (JSON types); the worker
+            adds the warm start (``nn_init.cache.warm_start_for``) unless ``cold`` is true.
 
     Raises:
         TrainingUnavailableError: torch is not installed (checked here, not in the worker,
@@ -98,7 +100,7 @@ def start_training(
         lock.unlink(missing_ok=True)  # stale: its process is gone
         lock_fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     try:
-        job.write_text(json.dumps({"geometry": geometry.to_dict(), "options": options or {}}))
+        job.write_text(json.dumps({"geometry": geometry.to_dict(), "options": options or {}, "cold": cold}))
         with open(log, "wb") as log_handle:
             worker = subprocess.Popen(
                 [sys.executable, "-m", "nn_init.background", str(out)],
@@ -119,12 +121,15 @@ def start_training(
 
 def _work(out: Path) -> int:
     """The worker: trains as its job file says, saves atomically, removes its lock and job."""
+    from nn_init.cache import warm_start_for
     from nn_init.train import train_model
 
     lock, _, job_file = _files(out)
     try:
         job = json.loads(job_file.read_text())
-        report = train_model(Geometry.from_dict(job["geometry"]), out, progress=True, **job["options"])
+        geometry = Geometry.from_dict(job["geometry"])
+        warm_start = None if job["cold"] else warm_start_for(geometry)
+        report = train_model(geometry, out, progress=True, warm_start=warm_start, **job["options"])
         print(f"wrote {out}: mean error {report.mean_error_m * 100:.2f} cm on a "
               f"{report.eval_step_m * 1000:.0f} mm grid, {report.wall_time_s:.0f} s", flush=True)
         return 0

@@ -151,5 +151,16 @@ def model_for(geometry: Geometry, progress: bool = True) -> HyperbolaModel:
         ) from None
     if progress:
         print(f"fg_rfid: no hyperbola model for geometry {geometry.name!r} yet; training one into {out}", file=sys.stderr)
-    train_model(geometry, out, progress=progress)
+    train_model(geometry, out, progress=progress, warm_start=warm_start_for(geometry))
     return HyperbolaModel.load(out)
+
+
+def warm_start_for(geometry: Geometry) -> HyperbolaModel | None:
+    """The network a new training of ``geometry`` starts from: the nearest known one, if any.
+
+    Starting from a trained network, even of another installation, reaches the target in
+    fewer steps than random weights (``comparisons/results/nn/fast.md``). Which networks are
+    known depends on the cache, so the report names the one used (``TrainingReport.warm_start``).
+    """
+    nearest = nearest_network(geometry)
+    return None if nearest is None else nearest[0]

@@ -44,6 +44,8 @@ from fg_rfid.signal import TWO_PI
 #: Hidden layer widths of [P2] Fig. 6.
 HIDDEN_LAYER_WIDTHS = (12, 24, 48, 64, 128, 256)
 MODEL_FORMAT = "fg_rfid.hyperbola_model/1"
+#: ``predict`` evaluates longer inputs in blocks of this many rows.
+PREDICT_CHUNK_ROWS = 4096
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,7 @@ class HyperbolaModel:
         self.biases = [np.asarray(b, dtype=np.float32) for b in biases]
         # Evaluated in float64 so that predictions do not depend on the BLAS's float32 paths.
         self._layers64 = [(w.T.astype(float), b.astype(float)) for w, b in zip(self.weights, self.biases)]
+        self._layers32 = [(np.ascontiguousarray(w.T), b) for w, b in zip(self.weights, self.biases)]
         self.input_offset = np.asarray(input_offset, dtype=float)
         self.input_scale = np.asarray(input_scale, dtype=float)
         self.output_offset = np.asarray(output_offset, dtype=float)
@@ -302,12 +305,14 @@ class HyperbolaModel:
             "Train a model for this geometry (fg-rfid train-nn, or nn_init.cache.model_for)"
         )
 
-    def predict(self, dphi_rad: ArrayLike) -> NDArray[np.float64]:
+    def predict(self, dphi_rad: ArrayLike, *, single: bool = False) -> NDArray[np.float64]:
         """Tag positions for unwrapped phase differences, eq. 11.
 
         Args:
             dphi_rad: phase differences ``phi_a - phi_b`` of every pair, in radians at the
                 geometry's frequency, shape (n, pairs).
+            single: evaluate the layers in float32, twice as fast, for statistics over dense
+                grids (the outputs differ from float64 by about a micrometre).
 
         Returns:
             Positions ``(x, y)`` in metres in the tag plane, shape (n, 2).
@@ -319,13 +324,19 @@ class HyperbolaModel:
                 f"the model takes phase differences of shape (n, {pairs}), one column per "
                 f"antenna pair {list(self._geometry.pairs)}; got shape {dphi.shape}"
             )
-        h = (dphi - self.input_offset) * self.input_scale
-        last = len(self._layers64) - 1
-        for i, (w_t, b) in enumerate(self._layers64):
+        if len(dphi) > PREDICT_CHUNK_ROWS:
+            # Row blocks: the hidden layers of a dense grid (721 801 points for 3 x 6 m at 5 mm)
+            # would take 1.5 GB at once and run at half the speed; every row's result is the same.
+            return np.concatenate([self.predict(dphi[i:i + PREDICT_CHUNK_ROWS], single=single)
+                                   for i in range(0, len(dphi), PREDICT_CHUNK_ROWS)])
+        layers = self._layers32 if single else self._layers64
+        h = ((dphi - self.input_offset) * self.input_scale).astype(layers[0][0].dtype)
+        last = len(layers) - 1
+        for i, (w_t, b) in enumerate(layers):
             h = h @ w_t + b
             if i < last:
                 h = np.maximum(h, 0.0)
-        return h * self.output_scale + self.output_offset
+        return h.astype(float) * self.output_scale + self.output_offset
 
     def predict_distance_differences(self, dd_m: ArrayLike) -> NDArray[np.float64]:
         """Positions for distance differences ``d_a - d_b`` in metres, shape (n, pairs).
@@ -378,10 +389,11 @@ class HyperbolaModel:
         return HyperbolaModel(self.weights, self.biases, geometry=geometry, **network_normalisation(geometry, step_m))
 
     def grid_errors(self, step_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Grid points of the area and the model's error ``||A_est - A_real||`` at each (III-A)."""
+        """Grid points of the area and the model's error ``||A_est - A_real||`` at each (III-A),
+        evaluated in float32 (``predict(single=True)``)."""
         points = area_grid(self._geometry.area, step_m)
         dphi = self._geometry.phase_differences(points[:, 0], points[:, 1])
-        return points, np.linalg.norm(self.predict(dphi) - points, axis=1)
+        return points, np.linalg.norm(self.predict(dphi, single=True) - points, axis=1)
 
     def _arrays(self) -> dict[str, NDArray]:
         arrays: dict[str, NDArray] = {}

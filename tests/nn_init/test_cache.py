@@ -19,9 +19,10 @@ def test_model_for_uses_the_cache_and_trains_when_missing(trained, tmp_path, mon
     calls = []
     real_train_model = nn_init.train.train_model
 
-    def short_training(geometry, out_path, progress=True):
+    def short_training(geometry, out_path, progress=True, warm_start=None):
         calls.append(geometry.name)
-        return real_train_model(geometry, out_path, max_epochs=2, grid_step_m=0.05, progress=progress)
+        return real_train_model(geometry, out_path, max_epochs=2, grid_step_m=0.05, progress=progress,
+                                warm_start=warm_start)
 
     monkeypatch.setattr(nn_init.train, "train_model", short_training)
     found = cache.model_for(WIDE_3D, progress=False)
@@ -30,6 +31,8 @@ def test_model_for_uses_the_cache_and_trains_when_missing(trained, tmp_path, mon
     other = Geometry({**WIDE_3D.antennas, 4: (1.3, 0.0, 1.5)}, WIDE_3D.pairs, WIDE_3D.area, 1.0, name="other")
     fresh = cache.model_for(other, progress=True)
     assert calls == ["other"]
+    # started from the nearest known network, the cached one of WIDE_3D
+    assert fresh.report.warm_start == trained.fingerprint
     assert (tmp_path / f"{fresh.fingerprint}.npz").is_file()
     assert "training" in capsys.readouterr().err
     cache.model_for(other, progress=False)

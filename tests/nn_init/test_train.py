@@ -42,3 +42,25 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
     assert all(np.array_equal(wa, wb) for wa, wb in zip(ma.weights, mb.weights))
     assert not np.array_equal(ma.weights[2], mc.weights[2])
     assert a.epochs == 3 and a.training_points == 21 * 21 and not a.reached_target
+
+
+def test_a_warm_start_is_deterministic_and_needs_as_many_pairs(trained, tmp_path):
+    import pytest
+
+    from fg_rfid.errors import GeometryError
+    from fg_rfid.geometry import Area, Geometry
+    from nn_init.train import PAPER, fit
+
+    moved = Geometry({**WIDE_3D.antennas, 4: (1.27, 0.0, 1.5)}, WIDE_3D.pairs, WIDE_3D.area, 1.0, name="moved")
+    a, b = (fit(moved, warm_start=trained, max_epochs=2, grid_step_m=0.05, progress=False) for _ in range(2))
+    assert all(np.array_equal(wa, wb) for wa, wb in zip(a.weights, b.weights))
+    assert a.report.warm_start == trained.fingerprint and a.report.optimiser == "adam"
+    # it starts from the trained weights, with the new geometry's normalisation
+    start = fit(moved, warm_start=trained, max_epochs=0, grid_step_m=0.05, progress=False)
+    assert all(np.array_equal(ws, wt) for ws, wt in zip(start.weights, trained.weights))
+    assert not np.array_equal(start.input_scale, trained.input_scale)
+    assert fit(moved, schedule=PAPER, max_epochs=1, grid_step_m=0.1, progress=False).report.optimiser == "rmsprop"
+    three = Geometry({**WIDE_3D.antennas, 5: (0.5, 0.0, 1.5), 6: (0.65, 0.0, 1.5)}, (*WIDE_3D.pairs, (5, 6)),
+                     Area(0.0, 1.0, 0.5, 1.5), 1.0, name="three pairs")
+    with pytest.raises(GeometryError, match="warm-start"):
+        fit(three, warm_start=trained, max_epochs=1, grid_step_m=0.1, progress=False)
