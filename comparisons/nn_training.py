@@ -402,11 +402,48 @@ def seed_comparison(quick: bool) -> list[dict]:
     return rows
 
 
-def write_fast(out: Path, quick: bool, training: list[dict], cost: list[dict], seeds: list[dict],
+def new_installations(quick: bool) -> list[dict]:
+    """``track`` of recordings of installations drawn at random (``arrangement='random'``) with an
+    empty model cache: what a new user gets at once, from the exact solver."""
+    import tempfile
+
+    from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
+    from fg_rfid.fixed.inputs import open_fixed
+    from fg_rfid.fixed.track import track
+    from fg_rfid.sim.fixed import simulate_fixed
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        saved = os.environ.get("FG_RFID_CACHE")
+        os.environ["FG_RFID_CACHE"] = str(Path(tmp) / "empty-cache")
+        try:
+            for seed in SEED_RUNS[:1] if quick else SEED_RUNS:
+                path = Path(tmp) / f"random-{seed}.mcap"
+                sim = simulate_fixed("human", seed, path, arrangement="random", duration_s=10.0 if quick else 90.0)
+                assert isinstance(open_fixed(path, train_missing=False).model, ExactHyperbolaSolver)
+                tic = time.perf_counter()
+                result = track(path)
+                wall = time.perf_counter() - tic
+                t, xy = result.as_arrays()
+                error = np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
+                area = sim.truth.geometry.area
+                rows.append(dict(seed=seed, area=f"{area.x_max - area.x_min:.1f} x {area.y_max - area.y_min:.1f} m",
+                                 duration_s=float((t[-1] - t[0]) * 1e-9), mean_m=float(error.mean()),
+                                 p95_m=float(np.percentile(error, 95)), runtime_s=float(result.runtime_s),
+                                 wall_s=wall))
+        finally:
+            if saved is None:
+                os.environ.pop("FG_RFID_CACHE")
+            else:
+                os.environ["FG_RFID_CACHE"] = saved
+    return rows
+
+
+def write_fast(out: Path, quick: bool, training: list[dict], cost: list[dict], seeds: list[dict], new: list[dict],
                total_s: float, load: tuple[tuple[float, float, float], tuple[float, float, float]]) -> None:
     """``fast.md`` and ``fast.json``."""
-    (out / "fast.json").write_text(json.dumps(dict(training=training, solver=cost, seeds=seeds, total_s=total_s,
-                                                   load_before=load[0], load_after=load[1]), indent=1))
+    (out / "fast.json").write_text(json.dumps(dict(training=training, solver=cost, seeds=seeds, new_installations=new,
+                                                   total_s=total_s, load_before=load[0], load_after=load[1]), indent=1))
     lines = [
         "# A new installation: the tracker at once, the network in minutes",
         "",
@@ -469,6 +506,21 @@ def write_fast(out: Path, quick: bool, training: list[dict], cost: list[dict], s
         lines.append(f"| {label} | {mean('network', 'mean_m') * 100:.2f} | {mean('exact', 'mean_m') * 100:.2f} | "
                      f"{mean('network', 'p95_m') * 100:.2f} | {mean('exact', 'p95_m') * 100:.2f} | "
                      f"{mean('network', 'runtime_s'):.1f} | {mean('exact', 'runtime_s'):.1f} |")
+    lines += [
+        "",
+        "## New installations, no network",
+        "",
+        "`track` (`fg`) with an empty model cache on the human path (no multipath, calibrated) in installations drawn "
+        "at random per seed (`simulate_fixed(..., arrangement='random')`: room size, pair places, heights, widths "
+        "and aims): the tracker starts from the exact solver and trains nothing. `wall`: the whole `track` call, "
+        "opening the recording included.",
+        "",
+        "| seed | room | recording (s) | mean error (cm) | p95 (cm) | runtime (s) | wall (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in new:
+        lines.append(f"| {r['seed']} | {r['area']} | {r['duration_s']:.0f} | {r['mean_m'] * 100:.2f} | "
+                     f"{r['p95_m'] * 100:.2f} | {r['runtime_s']:.1f} | {r['wall_s']:.1f} |")
     (out / "fast.md").write_text("\n".join(lines) + "\n")
 
 
@@ -479,8 +531,9 @@ def run_fast(out: Path, quick: bool = False) -> Path:
     start = time.perf_counter()
     cost = solver_cost(0.2 if quick else 2.0)
     seeds = seed_comparison(quick)
+    new = new_installations(quick)
     training = fast_training(quick)
-    write_fast(out, quick, training, cost, seeds, time.perf_counter() - start, (load_before, os.getloadavg()))
+    write_fast(out, quick, training, cost, seeds, new, time.perf_counter() - start, (load_before, os.getloadavg()))
     return out / "fast.md"
 
 
