@@ -51,6 +51,8 @@ class ExactHyperbolaSolver:
     #: Weight of the squared distance outside the area against the squared residual (m^2):
     #: small enough that a solution 5 cm outside still beats a start that converged 1 cm off.
     OUTSIDE_WEIGHT = 0.1
+    #: Longer inputs are solved in blocks of this many rows.
+    CHUNK_ROWS = 256
 
     def __init__(self, geometry: Geometry, starts: int = 8, iterations: int = 10):
         self.geometry = geometry
@@ -69,6 +71,9 @@ class ExactHyperbolaSolver:
         """Positions (n, 2) for distance differences (n, pairs)."""
         dd = np.atleast_2d(np.asarray(dd, dtype=float))
         n = dd.shape[0]
+        if n > self.CHUNK_ROWS:  # the row-by-grid distances stay a few megabytes
+            return np.concatenate([self.predict_distance_differences(dd[i:i + self.CHUNK_ROWS])
+                                   for i in range(0, n, self.CHUNK_ROWS)])
         z = self.geometry.tag_height_m
         miss = dd[:, None, :] - self._grid_dd[None]
         gap = np.einsum("ngp,ngp->ng", miss, miss)
