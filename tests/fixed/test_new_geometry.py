@@ -68,3 +68,19 @@ def test_fg_takes_the_network_once_it_is_cached(unseen):
     network.save(cache.cache_path(geometry))
     fixed = open_fixed(path, train_missing=False)
     assert isinstance(fixed.model, HyperbolaModel) and fixed.model.fingerprint == geometry.fingerprint()
+
+
+def test_the_exact_solver_is_exact_near_the_antennas_and_inside_the_area():
+    """Near the wall's corners, where the hyperbolas bend sharply, a start far away diverged;
+    behind the wall lies each point's mirror image, which solves the equations too."""
+    geometry = arrangement("D")
+    solver = ExactHyperbolaSolver(geometry)
+    corners = np.array([[0.22, 0.11], [2.79, 0.17], [0.05, 0.08], [2.97, 0.17], [1.5, 0.02]])
+    rng = np.random.default_rng(5)
+    points = np.vstack([corners, np.column_stack([rng.uniform(0, 3, 2000), rng.uniform(0, 6, 2000)])])
+    found = solver.predict_distance_differences(geometry.distance_differences(points[:, 0], points[:, 1]))
+    errors = np.linalg.norm(found - points, axis=1)
+    assert np.all(errors[: len(corners)] < 1e-6)
+    assert np.mean(errors < 1e-6) > 0.998
+    # one row or many: the same answer
+    assert np.allclose(solver.predict_distance_differences(geometry.distance_differences(*corners[:1].T)), found[:1])
