@@ -201,6 +201,9 @@ def write_readme(out: Path, plan: Plan, quick: bool, density: list[dict], models
         "([P2] section III-A),",
         "on theoretical phase differences. Training time is the optimisation only (one torch thread).",
         "",
+        "What a new installation waits for (the faster default training, warm starts, the exact solver as the "
+        "tracker's seed): [fast.md](fast.md), `python -m comparisons.nn_training --part fast`.",
+        "",
         "## Machine",
         "",
         f"- platform: {platform.platform()}, Python {platform.python_version()}, torch {torch.__version__}",
