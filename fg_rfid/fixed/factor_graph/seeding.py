@@ -32,38 +32,35 @@ class ExactHyperbolaSolver:
     """The intersection of the pairs' hyperbolas by least squares (stand-in for the network).
 
     For every row of distance differences, the points of a grid over the area (``GRID_STEP_M``
-    apart, the area grown by ``MARGIN_M``) whose distance differences come nearest to the row
-    start damped Gauss-Newton on ``dd_k(x, y) - dd_k`` ([P2] eq. 9-10): from a grid point
-    near the solution it converges in a few steps, also near the antennas, where the
-    hyperbolas bend sharply and starts far away diverge. The iterates are held within the grown
-    area; of the solutions that explain the row alike, the one inside the area is returned (a
-    pair's mirror image behind its antennas' wall solves the equations too). The best solution
-    is returned whether it explains the input or not (callers check that, as they do for the
-    network).
+    apart) whose distance differences come nearest to the row start damped Gauss-Newton on
+    ``dd_k(x, y) - dd_k`` ([P2] eq. 9-10): from a grid point near the solution it converges in
+    a few steps, also near the antennas, where the hyperbolas bend sharply and starts far away
+    diverge. The iterates are held in the area, the domain the network is trained on: a pair's
+    mirror image behind its antennas' wall solves the equations exactly too, and a stand-in
+    that returned it would seed hypotheses the network never does (it maps such readings into
+    the area, where they do not explain the input, and the caller drops them). The best
+    solution is returned whether it explains the input or not (callers check that, as they do
+    for the network).
 
     All rows and starts are iterated together, with the 2 x 2 normal equations solved in
     closed form (``comparisons/results/nn/fast.md`` has its cost and accuracy).
     """
 
-    #: Spacing of the grid the starts are picked from, and how far it reaches past the area.
+    #: Spacing of the grid the starts are picked from.
     GRID_STEP_M = 0.1
-    MARGIN_M = 0.5
-    #: Weight of the squared distance outside the area against the squared residual (m^2):
-    #: small enough that a solution 5 cm outside still beats a start that converged 1 cm off.
-    OUTSIDE_WEIGHT = 0.1
     #: Longer inputs are solved in blocks of this many rows.
     CHUNK_ROWS = 256
 
     def __init__(self, geometry: Geometry, starts: int = 8, iterations: int = 10):
         self.geometry = geometry
         a = geometry.area
-        self._area_lo, self._area_hi = np.array([a.x_min, a.y_min]), np.array([a.x_max, a.y_max])
-        self._lo, self._hi = self._area_lo - self.MARGIN_M, self._area_hi + self.MARGIN_M
+        self._lo, self._hi = np.array([a.x_min, a.y_min]), np.array([a.x_max, a.y_max])
         self._starts = starts
         self._iterations = iterations
         self._a = np.array([geometry.antenna_position(p) for p, _ in geometry.pairs])
         self._b = np.array([geometry.antenna_position(q) for _, q in geometry.pairs])
-        axes = [np.arange(lo, hi + 1e-9, self.GRID_STEP_M) for lo, hi in zip(self._lo, self._hi)]
+        axes = [np.linspace(lo, hi, max(int(round((hi - lo) / self.GRID_STEP_M)), 1) + 1)
+                for lo, hi in zip(self._lo, self._hi)]
         self._grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
         self._grid_dd = geometry.distance_differences(self._grid[:, 0], self._grid[:, 1])
 
@@ -93,10 +90,7 @@ class ExactHyperbolaSolver:
             xy[..., 1] -= (a * gy - b * gx) / det
             np.clip(xy, self._lo, self._hi, out=xy)
         r, _, _ = self._residual(xy, z, target)
-        cost = np.einsum("nsp,nsp->ns", r, r)
-        outside = np.maximum(np.maximum(self._area_lo - xy, xy - self._area_hi), 0.0)
-        score = cost + self.OUTSIDE_WEIGHT * np.einsum("nsi,nsi->ns", outside, outside)
-        return xy[np.arange(n), np.argmin(score, axis=1)]
+        return xy[np.arange(n), np.argmin(np.einsum("nsp,nsp->ns", r, r), axis=1)]
 
     def predict(self, dphi: NDArray[np.float64]) -> NDArray[np.float64]:
         """Positions from unwrapped phase differences at the geometry's frequency ([P2] eq. 8)."""
