@@ -9,7 +9,9 @@ The installation it is trained for (antennas, pairs, area, tag plane, frequency)
 
 - ``nn_init.model``: ``HyperbolaModel``, numpy-only inference, saving and loading.
 - ``nn_init.train``: training (imports torch; nothing here imports it).
-- ``nn_init.cache``: ``model_for(geometry)``, a shipped or cached model, trained on demand.
+- ``nn_init.cache``: ``cached_model(geometry)``, a shipped or cached model or none;
+  ``model_for(geometry)``, the same, trained on demand; ``nearest_network``, a warm start.
+- ``nn_init.background``: training into the cache in a detached process.
 - ``nn_init.ambiguity``: where a geometry's phase differences do not fix the position.
 """
 
