@@ -511,6 +511,12 @@ def write_fast(out: Path, quick: bool, training: list[dict], cost: list[dict], s
                      f"{mean('network', 'runtime_s'):.1f} | {mean('exact', 'runtime_s'):.1f} |")
     lines += [
         "",
+        "Without multipath both maps seed the same hypotheses and the tracks are the same; with multipath the "
+        "distorted readings' exact solutions and the network's answers differ, some acquisitions keep another "
+        "hypothesis, and single runs come out better or worse either way (every run in `fast.json`).",
+    ]
+    lines += [
+        "",
         "## New installations, no network",
         "",
         "`track` (`fg`) with an empty model cache on the human path (no multipath, calibrated) in installations drawn "

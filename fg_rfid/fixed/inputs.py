@@ -5,8 +5,9 @@ A geometry with no network yet (a new installation) need not wait for one to be 
 ``train_missing=False`` the map is ``ExactHyperbolaSolver``, which solves the pairs' hyperbola
 equations ([P2] eq. 9-10) by Gauss-Newton instead of looking the answer up in a network. It is
 what the network approximates, to the network's own error (1.4 cm mean for arrangement D,
-``comparisons/results/nn``), so a tracker that only starts from the map (``fg``) loses nothing;
-``comparisons/results/nn/fast.md`` measures it.
+``comparisons/results/nn``); a tracker that only starts from the map (``fg``) gives the same
+tracks without multipath and, with it, tracks as accurate on average
+(``comparisons/results/nn/fast.md``).
 """
 
 from __future__ import annotations
@@ -139,7 +140,7 @@ def _exact_stand_in(geometry: Geometry) -> HyperbolaMap:
         _ANNOUNCED.add(fingerprint)
         note(
             f"fg-rfid: no hyperbola network for geometry {geometry.name!r} ({fingerprint}) yet: the tracker starts "
-            "from the exact hyperbola solution instead (same accuracy, docs/cli.md); `fg-rfid train-nn RECORDING` "
+            "from the exact hyperbola solution instead (docs/cli.md); `fg-rfid train-nn RECORDING` "
             "trains the network into the cache (add --background to return at once)"
         )
     return ExactHyperbolaSolver(geometry)
