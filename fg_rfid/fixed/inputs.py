@@ -6,8 +6,8 @@ A geometry with no network yet (a new installation) need not wait for one to be 
 equations ([P2] eq. 9-10) by Gauss-Newton instead of looking the answer up in a network. It is
 what the network approximates, to the network's own error (1.4 cm mean for arrangement D,
 ``comparisons/results/nn``); a tracker that only starts from the map (``fg``) gives the same
-tracks without multipath and, with it, tracks as accurate on average
-(``comparisons/results/nn/fast.md``).
+tracks without multipath and, with it, tracks whose mean errors differ from the network-seeded
+ones by a few centimetres, either way (``comparisons/results/nn/fast.md``).
 """
 
 from __future__ import annotations
