@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -125,6 +126,8 @@ def _work(out: Path) -> int:
     from nn_init.train import train_model
 
     lock, _, job_file = _files(out)
+    # `kill PID` ends the training like Ctrl-C does: through the cleanup below, no file written
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         job = json.loads(job_file.read_text())
         geometry = Geometry.from_dict(job["geometry"])
