@@ -155,7 +155,8 @@ def _hyperbola_floor(sim: Any) -> float:
 
 def speed_job(duration_s: float) -> dict[str, Any]:
     """Update times and the speed factor on a long human path."""
-    from fg_rfid.fixed.factor_graph import FactorGraphTracker, track_factor_graph
+    from fg_rfid.estimate import TrackResult
+    from fg_rfid.fixed.factor_graph import tracker_over
     from fg_rfid.fixed.inputs import open_fixed
     from fg_rfid.sim.fixed import simulate_fixed
 
@@ -163,13 +164,12 @@ def speed_job(duration_s: float) -> dict[str, Any]:
         path = Path(tmp) / "long.mcap"
         sim = simulate_fixed("human", 11, path, duration_s=duration_s, keep_messages=False)
         fixed = open_fixed(path)
-        result = track_factor_graph(fixed)
         rec = fixed.recording
-        chunks = list(rec.read_chunks())
-        tracker = FactorGraphTracker(rec.setup, fixed.epc, model=fixed.model)
-        for chunk in chunks:
-            tracker.push(chunk)
-        tracker.flush()
+        rec.reads()  # decoded before the clock starts, as track_factor_graph does
+        tic = time.perf_counter()
+        tracker = tracker_over(fixed)
+        positions = tracker.smoothed()
+        result = TrackResult(method="fg", epc=fixed.epc, runtime_s=time.perf_counter() - tic, positions=positions)
         truth = rec.truth_tag_positions()
     t, xy = result.as_arrays()
     true = np.stack([np.interp(t, truth.t_ns, truth.x), np.interp(t, truth.t_ns, truth.y)], axis=1)

@@ -102,15 +102,13 @@ def startup(repeats: int) -> dict[str, Any]:
 
 def _track_one(path: Path) -> dict[str, Any]:
     """One ``track`` call, as the library's offline path does it, keeping the tracker's update times."""
-    from fg_rfid.fixed.factor_graph import FactorGraphTracker
+    from fg_rfid.fixed.factor_graph import tracker_over
     from fg_rfid.fixed.inputs import open_fixed
 
     tic = time.perf_counter()
     fixed = open_fixed(path, progress=False)
     rec = fixed.recording
-    tracker = FactorGraphTracker(rec.setup, fixed.epc, model=fixed.model)
-    tracker.push(rec.reads())
-    tracker.flush()
+    tracker = tracker_over(fixed)
     positions = tracker.smoothed()
     wall = time.perf_counter() - tic
     truth = rec.truth_tag_positions()

@@ -82,7 +82,7 @@ time goes: ``comparisons/results/fixed_fg/README.md``.
 """
 
 from fg_rfid.fixed.calibration import PhaseOffsetCalibration
-from fg_rfid.fixed.factor_graph.offline import METHOD, track_factor_graph
+from fg_rfid.fixed.factor_graph.offline import METHOD, track_factor_graph, tracker_over
 from fg_rfid.fixed.factor_graph.options import TrackerOptions, tracker_options
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver
 from fg_rfid.fixed.factor_graph.tracker import FactorGraphTracker
@@ -94,5 +94,6 @@ __all__ = [
     "PhaseOffsetCalibration",
     "TrackerOptions",
     "track_factor_graph",
+    "tracker_over",
     "tracker_options",
 ]

@@ -33,13 +33,10 @@ def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult
     Raises:
         EstimationError: a bad option, or reads that never support a track.
     """
-    opts = tracker_options(**options)
     rec = recording.recording
-    reads = rec.reads()  # every EPC's (reference tags too), decoded when the tag was resolved
+    rec.reads()  # every EPC's (reference tags too): decoded before the clock starts, then kept
     tic = time.perf_counter()
-    tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
-    tracker.push(reads)
-    tracker.flush()
+    tracker = tracker_over(recording, **options)
     positions = tracker.smoothed()
     runtime = time.perf_counter() - tic
     if not positions:
@@ -48,3 +45,18 @@ def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult
             "or no position in the area explains their phase differences"
         )
     return TrackResult(method=METHOD, epc=recording.epc, runtime_s=runtime, positions=positions)
+
+
+def tracker_over(recording: FixedRecording, **options: Any) -> FactorGraphTracker:
+    """The tracker after every read of the recording (every EPC's, reference tags too), pushed
+    at once and flushed; its ``smoothed()`` is the offline solution, its ``update_times_s`` the
+    time of each update.
+
+    Raises:
+        EstimationError: a bad option.
+    """
+    rec = recording.recording
+    tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=tracker_options(**options))
+    tracker.push(rec.reads())
+    tracker.flush()
+    return tracker
