@@ -264,7 +264,10 @@ def _track_live(args: argparse.Namespace, options: dict[str, Any]) -> int | None
     try:
         for p in stream:
             positions.append(p)
-            print(_live_line(p, t0_ns), file=lines, flush=True)
+            # One write per line: print() writes the text and the newline apart, and a Ctrl-C
+            # between them tore the last line, which the interruption notice then continued.
+            lines.write(_live_line(p, t0_ns) + "\n")
+            lines.flush()
             if server is not None:
                 server.publish(p)
     except KeyboardInterrupt:
