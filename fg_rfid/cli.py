@@ -75,6 +75,9 @@ def _wrap(text: str) -> float:
 def _cmd_simulate(args: argparse.Namespace) -> None:
     from fg_rfid import sim
 
+    if args.kind == "museum":
+        _simulate_museum(args)
+        return
     common = {
         "phase_wrap_rad": _wrap(args.wrap),
         "channel_plan": args.channel_plan,
@@ -104,6 +107,27 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     else:
         listing = ", ".join(f"{topic} {n}" for topic, n in counts.items())
         print(f"wrote {args.out}: {listing}")
+
+
+def _simulate_museum(args: argparse.Namespace) -> None:
+    from fg_rfid.sim import simulate_museum
+
+    options: dict[str, Any] = {
+        "readers": args.readers, "channel_plan": args.channel_plan, "scatterers": args.scatterers,
+        "reference_tags": args.reference_tags, "random_offsets": args.random_offsets,
+        "dropouts_per_min": args.dropouts_per_min, "other_bodies_block": not args.no_crowd_blocking,
+    }
+    if args.duration is not None:
+        options["duration_s"] = args.duration
+    result = simulate_museum(args.visitors, args.seed, args.out, reader_logs=args.reader_logs, **options)
+    logs = {name: str(path) for name, path in result.reader_logs.items()}
+    if args.json:
+        _print_json({"out": str(args.out), "messages": result.counts, "reader_logs": logs})
+    else:
+        listing = ", ".join(f"{topic} {n}" for topic, n in result.counts.items())
+        print(f"wrote {args.out}: {listing}")
+        for name, path in logs.items():
+            print(f"  {name}'s own log: {path}")
 
 
 # -- locate / track ---------------------------------------------------------------------
@@ -621,6 +645,21 @@ def _add_simulate(sub: Any) -> None:
         k.add_argument("--second-tag", action="store_true", help="a second tag is read too")
         k.add_argument("--json", action="store_true", help="print one JSON document")
         k.set_defaults(func=_cmd_simulate)
+    k = kinds.add_parser("museum", help="visitors with tags in the rooms of several readers (Gen2 inventory)")
+    k.add_argument("--visitors", type=int, required=True, metavar="N", help="visitors, each carrying a tag")
+    k.add_argument("--seed", type=int, required=True)
+    k.add_argument("--out", required=True, help="the .mcap file to write (one clock: the installation's)")
+    k.add_argument("--duration", type=_positive_float, default=None, metavar="S", help="length in seconds (default 60)")
+    k.add_argument("--readers", type=int, default=2, metavar="R", help="readers, one per room of the hall, two antenna pairs each (default 2)")
+    k.add_argument("--channel-plan", choices=("fixed", "etsi", "fcc"), default="fixed", help="fixed 866.9 MHz, ETSI (4 channels) or FCC hopping (50); each reader hops on its own")
+    k.add_argument("--scatterers", type=int, default=0, metavar="N", help="point scatterers (multipath) in and around the hall")
+    k.add_argument("--reference-tags", type=int, default=0, metavar="K", help="static tags at known places beside the doorways")
+    k.add_argument("--random-offsets", action="store_true", help="uncalibrated per-antenna, per-channel phase offsets")
+    k.add_argument("--dropouts-per-min", type=float, default=3.0, metavar="RATE", help="rate of a visitor's own body hiding its tag from one pair for 1.5-4 s (default 3)")
+    k.add_argument("--no-crowd-blocking", action="store_true", help="other visitors never block a line of sight")
+    k.add_argument("--reader-logs", default=None, metavar="DIR", help="also write each reader's raw log (sllurp JSON lines, its own clock, host times) into DIR")
+    k.add_argument("--json", action="store_true", help="print one JSON document")
+    k.set_defaults(func=_cmd_simulate)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

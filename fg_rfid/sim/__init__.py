@@ -2,7 +2,9 @@
 
 - ``simulate_handheld`` / ``HandheldWorld``: a user finding a tag with SCAN / TURN / MOVE
   ([P1]), as whole scenarios or stepped command by command for a guide loop;
-- ``simulate_fixed``: a tag moving in front of fixed antenna pairs ([P2]).
+- ``simulate_fixed``: a tag moving in front of fixed antenna pairs ([P2]);
+- ``simulate_museum``: visitors with tags in the rooms of several readers, sharing each
+  reader's read rate as a Gen2 inventory does.
 
 Both return the setup, the messages per topic and the ground truth, and write MCAP on request.
 The same seed gives byte-identical messages.
@@ -16,6 +18,7 @@ from fg_rfid.errors import SimulationError as SimulationError
 _EXPORTS = {
     "catalogue": ("PATHS", "SCENARIOS"),
     "fixed": ("FixedOptions", "FixedSimulation", "FixedTruth", "simulate_fixed"),
+    "museum": ("Gen2Link", "MuseumOptions", "MuseumSimulation", "MuseumTruth", "ReaderTruth", "simulate_museum"),
     "handheld": (
         "CommandTruth", "HandheldOptions", "HandheldSimulation", "HandheldTruth",
         "HandheldWorld", "handheld_world", "simulate_handheld",

@@ -26,7 +26,7 @@ little memory (the truth track at 20 Hz is kept).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -225,12 +225,12 @@ class FixedSimulation:
         """Writes the kept messages as MCAP (in time order). Returns the messages per topic."""
         with RecordingWriter(path, self.setup) as out:
             out.declare(READS, TRUTH_TAG_POSITION)
-            for _, topic, message in _merge(self.messages):
+            for _, topic, message in time_ordered(self.messages):
                 out.write(topic, message)
             return dict(out.counts)
 
 
-def _merge(messages: Messages) -> list[tuple[int, str, dict[str, Any]]]:
+def time_ordered(messages: Messages) -> list[tuple[int, str, dict[str, Any]]]:
     """All messages of all topics in time order (stable: truth before reads at one time)."""
     order = (TRUTH_TAG_POSITION, READS)
     items = [(m["t_ns"], k, topic, m) for k, topic in enumerate(order) for m in messages.get(topic, [])]
@@ -335,26 +335,50 @@ class _PathMaker:
         self.exhibits = [(float(p[0]), float(p[1])) for p in exhibits]
         entrance = self._at(0.5, 1.0)
         centre = self._at(0.5, 0.5)
+        box = (np.array([self.x0, self.y0]), np.array([self.x1, self.y1]))
+        legs = self.tour(
+            exhibits, entrance, lambda _here, _there: [], lambda _point: centre, lambda _point: box, lambda point: point
+        )
+        return entrance, legs, 0.02
 
-        def legs() -> Iterator[tuple[float, NDArray[np.float64]]]:
-            here, current = entrance, -1
-            while True:
-                nxt = int(rng.choice([k for k in range(len(exhibits)) if k != current]))
-                there = exhibits[nxt]
-                # People do not walk in straight lines across a room: a detour point halfway.
-                middle = 0.5 * (here + there) + rng.normal(0.0, 0.3, 2)
-                middle = np.clip(middle, [self.x0, self.y0], [self.x1, self.y1])
-                yield self._walk_to(here, middle)
-                yield self._walk_to(middle, there)
-                yield float(rng.uniform(4.0, 15.0)), there  # looks at the exhibit
-                here, current = there, nxt
-                if rng.uniform() < 0.3:  # turns and goes back to the middle of the room
-                    back = np.clip(centre + rng.normal(0.0, 0.3, 2), [self.x0, self.y0], [self.x1, self.y1])
-                    yield self._walk_to(here, back)
-                    yield float(rng.uniform(1.0, 4.0)), back
-                    here = back
+    def tour(
+        self,
+        exhibits: list[NDArray[np.float64]],
+        start: NDArray[np.float64],
+        route: Callable[[NDArray[np.float64], NDArray[np.float64]], list[NDArray[np.float64]]],
+        centre_of: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+        box_of: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]],
+        stand_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    ) -> Iterator[tuple[float, NDArray[np.float64]]]:
+        """The legs of a visitor going from exhibit to exhibit ([P2] section IV-B's human path).
 
-        return entrance, legs(), 0.02
+        From ``start``, the visitor picks another exhibit at random, walks there by way of the
+        points ``route(here, there)`` (doorways between rooms; none in one room) and a detour
+        point, looks at it for 4-15 s, and now and then turns back to the middle of the room
+        (``centre_of`` the exhibit) for 1-4 s. Detour points stay in the walked box of the room
+        they are in (``box_of`` a point: its (low, high) corners). The visitor looks at an
+        exhibit from ``stand_at(exhibit)``: the exhibit itself, or a place of its own in front
+        of it when several visitors share the exhibits.
+        """
+        rng = self.rng
+        here, current = start, -1
+        while True:
+            nxt = int(rng.choice([k for k in range(len(exhibits)) if k != current]))
+            there = stand_at(exhibits[nxt])
+            for waypoint in route(here, there):
+                yield self._walk_to(here, waypoint)
+                here = waypoint
+            # People do not walk in straight lines across a room: a detour point halfway.
+            middle = np.clip(0.5 * (here + there) + rng.normal(0.0, 0.3, 2), *box_of(there))
+            yield self._walk_to(here, middle)
+            yield self._walk_to(middle, there)
+            yield float(rng.uniform(4.0, 15.0)), there  # looks at the exhibit
+            here, current = there, nxt
+            if rng.uniform() < 0.3:  # turns and goes back to the middle of the room
+                back = np.clip(centre_of(here) + rng.normal(0.0, 0.3, 2), *box_of(here))
+                yield self._walk_to(here, back)
+                yield float(rng.uniform(1.0, 4.0)), back
+                here = back
 
 
 @dataclass
@@ -705,7 +729,7 @@ def simulate_fixed(
             for topic, msgs in messages.items():
                 counts[topic] += len(msgs)
             if writer is not None:
-                for _, topic, message in _merge(messages):
+                for _, topic, message in time_ordered(messages):
                     writer.write(topic, message)
             if keep_messages:
                 read_truth.append(reads)

@@ -63,7 +63,7 @@ def respaced(geometry: Geometry, spacing_m: float) -> Geometry:
     )
 
 
-def _axis_chord_m(centre: NDArray[np.float64], angle_rad: float, area: Area) -> float:
+def axis_chord_m(centre: NDArray[np.float64], angle_rad: float, area: Area) -> float:
     """Length of the line through ``centre`` at ``angle_rad`` that lies inside ``area``."""
     d = np.array([math.cos(angle_rad), math.sin(angle_rad)])
     lo, hi = -np.inf, np.inf
@@ -125,7 +125,7 @@ def random_installation(
             axes.append(float(rng.uniform(0.0, math.pi)))
         if np.linalg.norm(pairs_xy[0] - pairs_xy[1]) < 1.0:
             continue
-        if any(_axis_chord_m(c, a, walked) > MAX_AXIS_CHORD_M for c, a in zip(pairs_xy, axes)):
+        if any(axis_chord_m(c, a, walked) > MAX_AXIS_CHORD_M for c, a in zip(pairs_xy, axes)):
             continue
         crossing = abs(math.degrees(axes[0] - axes[1])) % 180.0
         if min(crossing, 180.0 - crossing) < MIN_AXIS_CROSSING_DEG:

@@ -123,11 +123,16 @@ def in_beam(antenna_xyz: ArrayLike, boresight_rad: ArrayLike, tag_xyz: ArrayLike
     return _cos_off_boresight(antenna_xyz, boresight_rad, tag_xyz) >= np.cos(half_width_rad)
 
 
-def rssi_dbm(distance_m: ArrayLike, gain: ArrayLike, rng: np.random.Generator, sigma_db: float = 2.0):
-    """Backscatter RSSI: round-trip free-space loss (40 log10 d), antenna gain twice, shadowing."""
+def mean_rssi_dbm(distance_m: ArrayLike, gain: ArrayLike) -> NDArray[np.float64]:
+    """Backscatter RSSI without shadowing: round-trip free-space loss (40 log10 d), antenna gain twice."""
     d = np.maximum(np.asarray(distance_m, dtype=float), 0.05)
     g = np.asarray(gain, dtype=float)
-    clean = RSSI_AT_1M_DBM - 40.0 * np.log10(d) + 20.0 * np.log10(g)
+    return RSSI_AT_1M_DBM - 40.0 * np.log10(d) + 20.0 * np.log10(g)
+
+
+def rssi_dbm(distance_m: ArrayLike, gain: ArrayLike, rng: np.random.Generator, sigma_db: float = 2.0):
+    """Backscatter RSSI: ``mean_rssi_dbm`` plus log-normal shadowing of ``sigma_db``."""
+    clean = mean_rssi_dbm(distance_m, gain)
     return clean + rng.normal(0.0, sigma_db, np.shape(clean))
 
 

@@ -11,7 +11,7 @@ import pytest
 from fg_rfid.recording import READS, YAW
 from fg_rfid.signal import wavelength_m, wrap_to_pi
 from fg_rfid.sim import SimulationError, simulate_fixed, simulate_handheld
-from fg_rfid.sim.installation import MAX_AXIS_CHORD_M, MIN_AXIS_CROSSING_DEG, _axis_chord_m, random_installation, respaced
+from fg_rfid.sim.installation import MAX_AXIS_CHORD_M, MIN_AXIS_CROSSING_DEG, axis_chord_m, random_installation, respaced
 from fg_rfid.geometry import Area, arrangement, geometry_from_setup
 
 #: An IMU that reports the true yaw (plus its zero and constant bias) and nothing else.
@@ -144,7 +144,7 @@ def test_random_installations_keep_to_the_constraints():
             p, q = (geometry.antenna_position(k) for k in pair)
             axis = math.atan2(q[1] - p[1], q[0] - p[0])
             axes.append(axis)
-            assert _axis_chord_m(0.5 * (p + q)[:2], axis, walked) <= MAX_AXIS_CHORD_M + 1e-9
+            assert axis_chord_m(0.5 * (p + q)[:2], axis, walked) <= MAX_AXIS_CHORD_M + 1e-9
             for port in pair:
                 centre = np.array([(a.x_min + a.x_max) / 2, (a.y_min + a.y_max) / 2])
                 aim = math.atan2(*(centre - geometry.antenna_position(port)[:2])[::-1])
