@@ -570,6 +570,10 @@ class _MuseumWorld:
             )
             self.readers.append(_Reader(truth, ids, rng, HopSchedule(plan, rng), {i: opt.initial_q for i in ids}))
         self.latency_rng = clock_rng
+        link = opt.link
+        self._slot_s = (
+            link.query_s, link.query_adjust_s, link.query_rep_s, link.empty_s, link.collided_s, link.single_s, link.read_delay_s,
+        )
         self._dwell_log: dict[str, list[tuple[NDArray[np.int64], ...]]] = {}
         self._truth_next = 0
         self._t_s = 0.0
@@ -698,49 +702,48 @@ class _MuseumWorld:
 
     def _inventory(self, reader: _Reader, t0: float, t1: float, antenna: int, tags: NDArray[np.int64], p_decode: NDArray[np.float64]) -> tuple[list[float], list[int]]:
         """One dwell's Gen2 inventory: the times and tags of its reads (module docstring)."""
-        link, rng = self.options.link, reader.rng
+        query, query_adjust, query_rep, empty, collided, single, read_delay = self._slot_s
+        rng = reader.rng
         reads_t: list[float] = []
         reads_tag: list[int] = []
-        flipped = np.zeros(tags.size, dtype=bool)  # session flag B
+        flipped = [False] * tags.size  # session flag B
+        p = p_decode.tolist()
         target_b = False
         q_fp = reader.q_fp[antenna]
-        command = link.query_s
+        command = query
         t = t0
         while True:
             q = int(math.floor(q_fp + 0.5))
-            population = np.flatnonzero(flipped == target_b)
-            slots = rng.integers(0, 1 << q, population.size)
-            order = np.argsort(slots, kind="stable")
-            slots, population = slots[order], population[order]
+            population = [k for k in range(tags.size) if flipped[k] == target_b]
+            picks = rng.integers(0, 1 << q, len(population)).tolist()
+            in_slot: dict[int, list[int]] = {}
+            for k, slot in zip(population, picks):
+                in_slot.setdefault(slot, []).append(k)
             replies = 0
             adjusted = False
-            k = 0
             for slot in range(1 << q):
-                j = k
-                while k < slots.size and slots[k] == slot:
-                    k += 1
-                head = (command if slot == 0 else link.query_rep_s)
-                n = k - j
-                if n == 0:
-                    outcome, tail = 0, link.empty_s
-                elif n == 1 and rng.uniform() < p_decode[population[j]]:
-                    outcome, tail = 1, link.single_s
+                head = command if slot == 0 else query_rep
+                here = in_slot.get(slot, ())
+                if not here:
+                    outcome, tail = 0, empty
+                elif len(here) == 1 and rng.random() < p[here[0]]:
+                    outcome, tail = 1, single
                 else:  # a collision, or one reply the reader could not decode
-                    outcome, tail = 2, link.collided_s
+                    outcome, tail = 2, collided
                 if t + head + tail > t1:  # the dwell ends: the reader switches antenna mid-slot
                     reader.q_fp[antenna] = q_fp
                     return reads_t, reads_tag
                 if outcome == 1:
-                    reads_t.append(t + head + link.read_delay_s)
-                    reads_tag.append(int(tags[population[j]]))
-                    flipped[population[j]] = not target_b
-                replies += n > 0
+                    reads_t.append(t + head + read_delay)
+                    reads_tag.append(int(tags[here[0]]))
+                    flipped[here[0]] = not target_b
+                replies += outcome > 0
                 t += head + tail
                 q_fp = q_step(q_fp, q, outcome)
                 if int(math.floor(q_fp + 0.5)) != q:
                     adjusted = True
                     break
-            command = link.query_adjust_s if adjusted else link.query_s
+            command = query_adjust if adjusted else query
             if not adjusted and q == 0 and replies == 0:
                 target_b = not target_b  # nobody left with this target: dual-target search turns
 
