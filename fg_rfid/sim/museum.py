@@ -32,8 +32,10 @@ A tag is energised in a dwell when its mean backscatter RSSI (``propagation``: d
 partitions) is within ``ENERGISED_MARGIN_DB`` of the reader's sensitivity and no body blocks
 it; a single reply is decoded with the RSSI's ``read_probability``. Bodies block: each
 visitor's own body hides its tag from one pair of the room it is in for 1.5-4 s at random
-times (``dropouts_per_min``), and any other visitor within ``BODY_RADIUS_M`` of the line of
-sight blocks it in a dwell with probability ``BODY_BLOCK_PROBABILITY``.
+times (``dropouts_per_min``); any other visitor within ``BODY_RADIUS_M`` of the line of
+sight blocks it in a dwell with probability ``BODY_BLOCK_PROBABILITY``, and one within
+``BODY_RADIUS_M`` of a static tag shadows it for every antenna with ``TAG_SHADOW_PROBABILITY``
+(visitors passing under a reference tag on a doorway's lintel).
 
 Each reader has its own hop sequence, its own phase offsets per (antenna, channel) when
 ``random_offsets``, and its own clock. The recording's ``t_ns`` is the installation's one
@@ -103,8 +105,11 @@ ENERGISED_MARGIN_DB = 6.0
 BODY_RADIUS_M = 0.3
 #: ... with this probability in a dwell.
 BODY_BLOCK_PROBABILITY = 0.2
-#: Height of the visitors' tags and of the reference tags.
+#: A body this close to a tag (in the plane) shadows it for every antenna with this probability.
+TAG_SHADOW_PROBABILITY = 0.9
+#: Height of the visitors' tags, and of the reference tags on the doorways' lintels.
 TAG_HEIGHT_M = 1.0
+LINTEL_HEIGHT_M = 2.1
 #: The antennas' heights are drawn in ``ANTENNA_HEIGHT_M``; a pair's axis is off its wall's
 #: direction by up to this angle (so the two axes cross at 80-100 degrees).
 AXIS_TILT_DEG = 5.0
@@ -220,9 +225,11 @@ class MuseumOptions:
         frequency_hz: the carrier of the ``fixed`` plan.
         scatterers: point scatterers (multipath) in and around the hall.
         scatterer_strength: largest reflection coefficient of a scatterer.
-        reference_tags: static tags at known places (listed in the setup), on the partitions
-            beside the doorways (the hall's end walls for one reader), so that two readers
-            read them; they share the slots with the visitors' tags.
+        reference_tags: static tags at known places (listed in the setup), on the lintels of
+            the doorways (the hall's end walls for one reader), so that two readers read them
+            and visitors passing under them shadow them for both at once (what aligns the
+            readers' clocks when their logs have no host times); they share the slots with
+            the visitors' tags.
         random_offsets: every (antenna, carrier) gets a random phase offset in ``[0, 2 pi)``;
             ``False`` leaves them at 0 (a calibrated installation).
         phase_sigma_rad: phase noise ([P2] eq. 2).
@@ -418,7 +425,7 @@ class _Hall:
         points = []
         for k in range(a, b, step):
             x = (k + 1 if step > 0 else k) * ROOM_LENGTH_M
-            y = float(rng.uniform(self.door[0] + 0.25, self.door[1] - 0.25))
+            y = float(rng.uniform(self.door[0] + 0.2, self.door[1] - 0.2))
             points.extend([np.array([x - step * 0.4, y]), np.array([x + step * 0.4, y])])
         return points
 
@@ -579,13 +586,15 @@ class _MuseumWorld:
         self._t_s = 0.0
 
     def _reference_place(self, k: int, rng: np.random.Generator) -> tuple[float, float, float]:
-        """Reference tag ``k``: on a partition beside its doorway, where two readers read it (the
-        hall's end walls when there is one reader), partitions taken in turn."""
-        walls = list(self.hall.partitions) or [0.0, self.hall.area.x_max]
-        x = float(walls[k % len(walls)])
-        below = (k // len(walls)) % 2 == 0
-        y = self.hall.door[0] - rng.uniform(0.1, 0.3) if below else self.hall.door[1] + rng.uniform(0.1, 0.3)
-        return x, float(y), TAG_HEIGHT_M
+        """Reference tag ``k``: on the lintel of a doorway (partitions taken in turn), where two
+        readers read it and every visitor passing under it shadows it for both; on the
+        hall's end walls when there is one reader."""
+        if not self.hall.partitions.size:
+            x = 0.0 if k % 2 == 0 else self.hall.area.x_max
+            return x, float(rng.uniform(0.3, 0.7) * ROOM_DEPTH_M), TAG_HEIGHT_M
+        x = float(self.hall.partitions[k % self.hall.partitions.size])
+        y = 0.5 * ROOM_DEPTH_M + rng.uniform(-0.2, 0.2)
+        return x, float(y), LINTEL_HEIGHT_M
 
     def setup(self) -> Setup:
         g = self.geometry.to_dict()
@@ -651,8 +660,8 @@ class _MuseumWorld:
         return blocked
 
     def _other_bodies(self, rng: np.random.Generator, ant_xy: NDArray[np.float64], tag_xy: NDArray[np.float64], candidates: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """(tags, dwells): another visitor within ``BODY_RADIUS_M`` of the line of sight blocks it
-        (with ``BODY_BLOCK_PROBABILITY``); only ``candidates`` are looked at."""
+        """(tags, dwells): another visitor near the line of sight or at the tag blocks it (module
+        docstring); only ``candidates`` are looked at."""
         blocked = np.zeros(candidates.shape, dtype=bool)
         n_visitors = len(self.walks)
         if not self.options.other_bodies_block or n_visitors < 1:
@@ -666,13 +675,20 @@ class _MuseumWorld:
             bodies = tag_xy[:n_visitors, dwell].transpose(1, 0, 2)  # (m, visitors, 2)
             length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-9)
             u = np.einsum("mvj,mj->mv", bodies - a[:, None, :], seg) / length2[:, None]
-            # Only a body between the two: one beside the tag or behind it is no obstacle.
-            near = (u > 0.0) & (u < 1.0)
-            near &= np.sum((bodies - (a[:, None, :] + u[..., None] * seg[:, None, :])) ** 2, axis=2) < BODY_RADIUS_M**2
+            # A body between the two (one behind the antenna or beyond the tag is no obstacle) ...
+            between = (u > 0.0) & (u < 1.0)
+            between &= np.sum((bodies - (a[:, None, :] + u[..., None] * seg[:, None, :])) ** 2, axis=2) < BODY_RADIUS_M**2
+            # ... or at a static tag, which it detunes and shadows for every antenna at once (the
+            # simulated visitors walk through each other, real bodies keep more than
+            # BODY_RADIUS_M apart: no such rule for a carried tag).
+            at_tag = np.sum((bodies - tag_xy[tag, dwell][:, None, :]) ** 2, axis=2) < BODY_RADIUS_M**2
+            at_tag &= (tag >= n_visitors)[:, None]
+            near = between | at_tag
+            chance = np.where(at_tag, TAG_SHADOW_PROBABILITY, BODY_BLOCK_PROBABILITY)
             own = np.flatnonzero(tag < n_visitors)
             near[own, tag[own]] = False  # a visitor's own body is the dropouts' business
             hits = np.zeros(near.shape, dtype=bool)
-            hits[near] = rng.uniform(size=int(near.sum())) < BODY_BLOCK_PROBABILITY
+            hits[near] = rng.uniform(size=int(near.sum())) < chance[near]
             blocked[tag, dwell] = hits.any(axis=1)
         return blocked
 
