@@ -50,7 +50,9 @@ taken with the seed outside the beam are dropped; (3) Levenberg-Marquardt from t
 seeds, keeping the lowest cost inside the area; (4) the noise estimated and the graph
 re-solved, twice; (5) the tag's marginal covariance from the information matrix at the
 optimum; (6) with a boresight, the other side of the pass as a second hypothesis
-(``fg_rfid.known_trajectory.mirror``).
+(``fg_rfid.known_trajectory.mirror``); (7) where the height is estimated and a platform's RSSI
+model is given (``options.rssi_height``), the height combined with the RSSI's
+(``fg_rfid.known_trajectory.rssi_height``).
 
 Solver: the graph is a GTSAM one (its factors wrap ``fg_rfid.known_trajectory.residuals``),
 solved by the dense Levenberg-Marquardt of ``fg_rfid.dense_lm``, which evaluates every look in
@@ -64,6 +66,9 @@ around the rail. A tag is a Point2 at the antenna's mean height (or ``tag_z_m``,
 known) unless the antennas read it from heights at least ``min_height_span_m`` apart (several
 antennas on one platform, docs/contract.md section 4): then it is a Point3 with a weak prior on z,
 and one offset per antenna port and carrier keeps each antenna's own phase centre and cable.
+Those offsets leave the height to the antennas' slant ranges alone, so it is the weakest
+coordinate; the RSSI of the antennas at their different heights (step 7) adds a measurement
+of it that no phase offset touches.
 """
 
 from __future__ import annotations
@@ -99,6 +104,7 @@ from fg_rfid.known_trajectory.mirror import (
 )
 from fg_rfid.known_trajectory.options import MIN_CELL_SIGMA_RAD, KnownTrajectoryOptions, NoiseLevels
 from fg_rfid.known_trajectory.residuals import LookFactor, MultipathPrior
+from fg_rfid.known_trajectory.rssi_height import fuse_height
 from fg_rfid.known_trajectory.track import AntennaTrack
 from fg_rfid.recording import DevicePoses, TagReads
 from fg_rfid.signal import TWO_PI, wavelength_m, wrap_to_pi
@@ -124,6 +130,9 @@ class KnownTrajectoryFit:
             poses carry the boresight and the pass is straight.
         ambiguous: the other side's probability exceeds ``ambiguous_probability``;
             ``covariance`` is then the two places' mixture.
+        phase_position, phase_covariance: the phase's own solution (systematic error
+            included) where ``position`` combines it with the RSSI's height
+            (``options.rssi_height``); ``None`` otherwise.
     """
 
     position: FloatArray
@@ -137,6 +146,8 @@ class KnownTrajectoryFit:
     downweighted_looks: int
     other_side: SideHypothesis | None = None
     ambiguous: bool = False
+    phase_position: FloatArray | None = None
+    phase_covariance: FloatArray | None = None
 
 
 # -- the factor graph -------------------------------------------------------------------------------
@@ -396,6 +407,16 @@ def _graph_solution(
     return g, result
 
 
+def _systematic(options: KnownTrajectoryOptions) -> FloatArray:
+    """The systematic error's covariance added to the tag's marginal (``systematic_sigma_m``
+    in the horizontal, ``height_systematic_sigma_m`` in the height)."""
+    sigmas = [options.systematic_sigma_m] * 2
+    if options.free_z:
+        height = options.height_systematic_sigma_m
+        sigmas.append(options.systematic_sigma_m if height is None else height)
+    return np.diag(np.square(sigmas))
+
+
 def _marginal(solution: DenseSolution) -> FloatArray:
     try:
         return solution.covariance([T(0)])
@@ -426,7 +447,7 @@ def _other_side(
     odds = phase_odds + beam_odds
     probability = float(1.0 / (1.0 + np.exp(np.clip(odds, -700.0, 700.0))))
     try:
-        covariance = _marginal(mirrored) + options.systematic_sigma_m**2 * np.eye(other.size)
+        covariance = _marginal(mirrored) + _systematic(options)
     except EstimationError:
         covariance = np.zeros((other.size, other.size))
     return SideHypothesis(other, probability, phase_odds, beam_odds), covariance, mirrored
@@ -481,6 +502,9 @@ def fit_tracked_reads(
             "the recording's setup gives no area: say where the tag can be (KnownTrajectoryOptions.area); "
             "it also tells the two sides of a straight trajectory apart"
         )
+    # The RSSI height takes every read near boresight: dropping the weak ones would bias each
+    # port's mean RSSI up by how many of its reads fell below the cut.
+    every_read, every_track = r, track
     if track.has_boresight:
         keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
         r, track = r.select(keep), track.select(keep)
@@ -501,8 +525,7 @@ def fit_tracked_reads(
             "read the tag from more places along the path"
         )
     g, result = _graph_solution(looks, starts, area, options, n_params)
-    systematic = options.systematic_sigma_m**2 * np.eye(3 if free_z else 2)
-    covariance = _marginal(result) + systematic
+    covariance = _marginal(result) + _systematic(options)
     position = _tag(result.values, options)
     other_side, ambiguous = None, False
     if track.has_boresight:
@@ -518,9 +541,15 @@ def fit_tracked_reads(
                     other_covariance,
                     mirrored,
                 )
-            ambiguous = other_side.probability > options.ambiguous_probability
-            if ambiguous:
-                covariance = mixture_covariance(position, covariance, other_side.position, other_covariance, other_side.probability)
+    phase_position, phase_covariance = None, None
+    if free_z and track.has_boresight and options.rssi_height is not None:
+        phase_position, phase_covariance = position, covariance
+        position, covariance = fuse_height(options.rssi_height, every_read, every_track, position, covariance)
+    if other_side is not None:
+        ambiguous = other_side.probability > options.ambiguous_probability
+        if ambiguous:
+            # The other side keeps the phase's own height: its RSSI window would be another one.
+            covariance = mixture_covariance(position, covariance, other_side.position, other_covariance, other_side.probability)
     downweighted = int(np.count_nonzero(g.looks.look_weights(ValueReader(result.values)) < 1.0))
     offsets = np.asarray(result.values.atVector(O(0)), dtype=float)
     return KnownTrajectoryFit(
@@ -535,4 +564,6 @@ def fit_tracked_reads(
         downweighted_looks=downweighted,
         other_side=other_side,
         ambiguous=ambiguous,
+        phase_position=phase_position,
+        phase_covariance=phase_covariance,
     )

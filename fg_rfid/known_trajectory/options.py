@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from fg_rfid.known_trajectory.rssi_height import RssiHeightModel
+
 #: Smallest per-cell phase sigma (radians): Impinj phase is quantised to 2 pi / 4096.
 MIN_CELL_SIGMA_RAD = 1e-3
 
@@ -66,6 +68,13 @@ class KnownTrajectoryOptions:
             offsets on the platform, the trajectory's own error, the tag's placement), added to
             the covariance in every axis; ``comparisons/known_trajectory_robot.py`` calibrates
             it on one drive and reports its coverage on the other.
+        height_systematic_sigma_m: the same in the height, where the height is estimated
+            (the phase's height is worse than its horizontal position: see
+            ``fg_rfid.known_trajectory.rssi_height``); ``None`` takes ``systematic_sigma_m``.
+        rssi_height: a platform's calibrated RSSI against elevation
+            (``fg_rfid.known_trajectory.rssi_height.calibrate``): where the height is
+            estimated and the poses carry the boresight, the phase's height is combined with
+            the RSSI's (``fuse_height``); ``None`` uses the phase alone.
     """
 
     multipath: bool = True
@@ -93,6 +102,8 @@ class KnownTrajectoryOptions:
     back_gain_db: float = -15.0
     ambiguous_probability: float = 0.05
     systematic_sigma_m: float = 0.0
+    height_systematic_sigma_m: float | None = None
+    rssi_height: RssiHeightModel | None = None
 
 
 @dataclass(frozen=True)
