@@ -7,10 +7,19 @@ uses all three antennas and estimates the tag's height. Every setting is chosen 
 (the candidate of :data:`CANDIDATES` with the lowest median 2-D error there) and reported on
 the other, both ways; the results say which drive chose and which reported.
 
-Reported per held-out drive: median and 90th percentile of the 2-D error, the fraction of tags
-whose truth lies inside the 1-sigma (68.3 %) ellipse, tags estimated on the wrong side of the
-pass (and of those, how many with a 2-sigma ellipse that excludes the truth), the median height
-error, the estimator's time per tag, and two baselines on the same tags and reads:
+The height: the phase alone places it poorly (each antenna port has its own phase offset), so
+the held-out drive is run once more with the RSSI of the three antennas beside the phase
+(``fg_rfid.known_trajectory.rssi_height``): the platform's RSSI against elevation (port gains,
+elevation pattern, residual sigma) is calibrated on the choosing drive's tags at their true
+positions, and the phase's height systematic sigma on the choosing drive's phase-only heights
+(68.3 % of them within 1 sigma_z), so nothing of the held-out drive is used but its reads.
+
+Reported per held-out drive (that second run): median and 90th percentile of the 2-D error, the
+fraction of tags whose truth lies inside the 1-sigma (68.3 %) ellipse, tags estimated on the
+wrong side of the pass (and of those, how many with a 2-sigma ellipse that excludes the truth),
+the median height error and the fraction of tags with the true height within 1 sigma_z (with
+the RSSI, and the phase alone), the estimator's time per tag, and two baselines on the same
+tags and reads:
 
 - **coherence search**: the beam-weighted phase-coherence peak the graph starts from
   (antenna facing direction and strong reads, 2 cm across the boresight, 6 cm along it, then refined);
@@ -34,8 +43,8 @@ import platform
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from multiprocessing import Pool
 from pathlib import Path
@@ -51,6 +60,7 @@ from fg_rfid.known_trajectory.coherence import strong_reads
 from fg_rfid.known_trajectory.looks import scaled_phase, usable_reads
 from fg_rfid.known_trajectory.mirror import mirror_across, straight_line
 from fg_rfid.known_trajectory.platform import merge_platform
+from fg_rfid.known_trajectory.rssi_height import RssiHeightModel, calibrate
 from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import wrap_to_pi
 
@@ -87,10 +97,20 @@ class TagResult:
     ambiguous: bool
     wrong_side: bool
     error: str | None = None
+    phase_estimate: list[float] | None = None  # the phase alone, where the estimate adds the RSSI's height
+    phase_covariance: list[list[float]] | None = None
 
     @property
     def error_m(self) -> float:
         return float(np.hypot(self.estimate[0] - self.truth[0], self.estimate[1] - self.truth[1]))
+
+    def height_error_m(self, phase_only: bool = False) -> float:
+        estimate = self.phase_estimate if phase_only and self.phase_estimate is not None else self.estimate
+        return abs(estimate[2] - self.truth[2])
+
+    def sigma_z_m(self, phase_only: bool = False, systematic_m: float = 0.0) -> float:
+        covariance = self.phase_covariance if phase_only and self.phase_covariance is not None else self.covariance
+        return float(np.sqrt(covariance[2][2] + systematic_m**2))
 
     def mahalanobis2(self, systematic_m: float = 0.0) -> float:
         """Squared 2-D Mahalanobis distance of the truth, ``systematic_m`` added in each axis."""
@@ -139,9 +159,11 @@ def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, 
     n = fit.covariance.shape[0]
     covariance[:n, :n] = fit.covariance
     side = fit.other_side
+    phase = None if fit.phase_position is None else fit.phase_position.tolist()
+    phase_covariance = None if fit.phase_covariance is None else fit.phase_covariance.tolist()
     return TagResult(
         drive, epc, truth, position.tolist(), covariance.tolist(), runtime, seed.tolist(), ls.tolist(),
-        None if side is None else float(side.probability), fit.ambiguous, wrong,
+        None if side is None else float(side.probability), fit.ambiguous, wrong, None, phase, phase_covariance,
     )
 
 
@@ -183,26 +205,59 @@ def inside_fraction(results: Sequence[TagResult], systematic_m: float) -> float:
     return float(np.mean([r.mahalanobis2(systematic_m) <= INSIDE_1SIGMA for r in results if r.error is None]))
 
 
+def inside_fraction_z(results: Sequence[TagResult], systematic_m: float = 0.0, phase_only: bool = False) -> float:
+    """Tags whose true height lies within 1 sigma_z (``systematic_m`` added to it)."""
+    ok = [r for r in results if r.error is None]
+    return float(np.mean([r.height_error_m(phase_only) <= r.sigma_z_m(phase_only, systematic_m) for r in ok]))
+
+
+def _covering_sigma(inside: Callable[[float], float]) -> float:
+    """The smallest systematic sigma with ``inside(sigma) >= 68.3 %`` (bisection)."""
+    lo, hi = 0.0, 2.0
+    if inside(lo) >= 0.683:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside(mid) < 0.683 else (lo, mid)
+    return hi
+
+
 def calibrate_systematic(results: Sequence[TagResult]) -> float:
     """The ``systematic_sigma_m`` that puts 68.3 % of these tags inside their 1-sigma ellipse.
 
     The fits do not depend on it (it only widens the covariance), so choosing it on a drive's
     results is the same as re-running that drive with it.
     """
-    lo, hi = 0.0, 2.0
-    if inside_fraction(results, lo) >= 0.683:
-        return lo
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if inside_fraction(results, mid) < 0.683 else (lo, mid)
-    return hi
+    return _covering_sigma(lambda sigma: inside_fraction(results, sigma))
 
 
-def statistics(results: Sequence[TagResult], systematic_m: float = 0.0) -> dict[str, float]:
+def calibrate_height_systematic(results: Sequence[TagResult]) -> float:
+    """The ``height_systematic_sigma_m`` that puts 68.3 % of these tags' phase-only heights
+    within 1 sigma_z (the phase alone does not depend on it)."""
+    return _covering_sigma(lambda sigma: inside_fraction_z(results, sigma, phase_only=True))
+
+
+def calibrate_rssi_height(drive: Drive, truth: dict[str, list[float]]) -> RssiHeightModel:
+    """The platform's RSSI against elevation from one drive's tags at their true positions."""
+    reads, poses, setup = drive
+    tags = []
+    for epc, xyz in sorted(truth.items()):
+        try:
+            r, track = usable_reads(reads.select(reads.epc == epc), poses, setup.antennas)
+        except EstimationError:
+            continue
+        tags.append((r, track, np.asarray(xyz, dtype=float)))
+    return calibrate(tags)
+
+
+def statistics(results: Sequence[TagResult], systematic_m: float = 0.0, in_covariance: bool = False) -> dict[str, float]:
+    """The figures of one drive; ``systematic_m`` is added to the covariances for the coverage
+    unless the estimator already did (``in_covariance``), then only reported."""
     ok = [r for r in results if r.error is None]
     errors = np.array([r.error_m for r in ok])
     d2 = np.array([r.mahalanobis2() for r in ok])
-    height = np.array([abs(r.estimate[2] - r.truth[2]) for r in ok])
+    height = np.array([r.height_error_m() for r in ok])
+    phase_height = np.array([r.height_error_m(phase_only=True) for r in ok])
 
     def planar(attr: str) -> np.ndarray:
         return np.array([np.hypot(getattr(r, attr)[0] - r.truth[0], getattr(r, attr)[1] - r.truth[1]) for r in ok])
@@ -218,12 +273,17 @@ def statistics(results: Sequence[TagResult], systematic_m: float = 0.0) -> dict[
         "p90_m": float(np.percentile(errors, 90)),
         "inside_1sigma_graph": float(np.mean(d2 <= INSIDE_1SIGMA)),
         "systematic_sigma_m": systematic_m,
-        "inside_1sigma": inside_fraction(ok, systematic_m),
+        "inside_1sigma": inside_fraction(ok, 0.0 if in_covariance else systematic_m),
         "wrong_side": int(sum(r.wrong_side for r in ok)),
-        "wrong_side_excluded": int(sum(r.wrong_side and r.mahalanobis2(systematic_m) > INSIDE_2SIGMA for r in ok)),
+        "wrong_side_excluded": int(
+            sum(r.wrong_side and r.mahalanobis2(0.0 if in_covariance else systematic_m) > INSIDE_2SIGMA for r in ok)
+        ),
         "ambiguous": int(sum(r.ambiguous for r in ok)),
         "height_median_m": float(np.nanmedian(height)) if np.any(np.isfinite(height)) else float("nan"),
         "height_over_planar": float(np.nanmedian(height) / np.median(errors)) if np.any(np.isfinite(height)) else float("nan"),
+        "inside_1sigma_z": inside_fraction_z(ok),
+        "phase_height_median_m": float(np.nanmedian(phase_height)) if np.any(np.isfinite(phase_height)) else float("nan"),
+        "phase_inside_1sigma_z": inside_fraction_z(ok, phase_only=True),
         "sigma_z_over_sigma_h": float(np.median(sigma_ratio)) if sigma_ratio else float("nan"),
         "runtime_s": float(np.mean([r.runtime_s for r in ok])),
         "coherence_median_m": float(np.median(coherence)),
@@ -261,8 +321,8 @@ def _cm(value: float) -> str:
     return f"{100 * value:.1f}"
 
 
-def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall_s: float, tuning: dict,
-             load: tuple[float, float]) -> str:
+def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, RssiHeightModel], command: str,
+             wall_s: float, tuning: dict, load: tuple[float, float]) -> str:
     lines = [
         "# Known trajectory on a robot: leave one experiment out",
         "",
@@ -274,24 +334,29 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall
         "reported on the other. Candidates: " + "; ".join(f"`{n}`" for n in CANDIDATES) + ". The systematic",
         "sigma (`KnownTrajectoryOptions.systematic_sigma_m`, added to the covariance in each axis) is calibrated on",
         "the choosing drive (68.3 % of its tags inside their 1-sigma ellipse) and its coverage reported on the held-out one.",
+        "The held-out drive is then run with the RSSI height (`fg_rfid.known_trajectory.rssi_height`): the platform's",
+        "RSSI against elevation calibrated on the choosing drive's tags at their true positions, the phase's height",
+        "systematic sigma on the choosing drive's phase-only heights (68.3 % within 1 sigma_z). The figures below are",
+        "that run's; \"phase alone\" is the same run's phase solution before the RSSI is added.",
         "",
         "## Held-out figures",
         "",
-        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma (graph's own sigma) | systematic sigma (cm) | wrong side (sigma excludes truth) | ambiguous | height median (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma (graph's own sigma) | systematic sigma (cm) | wrong side (sigma excludes truth) | ambiguous | height median (cm), phase alone | z inside 1 sigma_z, phase alone | height systematic sigma (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for drive, s in report.items():
         other = [d for d in DRIVES if d != drive][0]
         lines.append(
             f"| {drive} | {other} | {chosen[drive]} | {_cm(s['median_m'])} | {_cm(s['p90_m'])} "
             f"| {100 * s['inside_1sigma']:.0f} % ({100 * s['inside_1sigma_graph']:.0f} %) | {_cm(s['systematic_sigma_m'])} "
-            f"| {s['wrong_side']} ({s['wrong_side_excluded']}) | {s['ambiguous']} | {_cm(s['height_median_m'])} | {s['runtime_s']:.2f} "
+            f"| {s['wrong_side']} ({s['wrong_side_excluded']}) | {s['ambiguous']} | {_cm(s['height_median_m'])}, {_cm(s['phase_height_median_m'])} "
+            f"| {100 * s['inside_1sigma_z']:.0f} %, {100 * s['phase_inside_1sigma_z']:.0f} % | {_cm(s['height_systematic_sigma_m'])} | {s['runtime_s']:.2f} "
             f"| {_cm(s['coherence_median_m'])} / {_cm(s['coherence_p90_m'])} | {_cm(s['least_squares_median_m'])} / {_cm(s['least_squares_p90_m'])} |"
         )
     lines += [
         "",
-        "Height against the horizontal error (median over median) and the graph's own sigma_z against its largest",
-        "horizontal sigma (median over tags); the phase at the true positions (the held-out setting's reads): the",
+        "The phase alone: its height against its horizontal error (median over median) and the graph's own sigma_z against",
+        "its largest horizontal sigma (median over tags, the phase-only run); the phase at the true positions (the held-out setting's reads): the",
         "median modulus of each antenna's mean phasor, and the largest resultant length of the antennas' offset",
         "differences over the tags (1 if the offsets between antennas were a constant of the platform):",
         "",
@@ -300,8 +365,23 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], command: str, wall
     ]
     for drive, s in report.items():
         lines.append(
-            f"| {drive} | {s['height_over_planar']:.2f} | {s['sigma_z_over_sigma_h']:.2f} | {s['port_coherence_median']:.2f} "
+            f"| {drive} | {s['phase_height_over_planar']:.2f} | {s['sigma_z_over_sigma_h']:.2f} | {s['port_coherence_median']:.2f} "
             f"| {s['offset_difference_resultant_max']:.2f} |"
+        )
+    lines += [
+        "",
+        "The RSSI against elevation, calibrated on the choosing drive (port gains relative to port 1, the",
+        "elevation pattern's curvature and tilt, the residual of a port's mean RSSI):",
+        "",
+        "| held out | calibrated on | gain port 2, 3 (dB) | curvature (dB / rad^2) | tilt (deg) | sigma (dB) | window (deg) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for drive, m in models.items():
+        other = [d for d in DRIVES if d != drive][0]
+        gains = ", ".join(f"{g:.2f}" for _, g in m.port_gain_db[1:])
+        lines.append(
+            f"| {drive} | {other} | {gains} | {m.elevation_curvature_db:.1f} | {np.degrees(m.tilt_rad):.1f} "
+            f"| {m.sigma_db:.2f} | {m.window_deg:.0f} |"
         )
     lines += [
         "",
@@ -347,31 +427,46 @@ def main(argv: Sequence[str] | None = None) -> int:
         drives = load_drives(args.data, Path(work))
     results = {name: run(drives, truth, options, DRIVES, args.tags, args.workers) for name, options in CANDIDATES.items()}
     tuning = {name: {d: statistics([r for r in rs if r.drive == d]) for d in DRIVES} for name, rs in results.items()}
-    report, chosen, held_out = {}, {}, {}
+    report, chosen, held_out, models = {}, {}, {}, {}
     for drive in DRIVES:
         other = [d for d in DRIVES if d != drive][0]
         chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
-        systematic = calibrate_systematic([r for r in results[chosen[drive]] if r.drive == other])
-        held_out[drive] = [r for r in results[chosen[drive]] if r.drive == drive]
-        report[drive] = statistics(held_out[drive], systematic) | truth_phase_statistics(
-            drives[drive], truth[f"cc{drive}_first.mcap"], CANDIDATES[chosen[drive]]
+        choosing = [r for r in results[chosen[drive]] if r.drive == other]
+        systematic, height_systematic = calibrate_systematic(choosing), calibrate_height_systematic(choosing)
+        models[drive] = calibrate_rssi_height(drives[other], truth[f"cc{other}_first.mcap"])
+        options = replace(
+            CANDIDATES[chosen[drive]], systematic_sigma_m=systematic, height_systematic_sigma_m=height_systematic,
+            rssi_height=models[drive],
+        )
+        held_out[drive] = run(drives, truth, options, [drive], args.tags, args.workers)
+        phase_only = tuning[chosen[drive]][drive]
+        report[drive] = (
+            statistics(held_out[drive], systematic, in_covariance=True)
+            # The graph's own sigma and geometry, from the phase-only run (this one adds the systematic sigmas).
+            | {"height_systematic_sigma_m": height_systematic, "sigma_z_over_sigma_h": phase_only["sigma_z_over_sigma_h"],
+               "phase_height_over_planar": phase_only["height_over_planar"], "inside_1sigma_graph": phase_only["inside_1sigma_graph"]}
+            | truth_phase_statistics(drives[drive], truth[f"cc{drive}_first.mcap"], CANDIDATES[chosen[drive]])
         )
     wall = time.perf_counter() - started
     command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "README.md").write_text(markdown(report, chosen, command, wall, tuning, (load_start, os.getloadavg()[0])))
+    load = (load_start, os.getloadavg()[0])
+    (args.out / "README.md").write_text(markdown(report, chosen, models, command, wall, tuning, load))
     document = {
         "held_out": report,
         "chosen": chosen,
+        "rssi_height": {drive: asdict(model) for drive, model in models.items()},
         "tuning": tuning,
         "tags": {name: [asdict(r) | {"error_m": r.error_m} for r in rs] for name, rs in results.items()},
+        "held_out_tags": {drive: [asdict(r) | {"error_m": r.error_m} for r in rs] for drive, rs in held_out.items()},
         "machine": {"cpu_model": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform()},
     }
     (args.out / "results.json").write_text(json.dumps(document, indent=1))
     for drive, s in report.items():
         print(
             f"held out {drive} ({chosen[drive]}): median {_cm(s['median_m'])} cm, p90 {_cm(s['p90_m'])} cm, "
-            f"inside 1-sigma {100 * s['inside_1sigma']:.0f} %, wrong side {s['wrong_side']}, height {_cm(s['height_median_m'])} cm, "
+            f"inside 1-sigma {100 * s['inside_1sigma']:.0f} %, wrong side {s['wrong_side']}, height {_cm(s['height_median_m'])} cm "
+            f"(phase alone {_cm(s['phase_height_median_m'])}), z inside 1 sigma {100 * s['inside_1sigma_z']:.0f} %, "
             f"{s['runtime_s']:.2f} s/tag; coherence {_cm(s['coherence_median_m'])} cm, plain LS {_cm(s['least_squares_median_m'])} cm"
         )
     return 0
