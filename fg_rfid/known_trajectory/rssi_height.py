@@ -54,8 +54,12 @@ IntArray = NDArray[np.int64]
 
 #: Step of the height profile (m): far below the spread of the height's posterior.
 PROFILE_STEP_M = 0.01
-#: The profile spans the antennas' heights widened by this (m) each way.
+#: The profile spans the antennas' heights widened by this (m) each way, and the phase's
+#: height this many of its sigmas each way.
 PROFILE_MARGIN_M = 0.5
+PROFILE_SPAN_SIGMAS = 6.0
+#: At most this many heights (a coarser step where the phase's sigma is metres).
+PROFILE_MAX_POINTS = 4000
 #: Starting curvature of the elevation pattern (dB per rad^2): a two-way pattern 6 dB down at
 #: 45 degrees, broader than any patch antenna's, so the fit narrows it.
 INITIAL_CURVATURE_DB = 10.0
@@ -168,13 +172,20 @@ def calibrate(tags: Sequence[tuple[TagReads, AntennaTrack, FloatArray]], window_
     )
 
 
+def _ports_heard(reads: _PortReads) -> int:
+    return int(np.count_nonzero(np.bincount(reads.port_index, minlength=reads.n_ports)))
+
+
 def height_log_likelihood(model: RssiHeightModel, reads: TagReads, track: AntennaTrack, points: FloatArray,
                           window_centre: FloatArray) -> FloatArray:
     """``(M,)``: the RSSI's log-likelihood (up to a constant) of a tag at each of ``points``,
     from the reads within ``window_deg`` of boresight towards ``window_centre``; 0 everywhere
     when fewer than two ports have such reads (no height information)."""
-    port_reads = _port_reads(model.ports, model.window_deg, reads, track, window_centre)
-    if np.count_nonzero(np.bincount(port_reads.port_index, minlength=port_reads.n_ports)) < 2:
+    return _log_likelihood(model, _port_reads(model.ports, model.window_deg, reads, track, window_centre), points)
+
+
+def _log_likelihood(model: RssiHeightModel, port_reads: _PortReads, points: FloatArray) -> FloatArray:
+    if _ports_heard(port_reads) < 2:
         return np.zeros(points.shape[0])
     gain = np.array([g for _, g in model.port_gain_db])
     r = _centred_residuals(model.elevation_curvature_db, model.tilt_rad, gain, port_reads, points)
@@ -188,20 +199,27 @@ def fuse_height(model: RssiHeightModel, reads: TagReads, track: AntennaTrack, po
     Returns:
         ``(position (3,), covariance (3, 3))`` of the posterior: the height's mean and
         variance on the profile's grid, the horizontal position moved along its conditional
-        mean, its covariance the conditional one plus the height's spread carried through.
+        mean, its covariance the conditional one plus the height's spread carried through;
+        the phase solution itself where fewer than two ports read the tag near boresight.
     """
-    low = float(np.min(track.xyz[:, 2])) - PROFILE_MARGIN_M
-    high = float(np.max(track.xyz[:, 2])) + PROFILE_MARGIN_M
-    z = np.arange(low, high + 0.5 * PROFILE_STEP_M, PROFILE_STEP_M)
+    port_reads = _port_reads(model.ports, model.window_deg, reads, track, position)
+    if _ports_heard(port_reads) < 2:
+        return position, covariance
     var_z = float(covariance[2, 2])
+    # The grid covers the antennas' heights and the phase's own spread, so neither truncates.
+    spread = PROFILE_SPAN_SIGMAS * np.sqrt(var_z)
+    low = min(float(np.min(track.xyz[:, 2])) - PROFILE_MARGIN_M, float(position[2]) - spread)
+    high = max(float(np.max(track.xyz[:, 2])) + PROFILE_MARGIN_M, float(position[2]) + spread)
+    z = np.linspace(low, high, min(int(np.ceil((high - low) / PROFILE_STEP_M)) + 1, PROFILE_MAX_POINTS))
+    step = float(z[1] - z[0])
     gain = covariance[:2, 2] / var_z  # the horizontal position's regression on the height
     points = np.column_stack([position[None, :2] + np.outer(z - position[2], gain), z])
-    log_posterior = height_log_likelihood(model, reads, track, points, position) - 0.5 * (z - position[2]) ** 2 / var_z
+    log_posterior = _log_likelihood(model, port_reads, points) - 0.5 * (z - position[2]) ** 2 / var_z
     weight = np.exp(log_posterior - np.max(log_posterior))
     weight /= np.sum(weight)
     mean = float(np.sum(weight * z))
     # The grid's own resolution bounds the variance from below (a posterior narrower than a step).
-    variance = max(float(np.sum(weight * (z - mean) ** 2)), PROFILE_STEP_M**2 / 12.0)
+    variance = max(float(np.sum(weight * (z - mean) ** 2)), step**2 / 12.0)
     fused = np.array([*(position[:2] + gain * (mean - position[2])), mean])
     conditional = covariance[:2, :2] - np.outer(covariance[:2, 2], covariance[2, :2]) / var_z
     out = np.empty((3, 3))

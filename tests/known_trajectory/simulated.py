@@ -26,11 +26,15 @@ def straight_pass(
     wrap_rad: float = np.pi,
     back_gain_db: float = -15.0,
     length_m: float = 4.0,
+    rssi_level_db: float = -45.0,
+    elevation_curvature_db: float = 0.0,
 ) -> tuple[TagReads, DevicePoses]:
     """One antenna driven along y = 0 in +x, facing ``boresight_rad``, reading one tag.
 
-    A read every ``step_m`` of path; RSSI from a cosine beam (``back_gain_db`` behind) and the
-    round-trip range; phase ``4 pi d / lambda + offset + noise`` modulo ``wrap_rad``.
+    A read every ``step_m`` of path; RSSI ``rssi_level_db`` plus a cosine beam in azimuth
+    (``back_gain_db`` behind), a two-way elevation pattern ``-elevation_curvature_db e^2`` and
+    the round-trip spreading; phase ``4 pi d / lambda + offset + noise`` modulo ``wrap_rad``.
+    A ``tag`` of three coordinates gives its height, of two the antenna's.
     """
     rng = np.random.default_rng(seed)
     n_poses = int(round(length_m / 0.005)) + 1
@@ -49,7 +53,10 @@ def straight_pass(
     d = np.linalg.norm(antenna - np.append(tag, antenna_z_m)[:3][None, :], axis=1)
     off = np.arctan2(tag[1] - antenna[:, 1], tag[0] - antenna[:, 0]) - boresight_rad
     gain_db = np.maximum(20 * np.log10(np.clip(np.cos(off), 1e-6, None)), back_gain_db)
-    rssi = -45.0 + gain_db - 40 * np.log10(d) + rng.normal(0, 1.0, d.size)
+    horizontal = np.hypot(tag[0] - antenna[:, 0], tag[1] - antenna[:, 1])
+    elevation = np.arctan2(np.append(tag, antenna_z_m)[2] - antenna_z_m, horizontal)
+    gain_db = gain_db - elevation_curvature_db * elevation**2
+    rssi = rssi_level_db + gain_db - 40 * np.log10(d) + rng.normal(0, 1.0, d.size)
     heard = rssi > -75.0
     phase = 4 * np.pi * d / wavelength_m(FREQUENCY_HZ) + 1.3 + rng.normal(0, noise_rad, d.size)
     count = int(np.count_nonzero(heard))
