@@ -11,8 +11,10 @@ The height: the phase alone places it poorly (each antenna port has its own phas
 the held-out drive is run once more with the RSSI of the three antennas beside the phase
 (``fg_rfid.known_trajectory.rssi_height``): the platform's RSSI against elevation (port gains,
 elevation pattern, residual sigma) is calibrated on the choosing drive's tags at their true
-positions, and the phase's height systematic sigma on the choosing drive's phase-only heights
-(68.3 % of them within 1 sigma_z), so nothing of the held-out drive is used but its reads.
+positions, its azimuth window (:data:`RSSI_WINDOWS_DEG`) is the one with the lowest median
+height error there, and the phase's height systematic sigma is calibrated on the choosing
+drive's phase-only heights (68.3 % of them within 1 sigma_z), so nothing of the held-out drive
+is used but its reads.
 
 Reported per held-out drive (that second run): median and 90th percentile of the 2-D error, the
 fraction of tags whose truth lies inside the 1-sigma (68.3 %) ellipse, tags estimated on the
@@ -60,7 +62,8 @@ from fg_rfid.known_trajectory.coherence import strong_reads
 from fg_rfid.known_trajectory.looks import scaled_phase, usable_reads
 from fg_rfid.known_trajectory.mirror import mirror_across, straight_line
 from fg_rfid.known_trajectory.platform import merge_platform
-from fg_rfid.known_trajectory.rssi_height import RssiHeightModel, calibrate
+from fg_rfid.known_trajectory.track import AntennaTrack
+from fg_rfid.known_trajectory.rssi_height import RssiHeightModel, calibrate, fuse_height
 from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import wrap_to_pi
 
@@ -79,6 +82,9 @@ CANDIDATES: dict[str, KnownTrajectoryOptions] = {
     "beam 50 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
     "beam 50 deg, multipath": KnownTrajectoryOptions(knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
 }
+
+#: Horizontal windows around boresight the RSSI height may use; the choosing drive picks one.
+RSSI_WINDOWS_DEG = (15.0, 30.0, 45.0)
 
 Drive = tuple[TagReads, DevicePoses, Setup]
 
@@ -237,17 +243,41 @@ def calibrate_height_systematic(results: Sequence[TagResult]) -> float:
     return _covering_sigma(lambda sigma: inside_fraction_z(results, sigma, phase_only=True))
 
 
-def calibrate_rssi_height(drive: Drive, truth: dict[str, list[float]]) -> RssiHeightModel:
-    """The platform's RSSI against elevation from one drive's tags at their true positions."""
+def _tracked_tags(drive: Drive, truth: dict[str, list[float]]) -> dict[str, tuple[TagReads, AntennaTrack, np.ndarray]]:
     reads, poses, setup = drive
-    tags = []
+    tags = {}
     for epc, xyz in sorted(truth.items()):
         try:
             r, track = usable_reads(reads.select(reads.epc == epc), poses, setup.antennas)
         except EstimationError:
             continue
-        tags.append((r, track, np.asarray(xyz, dtype=float)))
-    return calibrate(tags)
+        tags[epc] = (r, track, np.asarray(xyz, dtype=float))
+    return tags
+
+
+def calibrate_rssi_height(drive: Drive, truth: dict[str, list[float]], phase_only: Sequence[TagResult],
+                          systematic_m: float, height_systematic_m: float) -> tuple[RssiHeightModel, dict[float, float]]:
+    """The platform's RSSI against elevation from one drive's tags at their true positions, its
+    window (:data:`RSSI_WINDOWS_DEG`) the one whose fused heights, on that drive's phase-only
+    results, have the lowest median error.
+
+    Returns:
+        The model, and each window's median height error (m) on that drive.
+    """
+    tags = _tracked_tags(drive, truth)
+    systematic = np.diag([systematic_m**2, systematic_m**2, height_systematic_m**2])
+    models, medians = {}, {}
+    for window in RSSI_WINDOWS_DEG:
+        models[window] = calibrate(list(tags.values()), window_deg=window)
+        errors = []
+        for result in phase_only:
+            if result.error is None and result.epc in tags:
+                r, track, xyz = tags[result.epc]
+                covariance = np.asarray(result.covariance) + systematic
+                fused, _ = fuse_height(models[window], r, track, np.asarray(result.estimate), covariance)
+                errors.append(abs(fused[2] - xyz[2]))
+        medians[window] = float(np.median(errors))
+    return models[min(medians, key=medians.__getitem__)], medians
 
 
 def statistics(results: Sequence[TagResult], systematic_m: float = 0.0, in_covariance: bool = False) -> dict[str, float]:
@@ -321,8 +351,9 @@ def _cm(value: float) -> str:
     return f"{100 * value:.1f}"
 
 
-def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, RssiHeightModel], command: str,
-             wall_s: float, tuning: dict, load: tuple[float, float]) -> str:
+def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, RssiHeightModel],
+             window_medians: dict[str, dict[float, float]], command: str, wall_s: float, tuning: dict,
+             load: tuple[float, float]) -> str:
     lines = [
         "# Known trajectory on a robot: leave one experiment out",
         "",
@@ -397,6 +428,17 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, 
         lines.append(f"| {name} | " + " | ".join(_cm(per_drive[d]["median_m"]) for d in DRIVES) + " |")
     lines += [
         "",
+        "RSSI window (reads within this of boresight, in azimuth): each drive's median height error with the RSSI,",
+        "the model calibrated on that drive's truth and fused with that drive's phase-only results (cm); the",
+        "lowest is the window used on the other drive:",
+        "",
+        "| window (deg) | " + " | ".join(f"drive {d}" for d in DRIVES) + " |",
+        "| --- | " + " | ".join("---" for _ in DRIVES) + " |",
+    ]
+    for window in RSSI_WINDOWS_DEG:
+        lines.append(f"| {window:.0f} | " + " | ".join(_cm(window_medians[d][window]) for d in DRIVES) + " |")
+    lines += [
+        "",
         "## Machine",
         "",
         f"- {cpu_name()}, cpu_count {os.cpu_count()} (shared with other jobs while this ran)",
@@ -427,13 +469,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         drives = load_drives(args.data, Path(work))
     results = {name: run(drives, truth, options, DRIVES, args.tags, args.workers) for name, options in CANDIDATES.items()}
     tuning = {name: {d: statistics([r for r in rs if r.drive == d]) for d in DRIVES} for name, rs in results.items()}
-    report, chosen, held_out, models = {}, {}, {}, {}
+    report, chosen, held_out, models, window_medians = {}, {}, {}, {}, {}
     for drive in DRIVES:
         other = [d for d in DRIVES if d != drive][0]
         chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
         choosing = [r for r in results[chosen[drive]] if r.drive == other]
         systematic, height_systematic = calibrate_systematic(choosing), calibrate_height_systematic(choosing)
-        models[drive] = calibrate_rssi_height(drives[other], truth[f"cc{other}_first.mcap"])
+        models[drive], window_medians[other] = calibrate_rssi_height(
+            drives[other], truth[f"cc{other}_first.mcap"], choosing, systematic, height_systematic
+        )
         options = replace(
             CANDIDATES[chosen[drive]], systematic_sigma_m=systematic, height_systematic_sigma_m=height_systematic,
             rssi_height=models[drive],
@@ -451,11 +495,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = "python -m comparisons.known_trajectory_robot" + (f" --tags {args.tags}" if args.tags else "")
     args.out.mkdir(parents=True, exist_ok=True)
     load = (load_start, os.getloadavg()[0])
-    (args.out / "README.md").write_text(markdown(report, chosen, models, command, wall, tuning, load))
+    (args.out / "README.md").write_text(markdown(report, chosen, models, window_medians, command, wall, tuning, load))
     document = {
         "held_out": report,
         "chosen": chosen,
         "rssi_height": {drive: asdict(model) for drive, model in models.items()},
+        "rssi_window_height_median_m": window_medians,
         "tuning": tuning,
         "tags": {name: [asdict(r) | {"error_m": r.error_m} for r in rs] for name, rs in results.items()},
         "held_out_tags": {drive: [asdict(r) | {"error_m": r.error_m} for r in rs] for drive, rs in held_out.items()},
