@@ -6,6 +6,7 @@
 - ``coherence``: seeds from phase coherence (over the area, or in the antenna's beam);
 - ``graph``: the factor graph, its noise estimation, :func:`fit_known_trajectory`;
 - ``mirror``: the two sides of a straight pass;
+- ``rssi_height``: the tag's height from the RSSI of antennas at several heights, beside the phase;
 - ``locate``: one tag or every tag of a recording;
 - ``platform``: merging the recordings of one platform's antennas into one.
 """
