@@ -105,6 +105,7 @@ class TagResult:
     error: str | None = None
     phase_estimate: list[float] | None = None  # the phase alone, where the estimate adds the RSSI's height
     phase_covariance: list[list[float]] | None = None
+    cpu_s: float = 0.0  # the estimator's CPU time: on a shared machine the wall time also counts the others' jobs
 
     @property
     def error_m(self) -> float:
@@ -143,7 +144,7 @@ def plain_least_squares(reads: TagReads, track_xyz: np.ndarray, wrap: float, sta
 def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, KnownTrajectoryOptions]) -> TagResult:
     """One tag of one drive: the factor graph and both baselines."""
     drive, epc, truth, reads, poses, setup, options = args
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     try:
         fit = fit_known_trajectory(
             reads, poses, setup.area, phase_wrap_rad=setup.phase_wrap_rad, antennas=setup.antennas, options=options
@@ -151,7 +152,7 @@ def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, 
     except EstimationError as exc:
         nan = [float("nan")] * 3
         return TagResult(drive, epc, truth, nan, np.eye(3).tolist(), 0.0, nan, nan, None, False, False, str(exc))
-    runtime = time.perf_counter() - started
+    runtime, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     seed = np.asarray(fit.starts[0], dtype=float)
     r, track = usable_reads(reads, poses, setup.antennas)
     keep = strong_reads(r.rssi_dbm, r.antenna, options.rssi_window_db)
@@ -169,7 +170,7 @@ def locate_tag(args: tuple[str, str, list[float], TagReads, DevicePoses, Setup, 
     phase_covariance = None if fit.phase_covariance is None else fit.phase_covariance.tolist()
     return TagResult(
         drive, epc, truth, position.tolist(), covariance.tolist(), runtime, seed.tolist(), ls.tolist(),
-        None if side is None else float(side.probability), fit.ambiguous, wrong, None, phase, phase_covariance,
+        None if side is None else float(side.probability), fit.ambiguous, wrong, None, phase, phase_covariance, cpu,
     )
 
 
@@ -316,6 +317,7 @@ def statistics(results: Sequence[TagResult], systematic_m: float = 0.0, in_covar
         "phase_inside_1sigma_z": inside_fraction_z(ok, phase_only=True),
         "sigma_z_over_sigma_h": float(np.median(sigma_ratio)) if sigma_ratio else float("nan"),
         "runtime_s": float(np.mean([r.runtime_s for r in ok])),
+        "cpu_s": float(np.mean([r.cpu_s for r in ok])),
         "coherence_median_m": float(np.median(coherence)),
         "coherence_p90_m": float(np.percentile(coherence, 90)),
         "least_squares_median_m": float(np.median(ls)),
@@ -372,7 +374,7 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, 
         "",
         "## Held-out figures",
         "",
-        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma (graph's own sigma) | systematic sigma (cm) | wrong side (sigma excludes truth) | ambiguous | height median (cm), phase alone | z inside 1 sigma_z, phase alone | height systematic sigma (cm) | time per tag (s) | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
+        "| held out | chosen on | setting | median (cm) | p90 (cm) | inside 1-sigma (graph's own sigma) | systematic sigma (cm) | wrong side (sigma excludes truth) | ambiguous | height median (cm), phase alone | z inside 1 sigma_z, phase alone | height systematic sigma (cm) | time per tag (s), wall / CPU | coherence median / p90 (cm) | plain LS median / p90 (cm) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for drive, s in report.items():
@@ -381,7 +383,7 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, 
             f"| {drive} | {other} | {chosen[drive]} | {_cm(s['median_m'])} | {_cm(s['p90_m'])} "
             f"| {100 * s['inside_1sigma']:.0f} % ({100 * s['inside_1sigma_graph']:.0f} %) | {_cm(s['systematic_sigma_m'])} "
             f"| {s['wrong_side']} ({s['wrong_side_excluded']}) | {s['ambiguous']} | {_cm(s['height_median_m'])}, {_cm(s['phase_height_median_m'])} "
-            f"| {100 * s['inside_1sigma_z']:.0f} %, {100 * s['phase_inside_1sigma_z']:.0f} % | {_cm(s['height_systematic_sigma_m'])} | {s['runtime_s']:.2f} "
+            f"| {100 * s['inside_1sigma_z']:.0f} %, {100 * s['phase_inside_1sigma_z']:.0f} % | {_cm(s['height_systematic_sigma_m'])} | {s['runtime_s']:.2f} / {s['cpu_s']:.2f} "
             f"| {_cm(s['coherence_median_m'])} / {_cm(s['coherence_p90_m'])} | {_cm(s['least_squares_median_m'])} / {_cm(s['least_squares_p90_m'])} |"
         )
     lines += [
@@ -443,7 +445,8 @@ def markdown(report: dict[str, dict], chosen: dict[str, str], models: dict[str, 
         "",
         f"- {cpu_name()}, cpu_count {os.cpu_count()} (shared with other jobs while this ran)",
         f"- {platform.platform()}, Python {platform.python_version()}, numpy {np.__version__}, gtsam {metadata.version('gtsam')}",
-        f"- time per tag is the estimator's own (file reading and merging excluded); whole run {wall_s:.0f} s",
+        f"- time per tag is the estimator's own (file reading and merging excluded), wall clock and the process's CPU"
+        f" time (the wall time also counts other jobs on a shared machine); whole run {wall_s:.0f} s",
         f"- load average (1 min, `uptime`) {load[0]:.1f} at the start of the run and {load[1]:.1f} at its end, on 2 cores:"
         " with more than two runnable jobs the wall time per tag grows in proportion",
         "",
@@ -512,7 +515,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"held out {drive} ({chosen[drive]}): median {_cm(s['median_m'])} cm, p90 {_cm(s['p90_m'])} cm, "
             f"inside 1-sigma {100 * s['inside_1sigma']:.0f} %, wrong side {s['wrong_side']}, height {_cm(s['height_median_m'])} cm "
             f"(phase alone {_cm(s['phase_height_median_m'])}), z inside 1 sigma {100 * s['inside_1sigma_z']:.0f} %, "
-            f"{s['runtime_s']:.2f} s/tag; coherence {_cm(s['coherence_median_m'])} cm, plain LS {_cm(s['least_squares_median_m'])} cm"
+            f"{s['runtime_s']:.2f} s/tag ({s['cpu_s']:.2f} s CPU); coherence {_cm(s['coherence_median_m'])} cm, plain LS {_cm(s['least_squares_median_m'])} cm"
         )
     return 0
 
