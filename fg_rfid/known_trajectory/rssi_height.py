@@ -61,7 +61,7 @@ PROFILE_SPAN_SIGMAS = 6.0
 #: At most this many heights (a coarser step where the phase's sigma is metres).
 PROFILE_MAX_POINTS = 4000
 #: Starting curvature of the elevation pattern (dB per rad^2): a two-way pattern 6 dB down at
-#: 45 degrees, broader than any patch antenna's, so the fit narrows it.
+#: 45 degrees, about a patch antenna's.
 INITIAL_CURVATURE_DB = 10.0
 #: Two-way spreading of a backscatter link, dB per decade of distance.
 SPREADING_DB_PER_DECADE = 40.0
@@ -120,9 +120,9 @@ def _centred_residuals(curvature_db: float, tilt_rad: float, gain_db: FloatArray
     elevation = np.arctan2(delta[..., 2], horizontal)
     predicted = -curvature_db * (elevation - tilt_rad) ** 2 - SPREADING_DB_PER_DECADE * np.log10(distance)
     residual = reads.rssi_db[None, :] - predicted - gain_db[reads.port_index][None, :]
-    count = np.bincount(reads.port_index, minlength=reads.n_ports).astype(float)
-    sums = np.stack([np.bincount(reads.port_index, row, reads.n_ports) for row in residual])
-    means = np.where(count > 0, sums / np.maximum(count, 1.0), np.nan)
+    one_hot = (reads.port_index[:, None] == np.arange(reads.n_ports)[None, :]).astype(float)
+    count = one_hot.sum(axis=0)
+    means = np.where(count > 0, (residual @ one_hot) / np.maximum(count, 1.0), np.nan)
     return means - np.nanmean(means, axis=1, keepdims=True)
 
 
