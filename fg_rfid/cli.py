@@ -358,7 +358,7 @@ def _cmd_import(args: argparse.Namespace) -> None:
     with progress.stages(f"import {len(args.inputs)} {args.format} log(s)", None) as stages:
         report = import_logs(
             args.format, args.inputs, args.out, setup=args.setup, imu=args.imu, commands=args.commands,
-            mapping=args.map, hop_table=args.hop_table, progress=stages.stage,
+            mapping=args.map, hop_table=args.hop_table, readers=args.readers, progress=stages.stage,
         )
     if args.json:
         _print_json(report.to_json())
@@ -476,6 +476,13 @@ def _port(text: str) -> int:
     return value
 
 
+def _reader_names(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of reader names")
+    return names
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -520,6 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--commands", default=None, help="CSV of handheld command markers: time, command, event")
     p.add_argument("--map", default=None, metavar="FIELD=COLUMN[:UNIT],...", help="column mapping of the csv format, e.g. t=time_s:s,epc=tag,phase=phase_deg:deg,frequency=freq_mhz:mhz,antenna=ant")
     p.add_argument("--hop-table", default=None, help="the reader's hop table (one frequency per line; ChannelIndex i is line i)")
+    p.add_argument("--readers", type=_reader_names, default=None, metavar="NAME,...", help="each input's reader, in input order (names of the setup's antennas' \"reader\" entries); several readers are put on one clock by host timestamps or a reference tag")
     p.add_argument("--strict", action="store_true", help="exit non-zero, keeping no recording, when any row is rejected")
     p.add_argument("--json", action="store_true", help="print the counts as one JSON document")
     p.set_defaults(func=_cmd_import)

@@ -30,6 +30,16 @@ class ImportFormatError(FgRfidError):
     """A reader, IMU or command log cannot be imported."""
 
 
+class UnknownReaderError(ImportFormatError):
+    """An import names a reader (``--readers``) the setup's ``antennas`` do not, or the inputs
+    cannot be told apart by reader."""
+
+
+class ClockAlignmentError(ImportFormatError):
+    """Several readers' logs cannot be put on one clock: no host timestamps, and no reference
+    tag both readers read with a pattern to line them up by."""
+
+
 class ModelFileError(GeometryError):
     """A hyperbola model file is missing, truncated, altered or not a hyperbola model.
 

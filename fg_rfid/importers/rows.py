@@ -44,7 +44,9 @@ def row_cells(table: Any, cells: list[str] | None) -> list[str]:
 @dataclass(slots=True)
 class ReadRow:
     """A tag read in contract units; ``phase_rad`` is in ``[0, 2 pi)`` until the setup's wrap
-    is applied. ``seen_count`` > 1 marks a report that folds several reads into one."""
+    is applied. ``seen_count`` > 1 marks a report that folds several reads into one.
+    ``host_t_ns`` is when the logging host wrote the report down (on the host's clock), where
+    the log says; ``reader`` names the reader that made the read, once known."""
 
     line: int | None
     t_ns: int
@@ -55,6 +57,8 @@ class ReadRow:
     rssi_dbm: float | None
     doppler_hz: float | None
     seen_count: int = 1
+    host_t_ns: int | None = None
+    reader: str | None = None
 
     def to_message(self) -> dict[str, Any]:
         message: dict[str, Any] = {
@@ -68,6 +72,8 @@ class ReadRow:
         }
         if self.seen_count > 1:
             message["seen_count"] = self.seen_count
+        if self.reader is not None:
+            message["reader"] = self.reader
         return message
 
 

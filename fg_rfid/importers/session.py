@@ -20,6 +20,7 @@ from fg_rfid.importers.imu import read_imu
 from fg_rfid.importers.formats import READER_FORMATS
 from fg_rfid.importers.octane_csv import read_octane_csv
 from fg_rfid.importers.report import Flag, ImportReport
+from fg_rfid.importers.readers import align_clocks, assign_antennas, input_readers
 from fg_rfid.importers.sllurp import read_sllurp
 from fg_rfid.importers.timebase import settle_time_base
 from fg_rfid.recording import COMMAND, READS, YAW, Setup, write_recording
@@ -42,6 +43,7 @@ def import_logs(
     commands: PathLike | None = None,
     mapping: str | Mapping[str, Any] | None = None,
     hop_table: PathLike | Sequence[float] | None = None,
+    readers: Sequence[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> ImportReport:
     """Turns one session's reader logs (and IMU log and command markers) into a recording.
@@ -67,6 +69,10 @@ def import_logs(
             object with ``hop_table_hz``, or numbers separated by spaces, commas or lines, with
             ``#`` comments) or a list; values below 10 000 are MHz, others Hz. It takes
             precedence over the setup's ``hop_table_hz`` and is written into the recording's setup.
+        readers: each input's reader, in input order (names in the setup's ``antennas``
+            ``reader`` entries): reads get installation-wide antenna ids and ``reader``, and
+            several readers' clocks are put on one (:mod:`fg_rfid.importers.readers`). Without
+            it, every input is the setup's only reader.
         progress: called with a short line as each stage starts (the CLI prints them on stderr).
 
     Returns:
@@ -75,7 +81,9 @@ def import_logs(
     Raises:
         ImportFormatError: an input is unreadable or not of its format, the options do not fit
             together, the inputs are on different clocks, or no tag read survives (the
-            exception's ``report`` attribute then holds the rejections).
+            exception's ``report`` attribute then holds the rejections). Its subclasses
+            ``UnknownReaderError`` (a reader the setup does not know, inputs whose readers are
+            not named) and ``ClockAlignmentError`` (readers that cannot be put on one clock).
         RecordingError: ``out`` cannot be written.
     """
     say = progress or (lambda _line: None)
@@ -99,6 +107,13 @@ def import_logs(
             parsed_reads.append(read_octane_csv(path))
         else:
             parsed_reads.append(read_mapped_csv(path, column_map, hop_table_hz))  # type: ignore[arg-type]
+    names = input_readers(readers, paths, rec_setup)
+    clock_flag = None
+    if names is not None:
+        assign_antennas(parsed_reads, names, rec_setup)
+        if len(set(names)) > 1:
+            say(f"putting {len(set(names))} readers on one clock")
+        clock_flag = align_clocks(parsed_reads, names, [str(t["epc"]).upper() for t in rec_setup.reference_tags or []])
     imu_log = marker_log = None
     if imu is not None:
         say(f"reading IMU log {imu}")
@@ -110,7 +125,7 @@ def import_logs(
     base = settle_time_base(everything)
 
     report = ImportReport(format=format, output=str(out), mode=rec_setup.mode, time_offset_ns=base.offset_ns)
-    report.flagged.extend(hop_flags + base.flags)
+    report.flagged.extend(hop_flags + ([clock_flag] if clock_flag else []) + base.flags)
     topics = {READS: _read_messages(parsed_reads, rec_setup.phase_wrap_rad, report)}
     if imu_log is not None:
         say(f"taking yaw from {imu}" if imu_log.kind == "yaw" else f"computing yaw from {imu} (Madgwick filter)")

@@ -21,6 +21,10 @@ Keys (matched ignoring case and punctuation, so ``EPC-96`` and ``epc96`` are one
 | Doppler | ``ImpinjRFDopplerFrequency`` / ``doppler_hz`` | 1/16 Hz / Hz |
 | folded reads | ``TagSeenCount`` | count |
 
+A line that starts with a date and time (Python logging's ``2023-11-14 22:13:20,123``, or ISO
+8601, UTC unless it carries a zone) gives the host time of the reports on it (``host_t_ns``),
+which ``import`` uses to put several readers on one clock (:mod:`fg_rfid.importers.clocks`).
+
 A ``ChannelIndex`` outside the hop table rejects its row; reports that need a hop table when
 none is given refuse the file. A read is timed at LastSeen when the report has it: the two are equal unless the report folds
 several reads (``TagSeenCount`` > 1), which is kept as one read and flagged.
@@ -31,6 +35,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import re
 from typing import Any
 
 import fg_rfid.importers.rows as R
@@ -42,6 +47,8 @@ from fg_rfid.importers.timebase import parse_time_ns
 MAX_REPORT_LINES = 200
 
 _EPC_KEYS = ("EPC", "EPC-96", "EPCData")
+#: A log line's leading date and time: the logging host's time of the report.
+_HOST_TIME = re.compile(r"^\s*(\d{4}-\d{2}-\d{2}[ T]\d{2}:\d{2}:\d{2}(?:[.,]\d{1,9})?(?:Z|[+-]\d{2}:?\d{2})?)")
 _TIME_KEYS = ("LastSeenTimestampUTC", "FirstSeenTimestampUTC", "LastSeenTimestampUptime", "FirstSeenTimestampUptime")
 
 
@@ -75,6 +82,7 @@ def read_sllurp(path: str | os.PathLike[str], hop_table_hz: list[float] | None) 
             parsed.reject(i + 1, RowRejected("not a tag report (unparsable dict)", lines[i].strip()[:40]))
             i += 1
             continue
+        host_t_ns = _host_time_ns(lines[i])
         for report in reports:
             parsed.rows_in += 1
             try:
@@ -82,7 +90,9 @@ def read_sllurp(path: str | os.PathLike[str], hop_table_hz: list[float] | None) 
                     raise RowRejected("not a tag report (not a dict)", type(report).__name__)
                 fields = {header_key(str(k)): _unwrap(v) for k, v in report.items()}
                 found_report |= any(header_key(k) in fields for k in _EPC_KEYS)
-                parsed.rows.append(_report_to_read(fields, i + 1, hop_table_hz, parsed.name))
+                row = _report_to_read(fields, i + 1, hop_table_hz, parsed.name)
+                row.host_t_ns = host_t_ns
+                parsed.rows.append(row)
             except RowRejected as exc:
                 parsed.reject(i + 1, exc)
             except RecursionError:
@@ -93,6 +103,17 @@ def read_sllurp(path: str | os.PathLike[str], hop_table_hz: list[float] | None) 
             f"{path} holds no sllurp tag report (expected one JSON object or Python dict with an EPC per line)"
         )
     return parsed
+
+
+def _host_time_ns(line: str) -> int | None:
+    """The host time a log line starts with, or ``None``."""
+    match = _HOST_TIME.match(line)
+    if match is None:
+        return None
+    try:
+        return parse_time_ns(match.group(1).replace(",", "."), "s")
+    except RowRejected:
+        return None
 
 
 def _parse_block(lines: list[str], i: int, start: int) -> tuple[list[Any] | None, int]:

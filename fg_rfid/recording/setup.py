@@ -10,6 +10,8 @@ from typing import Any
 from fg_rfid.errors import RecordingError
 from fg_rfid.recording.schemas import FORMAT_VERSION, MODES
 
+#: The reader of an ``antennas`` entry that names none.
+DEFAULT_READER = "reader-1"
 _JSON_KEYS = ("antennas", "antenna_pairs", "area", "hop_table_hz", "reference_tags")
 _KNOWN_KEYS = ("format_version", "mode", "phase_wrap_rad", "target_epc", "tag_height_m", *_JSON_KEYS)
 
@@ -51,6 +53,29 @@ class Setup:
         if not self.antennas:
             raise RecordingError("the setup lists no antennas; fixed mode needs their positions")
         return {int(a["port"]): (float(a["x"]), float(a["y"]), float(a.get("z", 0.0))) for a in self.antennas}
+
+    def reader_antennas(self) -> dict[tuple[str, int], int]:
+        """Fixed mode: (reader, the reader's port) -> installation-wide antenna id.
+
+        An ``antennas`` entry names its reader in ``reader`` (default ``DEFAULT_READER``) and its
+        port on that reader in ``reader_port`` (default its own ``port``, the antenna id).
+
+        Raises:
+            RecordingError: no antennas, a malformed entry, or two entries on one reader's port.
+        """
+        if not self.antennas:
+            raise RecordingError("the setup lists no antennas; fixed mode needs their positions")
+        out: dict[tuple[str, int], int] = {}
+        for entry in self.antennas:
+            try:
+                antenna = int(entry["port"])
+                key = (str(entry.get("reader", DEFAULT_READER)), int(entry.get("reader_port", antenna)))
+            except (KeyError, TypeError, ValueError, AttributeError):
+                raise RecordingError("setup antennas need a port, and reader_port must be an integer") from None
+            if key in out:
+                raise RecordingError(f"setup antennas {out[key]} and {antenna} are both port {key[1]} of {key[0]}")
+            out[key] = antenna
+        return out
 
     def to_metadata(self) -> dict[str, str]:
         """String key/values for the MCAP metadata record."""
