@@ -4,7 +4,8 @@ logs and handheld command markers (docs/contract.md section 3, ``fg-rfid import`
 Nothing is dropped silently: every data row becomes a message or a rejection with its line and
 reason (:class:`ImportReport`). Modules: :mod:`.sllurp`, :mod:`.octane_csv`, :mod:`.csv_reads`
 (reader formats), :mod:`.imu`, :mod:`.commands`, :mod:`.timebase` (clock rule), :mod:`.rows`
-(field checks), :mod:`.report`, :mod:`.session` (:func:`import_logs`).
+(field checks), :mod:`.report`, :mod:`.session` (:func:`import_logs`), :mod:`.readers` and
+:mod:`.clocks` (several readers' logs: antenna ids, one clock).
 """
 
 from fg_rfid._lazy import lazy_exports

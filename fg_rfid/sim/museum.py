@@ -582,6 +582,7 @@ class _MuseumWorld:
             link.query_s, link.query_adjust_s, link.query_rep_s, link.empty_s, link.collided_s, link.single_s, link.read_delay_s,
         )
         self._dwell_log: dict[str, list[tuple[NDArray[np.int64], ...]]] = {}
+        self.keep_truth = False
         self._truth_next = 0
         self._t_s = 0.0
 
@@ -647,7 +648,8 @@ class _MuseumWorld:
                 pair = self.geometry.pairs[2 * room + int(d.rng.integers(2))]
                 end = float(start + d.rng.uniform(*opt.dropout_length_s))
                 d.intervals.append((float(start), end, pair))
-                self.dropout_log.append((epc, int(self._to_ns(start)), int(self._to_ns(end)), pair))
+                if self.keep_truth:
+                    self.dropout_log.append((epc, int(self._to_ns(start)), int(self._to_ns(end)), pair))
 
     def _own_body(self, start_s: NDArray[np.float64], end_s: NDArray[np.float64], antenna: NDArray[np.int64]) -> NDArray[np.bool_]:
         """(visitors, dwells): the visitor's own body hides its tag from the dwell's antenna
@@ -872,7 +874,9 @@ class _MuseumWorld:
 
     def chunks(self, keep: bool) -> Iterator[tuple[Messages, dict[str, dict[str, NDArray[Any]]]]]:
         """Yields ``(messages, track truth)`` for successive stretches of time; each reader's
-        log lines of the stretch are left in its ``log_lines``."""
+        log lines of the stretch are left in its ``log_lines``. ``keep``: collect the truth
+        of dwells and dropouts too (else nothing grows with the recording's length)."""
+        self.keep_truth = keep
         references = [{"t_ns": self.t0_ns, "epc": e, "x": x, "y": y, "z": z} for e, (x, y, z) in self.reference_tags.items()]
         duration = self.options.duration_s
         while self._t_s < duration:
