@@ -669,24 +669,29 @@ class _MuseumWorld:
         if not self.options.other_bodies_block or n_visitors < 1:
             return blocked
         tags, dwells = np.nonzero(candidates)
-        # In blocks, so that (links x visitors) stays small with hundreds of visitors.
+        # In blocks, so that (links x visitors) stays small with hundreds of visitors; single
+        # precision is plenty for tens of centimetres.
+        body_xy = tag_xy[:n_visitors].astype(np.float32)
         for lo in range(0, tags.size, 4096):
             tag, dwell = tags[lo : lo + 4096], dwells[lo : lo + 4096]
-            a = ant_xy[dwell]  # (m, 2)
-            seg = tag_xy[tag, dwell] - a
-            bodies = tag_xy[:n_visitors, dwell].transpose(1, 0, 2)  # (m, visitors, 2)
-            length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-9)
-            u = np.einsum("mvj,mj->mv", bodies - a[:, None, :], seg) / length2[:, None]
+            a = ant_xy[dwell].astype(np.float32)  # (m, 2)
+            seg = tag_xy[tag, dwell].astype(np.float32) - a
+            length2 = np.maximum(seg[:, 0] ** 2 + seg[:, 1] ** 2, 1e-9)[:, None]
+            rel_x = body_xy[:, dwell, 0].T - a[:, :1]  # (m, visitors)
+            rel_y = body_xy[:, dwell, 1].T - a[:, 1:]
+            along = rel_x * seg[:, :1] + rel_y * seg[:, 1:]
+            across = rel_x * seg[:, 1:] - rel_y * seg[:, :1]
             # A body between the two (one behind the antenna or beyond the tag is no obstacle) ...
-            between = (u > 0.0) & (u < 1.0)
-            between &= np.sum((bodies - (a[:, None, :] + u[..., None] * seg[:, None, :])) ** 2, axis=2) < BODY_RADIUS_M**2
+            near = (along > 0.0) & (along < length2) & (across**2 < BODY_RADIUS_M**2 * length2)
+            chance = np.full(near.shape, BODY_BLOCK_PROBABILITY, dtype=np.float32)
             # ... or at a static tag, which it detunes and shadows for every antenna at once (the
             # simulated visitors walk through each other, real bodies keep more than
             # BODY_RADIUS_M apart: no such rule for a carried tag).
-            at_tag = np.sum((bodies - tag_xy[tag, dwell][:, None, :]) ** 2, axis=2) < BODY_RADIUS_M**2
-            at_tag &= (tag >= n_visitors)[:, None]
-            near = between | at_tag
-            chance = np.where(at_tag, TAG_SHADOW_PROBABILITY, BODY_BLOCK_PROBABILITY)
+            static = np.flatnonzero(tag >= n_visitors)
+            if static.size:
+                at_tag = (rel_x[static] - seg[static, :1]) ** 2 + (rel_y[static] - seg[static, 1:]) ** 2 < BODY_RADIUS_M**2
+                near[static] |= at_tag
+                chance[static] = np.where(at_tag, TAG_SHADOW_PROBABILITY, BODY_BLOCK_PROBABILITY)
             own = np.flatnonzero(tag < n_visitors)
             near[own, tag[own]] = False  # a visitor's own body is the dropouts' business
             hits = np.zeros(near.shape, dtype=bool)
