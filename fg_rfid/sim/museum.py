@@ -5,8 +5,10 @@ partitions between them; room k is watched by reader ``reader-{k+1}`` with two a
 placed as ``fg_rfid.sim.installation`` places them (each pair on a wall of its room or up to
 0.1 m behind it, no pair axis through the walked part of the hall, the two axes at 90 +- 10
 degrees): one pair on a long wall with its axis along that wall, one on the room's left
-partition (the hall's end wall for room 1) with its axis along the partition. Each antenna
-faces its room; partitions take ``PARTITION_LOSS_DB`` off a link that passes through them, so
+partition (the hall's end wall for room 1) with its axis along the partition. The points
+mirrored about that axis, which give the same phase difference, lie in the neighbouring
+room, behind the pair (its back lobe, through the partition), where it hardly reads. Each
+antenna faces its room; partitions take ``PARTITION_LOSS_DB`` off a link that passes through them, so
 the readers' fields overlap through the doorways and, weakly, through the walls. Antenna ids
 are installation-wide (reader k's ports 1-4 are ids 4k-3 .. 4k); the setup's ``antennas``
 entries carry ``reader`` and ``reader_port``.
@@ -24,7 +26,9 @@ A read tag flips its session flag (session S0, whose flag is lost when the anten
 off, so every dwell starts afresh): it stays quiet while the reader inventories the other
 tags, and only when a Q = 0 round finds nobody left does the reader turn to the other target
 (dual-target search) and read the tags again. One tag alone is thus read back to back; in a
-crowd, a dwell ends before every tag has had its turn, so no tag is read twice in a dwell.
+crowd, a dwell ends before every tag has had its turn, so a tag is read at most once a dwell
+(but for the dwells where bodies leave only a few tags energised: 0.7 % of a tag's dwells
+with 12 visitors, ``tests/sim/test_museum.py``).
 Slot lengths come from the link timings of ``Gen2Link`` (Tari 25 us, 250 kHz, Miller 4,
 pilot tone: a dense-reader mode).
 
