@@ -9,12 +9,14 @@ the other, both ways; the results say which drive chose and which reported.
 
 The height: the phase alone places it poorly (each antenna port has its own phase offset), so
 the held-out drive is run once more with the RSSI of the three antennas beside the phase
-(``fg_rfid.known_trajectory.rssi_height``): the platform's RSSI against elevation (port gains,
-elevation pattern, residual sigma) is calibrated on the choosing drive's tags at their true
-positions, its azimuth window (:data:`RSSI_WINDOWS_DEG`) is the one with the lowest median
-height error there, and the phase's height systematic sigma is calibrated on the choosing
-drive's phase-only heights (68.3 % of them within 1 sigma_z), so nothing of the held-out drive
-is used but its reads.
+(``fg_rfid.known_trajectory.rssi_height``). The choosing drive calibrates the platform with
+``fg_rfid.known_trajectory.calibration.calibrate_from_fits``, what ``fg-rfid calibrate-platform``
+runs: the setting (of its ``SETTINGS``), the systematic sigmas, the platform's RSSI against
+elevation (port gains, elevation pattern, residual sigma) on the choosing drive's tags at their
+true positions, and its azimuth window; the held-out drive is run with that calibration's
+options, what ``fg-rfid locate --platform`` runs, so nothing of the held-out drive is used but
+its reads. Each calibration is written beside the results (``platform_drive13.json``: the
+calibration on drive 13, for ``fg-rfid locate --platform``).
 
 Reported per held-out drive (that second run): median and 90th percentile of the 2-D error, the
 fraction of tags whose truth lies inside the 1-sigma (68.3 %) ellipse, tags estimated on the
@@ -45,8 +47,8 @@ import platform
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from importlib import metadata
 from multiprocessing import Pool
 from pathlib import Path
@@ -58,12 +60,20 @@ from scipy.stats import chi2
 from comparisons.machine import cpu_name
 from fg_rfid.errors import EstimationError
 from fg_rfid.known_trajectory import KnownTrajectoryOptions, fit_known_trajectory
+from fg_rfid.known_trajectory.calibration import (
+    SETTINGS,
+    KnownTagFit,
+    calibrate_from_fits,
+    inside_fraction_z,
+    tracked_tags,
+)
+from fg_rfid.known_trajectory.calibration import INSIDE_1SIGMA, RSSI_WINDOWS_DEG
+from fg_rfid.known_trajectory.calibration import inside_fraction as _inside_fraction
 from fg_rfid.known_trajectory.coherence import strong_reads
 from fg_rfid.known_trajectory.looks import scaled_phase, usable_reads
 from fg_rfid.known_trajectory.mirror import mirror_across, straight_line
 from fg_rfid.known_trajectory.platform import merge_platform
-from fg_rfid.known_trajectory.track import AntennaTrack
-from fg_rfid.known_trajectory.rssi_height import RssiHeightModel, calibrate, fuse_height
+from fg_rfid.known_trajectory.rssi_height import RssiHeightModel
 from fg_rfid.recording import DevicePoses, Setup, TagReads, open_recording
 from fg_rfid.signal import wrap_to_pi
 
@@ -72,19 +82,10 @@ DEFAULT_DATA = REPO / "data" / "robot-warehouse-train"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "known_trajectory_robot"
 DRIVES = ("12", "13")
 ANTENNAS = ("first", "second", "third")
-#: Inside the 1-sigma ellipse of a 2-D Gaussian: 68.3 % if sigma were right.
-INSIDE_1SIGMA = float(chi2.ppf(0.682689, 2))
 INSIDE_2SIGMA = float(chi2.ppf(0.954500, 2))
 
-#: The settings a drive chooses from; everything else is the package default.
-CANDIDATES: dict[str, KnownTrajectoryOptions] = {
-    "beam 70 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1),
-    "beam 50 deg": KnownTrajectoryOptions(multipath=False, knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
-    "beam 50 deg, multipath": KnownTrajectoryOptions(knot_spacing_m=0.1, noise_iterations=1, beam_half_width_deg=50.0),
-}
-
-#: Horizontal windows around boresight the RSSI height may use; the choosing drive picks one.
-RSSI_WINDOWS_DEG = (15.0, 30.0, 45.0)
+#: The settings a drive chooses from: the platform calibration's.
+CANDIDATES: dict[str, KnownTrajectoryOptions] = SETTINGS
 
 Drive = tuple[TagReads, DevicePoses, Setup]
 
@@ -115,14 +116,17 @@ class TagResult:
         estimate = self.phase_estimate if phase_only and self.phase_estimate is not None else self.estimate
         return abs(estimate[2] - self.truth[2])
 
-    def sigma_z_m(self, phase_only: bool = False, systematic_m: float = 0.0) -> float:
-        covariance = self.phase_covariance if phase_only and self.phase_covariance is not None else self.covariance
-        return float(np.sqrt(covariance[2][2] + systematic_m**2))
+    def known_fit(self, phase_only: bool = False) -> KnownTagFit:
+        """This tag as the platform calibration sees it (``phase_only``: the phase's own solution)."""
+        use_phase = phase_only and self.phase_estimate is not None
+        estimate = self.phase_estimate if use_phase else self.estimate
+        covariance = self.phase_covariance if use_phase else self.covariance
+        return KnownTagFit(self.epc, np.asarray(self.truth, dtype=float), np.asarray(estimate, dtype=float),
+                           np.asarray(covariance, dtype=float))
 
     def mahalanobis2(self, systematic_m: float = 0.0) -> float:
         """Squared 2-D Mahalanobis distance of the truth, ``systematic_m`` added in each axis."""
-        e = np.subtract(self.estimate[:2], self.truth[:2])
-        return float(e @ np.linalg.solve(np.asarray(self.covariance)[:2, :2] + systematic_m**2 * np.eye(2), e))
+        return self.known_fit().mahalanobis2(systematic_m)
 
 
 def plain_least_squares(reads: TagReads, track_xyz: np.ndarray, wrap: float, start: np.ndarray) -> np.ndarray:
@@ -207,78 +211,14 @@ def truth_phase_statistics(drive: Drive, truth: dict[str, list[float]], options:
     return {"port_coherence_median": float(np.median(moduli)), "offset_difference_resultant_max": float(np.max(resultant))}
 
 
+def known_fits(results: Sequence[TagResult], phase_only: bool = False) -> list[KnownTagFit]:
+    """The located tags as the platform calibration sees them."""
+    return [r.known_fit(phase_only) for r in results if r.error is None]
+
+
 def inside_fraction(results: Sequence[TagResult], systematic_m: float) -> float:
     """Tags whose truth lies inside the 1-sigma ellipse once ``systematic_m`` is added in each axis."""
-    return float(np.mean([r.mahalanobis2(systematic_m) <= INSIDE_1SIGMA for r in results if r.error is None]))
-
-
-def inside_fraction_z(results: Sequence[TagResult], systematic_m: float = 0.0, phase_only: bool = False) -> float:
-    """Tags whose true height lies within 1 sigma_z (``systematic_m`` added to it)."""
-    ok = [r for r in results if r.error is None]
-    return float(np.mean([r.height_error_m(phase_only) <= r.sigma_z_m(phase_only, systematic_m) for r in ok]))
-
-
-def _covering_sigma(inside: Callable[[float], float]) -> float:
-    """The smallest systematic sigma with ``inside(sigma) >= 68.3 %`` (bisection)."""
-    lo, hi = 0.0, 2.0
-    if inside(lo) >= 0.683:
-        return lo
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if inside(mid) < 0.683 else (lo, mid)
-    return hi
-
-
-def calibrate_systematic(results: Sequence[TagResult]) -> float:
-    """The ``systematic_sigma_m`` that puts 68.3 % of these tags inside their 1-sigma ellipse.
-
-    The fits do not depend on it (it only widens the covariance), so choosing it on a drive's
-    results is the same as re-running that drive with it.
-    """
-    return _covering_sigma(lambda sigma: inside_fraction(results, sigma))
-
-
-def calibrate_height_systematic(results: Sequence[TagResult]) -> float:
-    """The ``height_systematic_sigma_m`` that puts 68.3 % of these tags' phase-only heights
-    within 1 sigma_z (the phase alone does not depend on it)."""
-    return _covering_sigma(lambda sigma: inside_fraction_z(results, sigma, phase_only=True))
-
-
-def _tracked_tags(drive: Drive, truth: dict[str, list[float]]) -> dict[str, tuple[TagReads, AntennaTrack, np.ndarray]]:
-    reads, poses, setup = drive
-    tags = {}
-    for epc, xyz in sorted(truth.items()):
-        try:
-            r, track = usable_reads(reads.select(reads.epc == epc), poses, setup.antennas)
-        except EstimationError:
-            continue
-        tags[epc] = (r, track, np.asarray(xyz, dtype=float))
-    return tags
-
-
-def calibrate_rssi_height(drive: Drive, truth: dict[str, list[float]], phase_only: Sequence[TagResult],
-                          systematic_m: float, height_systematic_m: float) -> tuple[RssiHeightModel, dict[float, float]]:
-    """The platform's RSSI against elevation from one drive's tags at their true positions, its
-    window (:data:`RSSI_WINDOWS_DEG`) the one whose fused heights, on that drive's phase-only
-    results, have the lowest median error.
-
-    Returns:
-        The model, and each window's median height error (m) on that drive.
-    """
-    tags = _tracked_tags(drive, truth)
-    systematic = np.diag([systematic_m**2, systematic_m**2, height_systematic_m**2])
-    models, medians = {}, {}
-    for window in RSSI_WINDOWS_DEG:
-        models[window] = calibrate(list(tags.values()), window_deg=window)
-        errors = []
-        for result in phase_only:
-            if result.error is None and result.epc in tags:
-                r, track, xyz = tags[result.epc]
-                covariance = np.asarray(result.covariance) + systematic
-                fused, _ = fuse_height(models[window], r, track, np.asarray(result.estimate), covariance)
-                errors.append(abs(fused[2] - xyz[2]))
-        medians[window] = float(np.median(errors))
-    return models[min(medians, key=medians.__getitem__)], medians
+    return _inside_fraction(known_fits(results), systematic_m)
 
 
 def statistics(results: Sequence[TagResult], systematic_m: float = 0.0, in_covariance: bool = False) -> dict[str, float]:
@@ -312,9 +252,9 @@ def statistics(results: Sequence[TagResult], systematic_m: float = 0.0, in_covar
         "ambiguous": int(sum(r.ambiguous for r in ok)),
         "height_median_m": float(np.nanmedian(height)) if np.any(np.isfinite(height)) else float("nan"),
         "height_over_planar": float(np.nanmedian(height) / np.median(errors)) if np.any(np.isfinite(height)) else float("nan"),
-        "inside_1sigma_z": inside_fraction_z(ok),
+        "inside_1sigma_z": inside_fraction_z(known_fits(ok)),
         "phase_height_median_m": float(np.nanmedian(phase_height)) if np.any(np.isfinite(phase_height)) else float("nan"),
-        "phase_inside_1sigma_z": inside_fraction_z(ok, phase_only=True),
+        "phase_inside_1sigma_z": inside_fraction_z(known_fits(ok, phase_only=True)),
         "sigma_z_over_sigma_h": float(np.median(sigma_ratio)) if sigma_ratio else float("nan"),
         "runtime_s": float(np.mean([r.runtime_s for r in ok])),
         "cpu_s": float(np.mean([r.cpu_s for r in ok])),
@@ -473,20 +413,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         drives = load_drives(args.data, Path(work))
     results = {name: run(drives, truth, options, DRIVES, args.tags, args.workers) for name, options in CANDIDATES.items()}
     tuning = {name: {d: statistics([r for r in rs if r.drive == d]) for d in DRIVES} for name, rs in results.items()}
-    report, chosen, held_out, models, window_medians = {}, {}, {}, {}, {}
+    report, chosen, held_out, models, window_medians, calibrations = {}, {}, {}, {}, {}, {}
     for drive in DRIVES:
         other = [d for d in DRIVES if d != drive][0]
-        chosen[drive] = min(CANDIDATES, key=lambda name: tuning[name][other]["median_m"])
-        choosing = [r for r in results[chosen[drive]] if r.drive == other]
-        systematic, height_systematic = calibrate_systematic(choosing), calibrate_height_systematic(choosing)
-        models[drive], window_medians[other] = calibrate_rssi_height(
-            drives[other], truth[f"cc{other}_first.mcap"], choosing, systematic, height_systematic
+        reads, poses, setup = drives[other]
+        known = {epc: np.asarray(xyz, dtype=float) for epc, xyz in truth[f"cc{other}_first.mcap"].items()}
+        # The platform calibration on the other drive: the code path of `fg-rfid calibrate-platform`.
+        calibration = calibrate_from_fits(
+            {name: known_fits([r for r in rs if r.drive == other]) for name, rs in results.items()},
+            tracked_tags(reads, poses, setup, known), [int(a["port"]) for a in setup.antennas], CANDIDATES,
+            f"cc{other}_platform.mcap",
         )
-        options = replace(
-            CANDIDATES[chosen[drive]], systematic_sigma_m=systematic, height_systematic_sigma_m=height_systematic,
-            rssi_height=models[drive],
-        )
-        held_out[drive] = run(drives, truth, options, [drive], args.tags, args.workers)
+        calibrations[other] = calibration
+        chosen[drive], models[drive], window_medians[other] = calibration.setting, calibration.rssi_height, calibration.window_medians_m
+        systematic, height_systematic = calibration.systematic_sigma_m, calibration.height_systematic_sigma_m
+        held_out[drive] = run(drives, truth, calibration.options(drives[drive][2]), [drive], args.tags, args.workers)
         phase_only = tuning[chosen[drive]][drive]
         report[drive] = (
             statistics(held_out[drive], systematic, in_covariance=True)
@@ -511,6 +452,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "machine": {"cpu_model": cpu_name(), "cpu_count": os.cpu_count(), "platform": platform.platform()},
     }
     (args.out / "results.json").write_text(json.dumps(document, indent=1))
+    for drive, calibration in calibrations.items():
+        calibration.save(args.out / f"platform_drive{drive}.json")
     for drive, s in report.items():
         print(
             f"held out {drive} ({chosen[drive]}): median {_cm(s['median_m'])} cm, p90 {_cm(s['p90_m'])} cm, "

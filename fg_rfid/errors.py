@@ -64,3 +64,8 @@ class ExportError(FgRfidError):
 
 class TrainingUnavailableError(FgRfidError):
     """Training a hyperbola network needs torch, which is an optional extra (``fg-rfid[train]``)."""
+
+
+class CalibrationFileError(FgRfidError):
+    """A platform calibration (``fg-rfid calibrate-platform``) or a file of known tag positions
+    is missing, not JSON, of another version, or not of its form."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -135,11 +136,19 @@ def locate_all_tags(
     recording_or_path: Recording | str | os.PathLike[str],
     *,
     options: KnownTrajectoryOptions | None = None,
+    epcs: Collection[str] | None = None,
 ) -> AllTagsResult:
     """Locates every EPC of a known_trajectory recording (``fg-rfid locate --all-tags``).
 
-    The setup's ``reference_tags`` are left out. A tag the reads cannot locate is listed with
-    null position and its reason in ``error``; the others are unaffected.
+    The setup's ``reference_tags`` are left out, unless ``epcs`` names them. A tag the reads
+    cannot locate is listed with null position and its reason in ``error``; the others are
+    unaffected.
+
+    Args:
+        recording_or_path: an open :class:`Recording`, or the path of one.
+        options: estimator settings (:class:`KnownTrajectoryOptions`).
+        epcs: only these tags (those the recording reads); default every EPC but the
+            reference tags (``fg_rfid.known_trajectory.calibration`` locates those).
 
     Raises:
         RecordingError: not a known_trajectory recording.
@@ -157,7 +166,8 @@ def locate_all_tags(
     except EstimationError as exc:
         usable, track, shared_error = reads.select(np.zeros(len(reads), dtype=bool)), None, str(exc)
     shared = time.perf_counter() - started
-    epcs = sorted(set(np.unique(reads.epc).tolist()) - references)
+    read = set(np.unique(reads.epc).tolist())
+    epcs = sorted(read - references if epcs is None else read & set(epcs))
     order = np.argsort(usable.epc, kind="stable")
     keys = usable.epc[order]
     targets, total = [], shared

@@ -5,13 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from comparisons.known_trajectory_robot import (
-    CANDIDATES,
-    TagResult,
-    calibrate_height_systematic,
-    inside_fraction_z,
-    phase_at_truth,
-)
+from comparisons.known_trajectory_robot import CANDIDATES, TagResult, known_fits, phase_at_truth
+from fg_rfid.known_trajectory.calibration import calibrate_height_systematic, inside_fraction_z
 from fg_rfid.recording import Setup
 from fg_rfid.signal import wrap_to_pi
 from tests.known_trajectory.simulated import LANE_AREA, straight_pass
@@ -46,7 +41,8 @@ def test_the_height_systematic_sigma_covers_68_percent_of_the_phase_heights() ->
     errors = rng.normal(0.0, 0.25, 400)
     # The fused heights are good, the phase's are not: only the phase's are calibrated.
     results = [_result(0.01 * e, 0.02, phase_error_m=e) for e in errors]
-    sigma = calibrate_height_systematic(results)
+    phase_only = known_fits(results, phase_only=True)
+    sigma = calibrate_height_systematic(phase_only)
     assert sigma == pytest.approx(np.sqrt(np.quantile(errors**2, 0.683) - 0.02**2), abs=0.005)
-    assert inside_fraction_z(results, sigma, phase_only=True) == pytest.approx(0.683, abs=0.01)
-    assert inside_fraction_z(results) == 1.0
+    assert inside_fraction_z(phase_only, sigma) == pytest.approx(0.683, abs=0.01)
+    assert inside_fraction_z(known_fits(results)) == 1.0
