@@ -133,15 +133,34 @@ def _simulate_museum(args: argparse.Namespace) -> None:
 # -- locate / track ---------------------------------------------------------------------
 
 
+def _platform_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--platform``: the known_trajectory estimator's options with the platform calibration,
+    checked against the recording (its mode and ports); no options without ``--platform``."""
+    if args.platform is None:
+        return {}
+    from fg_rfid.known_trajectory.calibration import PlatformCalibration
+    from fg_rfid.recording import open_recording
+
+    calibration = PlatformCalibration.load(args.platform)
+    recording = open_recording(args.file)
+    if recording.setup.mode != "known_trajectory":
+        raise EstimationError(
+            f"--platform calibrates a moving platform's antennas: {args.file} is a {recording.setup.mode} recording, "
+            "not known_trajectory; leave --platform out"
+        )
+    return {"options": calibration.options(recording.setup)}
+
+
 def _cmd_locate(args: argparse.Namespace) -> None:
+    options = _platform_options(args)
     if args.all_tags:
-        _locate_all_tags(args)
+        _locate_all_tags(args, options)
         return
     from fg_rfid.handheld.locate import locate
 
     with progress.stages(f"locate {os.path.basename(args.file)}", 2 if args.out else 1) as report:
         report.stage(f"locating ({args.method})")
-        result = locate(args.file, method=args.method, epc=args.epc)
+        result = locate(args.file, method=args.method, epc=args.epc, **options)
         if args.out:
             from fg_rfid.export.foxglove import export_locate
 
@@ -164,15 +183,16 @@ def _cmd_locate(args: argparse.Namespace) -> None:
     if result.target is not None:
         t = result.target
         sx = "" if t.sigma_x is None else f" (sigma {t.sigma_x:.3f}, {t.sigma_y:.3f})"
-        print(f"  target ({t.frame} frame): x {t.x:.3f} m, y {t.y:.3f} m{sx}")
+        z = "" if t.z is None else f", z {t.z:.3f} m"
+        print(f"  target ({t.frame} frame): x {t.x:.3f} m, y {t.y:.3f} m{sx}{z}")
 
 
-def _locate_all_tags(args: argparse.Namespace) -> None:
+def _locate_all_tags(args: argparse.Namespace, options: dict[str, Any]) -> None:
     from fg_rfid.known_trajectory import locate_all_tags
 
     if args.method != "fg" or args.epc is not None:
         raise EstimationError("--all-tags locates every tag with the factor graph: leave out --epc and --method")
-    result = locate_all_tags(args.file)
+    result = locate_all_tags(args.file, **options)
     if args.json:
         _print_json(result.to_json())
         return
@@ -185,6 +205,29 @@ def _locate_all_tags(args: argparse.Namespace) -> None:
         z = "" if d["z"] is None else f", z {d['z']:.3f} (sigma {d['sigma_z']:.3f})"
         flag = f", ambiguous: other side {d['other_side_probability']:.2f}" if d.get("ambiguous") else ""
         print(f"  {t.epc}: x {d['x']:.3f} m, y {d['y']:.3f} m (sigma {d['sigma_x']:.3f}, {d['sigma_y']:.3f}){z}{flag}")
+
+
+def _cmd_calibrate_platform(args: argparse.Namespace) -> None:
+    from fg_rfid.errors import CalibrationFileError
+    from fg_rfid.known_trajectory.calibration import calibrate_platform, load_known_positions
+
+    if os.path.abspath(args.out) == os.path.abspath(args.file):
+        raise CalibrationFileError(f"--out {args.out} is the recording itself: name another file for the calibration")
+    known = None if args.known is None else load_known_positions(args.known, os.path.basename(args.file))
+    with progress.stages(f"calibrate-platform {os.path.basename(args.file)}", 2) as report:
+        report.stage("locating the known tags with each setting")
+        calibration = calibrate_platform(args.file, known)
+        report.stage(f"writing {args.out}")
+        calibration.save(args.out)
+    if args.json:
+        _print_json(calibration.to_json())
+        return
+    m = calibration.rssi_height
+    gains = ", ".join(f"port {p} {g:+.2f} dB" for p, g in m.port_gain_db)
+    print(f"wrote {args.out}: {calibration.known_tags} known tags of {calibration.source}, setting {calibration.setting!r}")
+    print(f"  systematic sigma {calibration.systematic_sigma_m:.3f} m, in the height {calibration.height_systematic_sigma_m:.3f} m")
+    print(f"  RSSI against elevation: {gains}; curvature {m.elevation_curvature_db:.1f} dB/rad^2, "
+          f"tilt {math.degrees(m.tilt_rad):+.1f} deg, sigma {m.sigma_db:.2f} dB, window {m.window_deg:g} deg")
 
 
 def _cmd_merge_platform(args: argparse.Namespace) -> None:
@@ -530,8 +573,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epc", default=None, help="the tag (default: the setup's target_epc, or the only EPC read)")
     p.add_argument("--out", default=None, metavar="EST.mcap", help="write the recording and the estimates (Foxglove schemas) into this MCAP file")
     p.add_argument("--all-tags", action="store_true", help="known_trajectory: locate every EPC in one pass (JSON \"targets\")")
+    p.add_argument("--platform", default=None, metavar="PLATFORM.json", help="known_trajectory: a platform calibration (fg-rfid calibrate-platform): its setting, "
+                   "systematic sigmas and the tag's height from the RSSI of antennas at several heights")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_locate)
+
+    p = sub.add_parser(
+        "calibrate-platform",
+        help="calibrate a moving platform on tags of known position",
+        description="Calibrate a known_trajectory platform (several antennas, fg-rfid merge-platform) on one drive past tags of known "
+        "position: the estimator setting, the systematic sigmas of the position and the height, and the antennas' RSSI against "
+        "elevation, for fg-rfid locate --platform on its other drives.",
+    )
+    p.add_argument("file", help="the calibration drive (.mcap, known_trajectory)")
+    p.add_argument("--known", default=None, metavar="KNOWN.json", help="the tags' known positions: {\"EPC\": [x, y, z]}, a list of "
+                   "{\"epc\", \"x\", \"y\", \"z\"}, or a truth.json of {\"recording.mcap\": {\"EPC\": [x, y, z]}} (default: the setup's reference_tags)")
+    p.add_argument("--out", required=True, metavar="PLATFORM.json", help="the calibration file to write")
+    p.add_argument("--json", action="store_true", help="print the calibration as one JSON document")
+    p.set_defaults(func=_cmd_calibrate_platform)
 
     p = sub.add_parser(
         "merge-platform",
