@@ -8,6 +8,8 @@
 - ``mirror``: the two sides of a straight pass;
 - ``rssi_height``: the tag's height from the RSSI of antennas at several heights, beside the phase;
 - ``locate``: one tag or every tag of a recording;
+- ``calibration``: a platform's calibration from a drive past tags of known position
+  (``fg-rfid calibrate-platform``, then ``locate --platform``);
 - ``platform``: merging the recordings of one platform's antennas into one.
 """
 
