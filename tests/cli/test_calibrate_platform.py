@@ -111,7 +111,8 @@ def test_the_platform_calibration_places_the_height_and_the_phase_alone_does_wor
     assert code == 0, err
     phase_alone = height_errors(json.loads(out), truth)
     assert len(with_platform) == len(phase_alone) == len(truth)
-    assert np.median(with_platform) < 0.06
+    # Measured: 0.8 cm with the platform, 5.9 cm with the phase alone (the package defaults).
+    assert np.median(with_platform) < 0.03
     assert np.median(with_platform) <= np.median(phase_alone)
 
 
