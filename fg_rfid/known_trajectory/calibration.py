@@ -345,12 +345,29 @@ def _encode_options(options: KnownTrajectoryOptions) -> dict[str, Any]:
 
 
 def _decode_options(estimator: dict[str, Any]) -> dict[str, Any]:
-    """The inverse of :func:`_encode_options` (a tuple field from its list)."""
+    """The inverse of :func:`_encode_options` (a tuple field from its list, an enum from its
+    value); an unknown name is passed on for ``with_overrides`` to refuse.
+
+    Raises:
+        ValueError: a value not of its field's kind.
+    """
     default = KnownTrajectoryOptions()
     out = {}
     for name, value in estimator.items():
         current = getattr(default, name, None)
-        out[name] = tuple(value) if isinstance(current, tuple) else type(current)(value) if isinstance(current, Enum) else value
+        if isinstance(current, tuple):
+            value = tuple(_number(v) for v in value)
+        elif isinstance(current, Enum):
+            value = type(current)(value)
+        elif isinstance(current, bool) and not isinstance(value, bool):
+            raise ValueError(f"estimator option {name} is {value!r}, not true or false")
+        elif isinstance(current, (int, float)) and not isinstance(current, bool):
+            value = _number(value)
+            if isinstance(current, int):
+                if value != int(value):
+                    raise ValueError(f"estimator option {name} is {value!r}, not a whole number")
+                value = int(value)
+        out[name] = value
     return out
 
 

@@ -146,6 +146,7 @@ def test_the_calibration_json_round_trips(platform_file: Path, tmp_path: Path) -
         (lambda d: d["rssi_height"].update(sigma_db=-1.0), "damaged or incomplete"),
         (lambda d: d.update(kind="something else"), "not a platform calibration"),
         (lambda d: d["estimator"].update(no_such_option=1), "unknown known-trajectory option"),
+        (lambda d: d["estimator"].update(knot_spacing_m="fine"), "damaged or incomplete"),
         (lambda d: d.update(ports=[1, 2]), "ports"),
     ],
 )
