@@ -519,8 +519,9 @@ def calibrate_platform(recording_or_path: Recording | str | os.PathLike[str], kn
         str(epc): _position(xyz, f"known position of {epc}") for epc, xyz in known.items()
     }
     reads, poses = recording.reads(), recording.device_poses()
-    read = set(np.unique(reads.epc).tolist())
-    positions = {epc: xyz for epc, xyz in positions.items() if epc in read}
+    # EPCs are hex: a list of known positions may spell them in the other case than the reader.
+    read = {epc.lower(): epc for epc in np.unique(reads.epc).tolist()}
+    positions = {read[epc.lower()]: xyz for epc, xyz in positions.items() if epc.lower() in read}
     if len(positions) < MIN_KNOWN_TAGS:
         raise EstimationError(
             f"{name} reads {len(positions)} of the tags of known position: a calibration needs at least {MIN_KNOWN_TAGS}"

@@ -26,8 +26,9 @@ class KnownTrajectoryOptions:
     The multipath defaults were chosen once on the AdaRF rail files: the multipath length
     matches the correlation of the phase error along the rail (0.95 between stops 2 cm apart).
     The beam and RSSI settings matter only where ``/device/pose`` carries the boresight (the
-    robot recordings); ``comparisons/known_trajectory_robot.py`` chooses them on one drive and
-    reports on the other.
+    robot recordings); a platform calibration (``fg_rfid.known_trajectory.calibration``,
+    ``fg-rfid calibrate-platform``) chooses them on a drive past tags of known position, and
+    ``comparisons/known_trajectory_robot.py`` reports them on the other drive.
 
     Attributes:
         multipath: model the multipath phase as a Gauss-Markov process along the path.
@@ -66,13 +67,15 @@ class KnownTrajectoryOptions:
             place that explains the reads (``"ambiguous": true``), and the sigma covers both.
         systematic_sigma_m: a position error the phase residuals cannot show (the antenna
             offsets on the platform, the trajectory's own error, the tag's placement), added to
-            the covariance in every axis; ``comparisons/known_trajectory_robot.py`` calibrates
-            it on one drive and reports its coverage on the other.
+            the covariance in every axis; a platform calibration measures it
+            (``fg_rfid.known_trajectory.calibration``), the robot comparison reports its
+            coverage on another drive.
         height_systematic_sigma_m: the same in the height, where the height is estimated
             (the phase's height is worse than its horizontal position: see
             ``fg_rfid.known_trajectory.rssi_height``); ``None`` takes ``systematic_sigma_m``.
         rssi_height: a platform's calibrated RSSI against elevation
-            (``fg_rfid.known_trajectory.rssi_height.calibrate``): where the height is
+            (``fg_rfid.known_trajectory.rssi_height.calibrate``, in a platform calibration
+            with its window: ``fg-rfid locate --platform``): where the height is
             estimated and the poses carry the boresight, the phase's height is combined with
             the RSSI's (``fuse_height``); ``None`` uses the phase alone.
     """

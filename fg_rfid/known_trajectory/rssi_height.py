@@ -26,7 +26,8 @@ A port's mean residual over its reads averages the fading of single reads; what 
 (``sigma_db``, per port mean) is mostly each tag's multipath and its placement. The platform's
 constants (``G_a``, ``c``, ``tilt``, ``sigma_db``) are calibrated by :func:`calibrate` on
 tags of known position, on another drive of the same platform
-(``comparisons/known_trajectory_robot.py`` does so leave one drive out).
+(``fg_rfid.known_trajectory.calibration``, ``fg-rfid calibrate-platform``;
+``comparisons/known_trajectory_robot.py`` does so leave one drive out).
 
 Fusion (:func:`fuse_height`): a one-dimensional profile over the height. The phase solution is
 a Gaussian ``N(p_hat, Sigma)`` (its marginal covariance with the systematic error added); along

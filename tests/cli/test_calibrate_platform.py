@@ -16,11 +16,12 @@ from fg_rfid.known_trajectory.calibration import (
     CALIBRATION_VERSION,
     SETTINGS,
     PlatformCalibration,
+    calibrate_platform,
     known_positions,
     load_known_positions,
 )
 from fg_rfid.known_trajectory.platform import merge_platform
-from fg_rfid.recording import TagReads
+from fg_rfid.recording import TagReads, open_recording
 from tests.known_trajectory.simulated import straight_pass, write_pass
 
 HEIGHTS_M = (1.5, 1.0, 0.5)
@@ -114,6 +115,20 @@ def test_the_platform_calibration_places_the_height_and_the_phase_alone_does_wor
     # Measured: 0.8 cm with the platform, 5.9 cm with the phase alone (the package defaults).
     assert np.median(with_platform) < 0.03
     assert np.median(with_platform) <= np.median(phase_alone)
+
+
+def test_the_reference_tags_calibrate_as_a_known_file_does(drives: dict[str, object], platform_file: Path) -> None:
+    from_file = PlatformCalibration.load(platform_file)
+    recording = open_recording(drives["calibration"])
+    known = json.loads(Path(str(drives["known"])).read_text())
+    # The setup's reference tags, one EPC in lower case (EPCs are hex, either case).
+    references = [{"epc": epc.lower() if i == 0 else epc, "x": x, "y": y, "z": z} for i, (epc, (x, y, z)) in enumerate(known.items())]
+    recording.setup = replace(recording.setup, reference_tags=references)
+    calibration = calibrate_platform(recording, settings={from_file.setting: SETTINGS[from_file.setting]})
+    assert calibration.known_tags == from_file.known_tags == len(known)
+    assert calibration.rssi_height == from_file.rssi_height
+    assert calibration.systematic_sigma_m == from_file.systematic_sigma_m
+    assert calibration.height_systematic_sigma_m == from_file.height_systematic_sigma_m
 
 
 def test_one_tag_with_the_platform(drives: dict[str, object], platform_file: Path, capsys: pytest.CaptureFixture[str]) -> None:
