@@ -509,7 +509,8 @@ def calibrate_platform(recording_or_path: Recording | str | os.PathLike[str], kn
     Raises:
         RecordingError: not a known_trajectory recording.
         CalibrationFileError: no known positions (neither given nor in the setup).
-        EstimationError: too few known tags read, or the height or the RSSI cannot be calibrated.
+        EstimationError: fewer than two antenna ports, too few known tags read, or the height
+            or the RSSI cannot be calibrated.
     """
     recording = recording_or_path if isinstance(recording_or_path, Recording) else open_recording(recording_or_path)
     recording.require_mode("known_trajectory")
@@ -518,6 +519,12 @@ def calibrate_platform(recording_or_path: Recording | str | os.PathLike[str], kn
     positions = _reference_positions(setup, name) if known is None else {
         str(epc): _position(xyz, f"known position of {epc}") for epc, xyz in known.items()
     }
+    ports = sorted({int(a["port"]) for a in setup.antennas or [] if "port" in a})
+    if len(ports) < 2:
+        raise EstimationError(
+            f"{name}'s setup has {len(ports)} antenna port(s): a platform calibration needs several antennas at "
+            "different heights on one platform (fg-rfid merge-platform merges the recordings of one drive, one per antenna)"
+        )
     reads, poses = recording.reads(), recording.device_poses()
     # EPCs are hex: a list of known positions may spell them in the other case than the reader.
     read = {epc.lower(): epc for epc in np.unique(reads.epc).tolist()}
@@ -533,7 +540,6 @@ def calibrate_platform(recording_or_path: Recording | str | os.PathLike[str], kn
             KnownTagFit(t.epc, positions[t.epc], np.append(t.fit.position, np.nan)[:3], _padded(t.fit.covariance))
             for t in located if t.fit is not None
         ]
-    ports = sorted({int(a["port"]) for a in setup.antennas or [] if "port" in a})
     return calibrate_from_fits(fits, tracked_tags(reads, poses, setup, positions), ports, settings, name)
 
 

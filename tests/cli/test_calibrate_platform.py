@@ -212,6 +212,8 @@ def test_the_error_lines(drives: dict[str, object], platform_file: Path, tmp_pat
         (("calibrate-platform", calibration, "--out", str(tmp_path / "p.json")), "no reference_tags"),
         (("calibrate-platform", str(handheld), "--out", str(tmp_path / "p.json")), "handheld recording"),
         (("calibrate-platform", calibration, "--out", calibration), "the recording itself"),
+        (("calibrate-platform", str(drives["tmp"] / "calibration_antenna1.mcap"), "--known", str(drives["known"]),
+          "--out", str(tmp_path / "p.json")), "several antennas"),
     ]
     for argv, message in cases:
         code, out, err = run(capsys, *argv)
