@@ -192,7 +192,14 @@ def _locate_all_tags(args: argparse.Namespace, options: dict[str, Any]) -> None:
 
     if args.method != "fg" or args.epc is not None:
         raise EstimationError("--all-tags locates every tag with the factor graph: leave out --epc and --method")
-    result = locate_all_tags(args.file, **options)
+    with progress.stages(f"locate {os.path.basename(args.file)} --all-tags", 2 if args.out else 1) as report:
+        report.stage("locating every tag")
+        result = locate_all_tags(args.file, **options)
+        if args.out:
+            from fg_rfid.export.foxglove import export_all_targets
+
+            report.stage(f"writing {args.out}")
+            export_all_targets(args.file, result, args.out)
     if args.json:
         _print_json(result.to_json())
         return

@@ -14,6 +14,10 @@ MCAP writer:
 | ``/estimate/user`` | ``foxglove.PoseInFrame`` | handheld: the user's pose at each SCAN |
 | ``/estimate/error`` | ``fg_rfid.EstimateError`` | distance to the truth, where the recording has it in the estimate's frame |
 
+With every tag of a known-trajectory recording (``locate --all-tags``), each located tag has
+its pose on ``/estimate/tag`` and its ellipse on ``/estimate/uncertainty`` (scene entity: its
+EPC), at the time of the drive's last pose.
+
 Frames: ``world`` for fixed and known-trajectory recordings, ``first_scan`` (the user at the
 first SCAN at the origin, facing +y) for handheld ones.
 """
@@ -25,7 +29,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +38,9 @@ from fg_rfid.estimate import LocateResult, TrackResult
 from fg_rfid.export import messages as fm
 from fg_rfid.export.schemas import foxglove_schema_bytes
 from fg_rfid.recording import Recording, open_recording
+
+if TYPE_CHECKING:
+    from fg_rfid.known_trajectory.locate import AllTagsResult
 
 TAG = "/estimate/tag"
 TRACK = "/estimate/track"
@@ -145,27 +152,55 @@ def track_messages(recording: Recording, result: TrackResult) -> list[EstimateMe
     return out
 
 
-def _known_trajectory_messages(recording: Recording, result: LocateResult) -> list[EstimateMessage]:
-    frame = "world"
+def _platform_path(recording: Recording, frame: str) -> tuple[list[EstimateMessage], int]:
+    """The moving antenna's path, once, and the time of the last pose (where static tags' estimates go)."""
     poses = recording.device_poses()
     t_first, t_last = int(poses.t_ns[0]), int(poses.t_ns[-1])
     path = np.stack([poses.x, poses.y, poses.z], axis=1)
-    out = [EstimateMessage(t_first, ANTENNAS, fm.scene_update([fm.path_entity(t_first, frame, "antenna-path", path, fm.ANTENNA_COLOR)]))]
+    return [EstimateMessage(t_first, ANTENNAS, fm.scene_update([fm.path_entity(t_first, frame, "antenna-path", path, fm.ANTENNA_COLOR)]))], t_last
+
+
+def _static_tag_messages(recording: Recording, epc: str, entity_id: str, t_ns: int, x: float, y: float,
+                         z: float | None, cov: np.ndarray | None, frame: str) -> list[EstimateMessage]:
+    """A static tag's estimate at ``t_ns``: its pose, its 1-sigma ellipse (scene entity
+    ``entity_id``) and, where the recording has the truth, its error."""
+    z = 0.0 if z is None else z
+    out = [EstimateMessage(t_ns, TAG, fm.pose_in_frame(t_ns, frame, x, y, z))]
+    if cov is not None:
+        out.append(EstimateMessage(t_ns, UNCERTAINTY, fm.scene_update([fm.ellipse_entity(t_ns, frame, entity_id, x, y, z, cov)])))
+    truth = _truth_xy(recording, epc)
+    if truth is not None:
+        # a static tag: its last true position is where it is
+        error = _error_message((np.array([truth[0][-1], t_ns]), np.repeat(truth[1][-1:], 2, axis=0)), epc, t_ns, x, y)
+        if error is not None:
+            out.append(error)
+    return out
+
+
+def _known_trajectory_messages(recording: Recording, result: LocateResult) -> list[EstimateMessage]:
+    frame = "world"
+    out, t_last = _platform_path(recording, frame)
     target = result.target
     if target is None:
         return out
-    z = 0.0 if target.z is None else target.z
-    out.append(EstimateMessage(t_last, TAG, fm.pose_in_frame(t_last, frame, target.x, target.y, z)))
     cov = fm.covariance_of(target.sigma_x, target.sigma_y, target.covariance)
-    if cov is not None:
-        out.append(EstimateMessage(t_last, UNCERTAINTY, fm.scene_update([fm.ellipse_entity(t_last, frame, "tag", target.x, target.y, z, cov)])))
-    truth = _truth_xy(recording, result.epc)
-    if truth is not None:
-        # a static tag: its last true position is where it is
-        error = _error_message((np.array([truth[0][-1], t_last]), np.repeat(truth[1][-1:], 2, axis=0)),
-                               result.epc, t_last, target.x, target.y)
-        if error is not None:
-            out.append(error)
+    return out + _static_tag_messages(recording, result.epc, "tag", t_last, target.x, target.y, target.z, cov, frame)
+
+
+def all_targets_messages(recording: Recording, result: AllTagsResult) -> list[EstimateMessage]:
+    """The estimate topics of ``locate --all-tags`` (every located tag's
+    pose on ``/estimate/tag`` and its ellipse on ``/estimate/uncertainty`` (scene entity = its
+    EPC), at the end of the drive; tags that could not be located are left out."""
+    frame = "world"
+    out, t_last = _platform_path(recording, frame)
+    for target in result.targets:
+        fit = target.fit
+        if fit is None:
+            continue
+        p = np.asarray(fit.position, dtype=float)
+        z = float(p[2]) if p.size == 3 else None
+        cov = np.asarray(fit.covariance, dtype=float)[:2, :2]
+        out += _static_tag_messages(recording, target.epc, target.epc, t_last, float(p[0]), float(p[1]), z, cov, frame)
     return out
 
 
@@ -299,6 +334,15 @@ def export_locate(source: str | os.PathLike[str], result: LocateResult, out: str
         RecordingError, ExportError: as :func:`write_with_estimates`.
     """
     return write_with_estimates(source, out, locate_messages(open_recording(source), result))
+
+
+def export_all_targets(source: str | os.PathLike[str], result: AllTagsResult, out: str | os.PathLike[str]) -> dict[str, int]:
+    """Writes ``source`` with every tag's estimate of ``locate --all-tags`` into ``out``.
+
+    Raises:
+        RecordingError, ExportError: as :func:`write_with_estimates`.
+    """
+    return write_with_estimates(source, out, all_targets_messages(open_recording(source), result))
 
 
 def export_track(source: str | os.PathLike[str], result: TrackResult, out: str | os.PathLike[str]) -> dict[str, int]:

@@ -118,3 +118,22 @@ def test_all_tags_interpolates_once_and_fits_each_tag_as_alone(tmp_path: Path) -
         assert target.fit is not None
         np.testing.assert_allclose(target.fit.position, alone.position, atol=1e-9)
     assert result.targets[2].fit is None and result.targets[2].error == NO_READ_IN_SPAN
+
+
+def test_all_tags_out_writes_every_tag_for_foxglove(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.export.test_foxglove import _check_estimates_validate, _read
+
+    drive = tmp_path / "drive.mcap"
+    merge_platform(three_antennas(tmp_path, np.array([2.0, -1.0, 0.8])), drive)
+    est = tmp_path / "est.mcap"
+    assert main(["locate", str(drive), "--all-tags", "--out", str(est), "--json"]) == 0
+    target = json.loads(capsys.readouterr().out)["targets"][0]
+    topics, metadata = _read(est)
+    assert "fg_rfid.setup" in metadata and "/rfid/reads" in topics and "/device/pose" in topics
+    assert _check_estimates_validate(topics) > 0
+    (pose,) = [json.loads(m[-1]) for m in topics["/estimate/tag"]]
+    position = pose["pose"]["position"]
+    np.testing.assert_allclose([position["x"], position["y"], position["z"]], [target["x"], target["y"], target["z"]])
+    (ellipse,) = [json.loads(m[-1]) for m in topics["/estimate/uncertainty"]]
+    assert [e["id"] for e in ellipse["entities"]] == [target["epc"]]
+    assert len(topics["/setup/antennas"]) == 1
