@@ -64,3 +64,8 @@ class ExportError(FgRfidError):
 
 class TrainingUnavailableError(FgRfidError):
     """Training a hyperbola network needs torch, which is an optional extra (``fg-rfid[train]``)."""
+
+
+class EngineError(FgRfidError):
+    """The engine that runs the trackers of every tag cannot run them: an unknown engine, Ray
+    not installed or its cluster unreachable, a worker process that died."""

@@ -3,7 +3,8 @@
 Messages are decoded one by one in file order, and typed arrays are built only for what is
 asked (the reads, the IMU yaw, ...); the reads, once decoded, are kept for the next question
 (which EPCs, then one EPC's reads), and :meth:`Recording.read_chunks` streams them with bounded
-memory for recordings too large to hold. Every message is checked as it passes; anything that breaks the contract raises ``RecordingError``
+memory for recordings too large to hold; :meth:`Recording.epc_slices` splits them by EPC in the
+same single pass, slice by slice (:class:`EpcSplitter`, what tracking every tag reads). Every message is checked as it passes; anything that breaks the contract raises ``RecordingError``
 with the topic, the message's position and what to fix.
 
 Files from other writers are read too: extra fields are ignored, schemas are not required to
@@ -330,6 +331,19 @@ class Recording:
         if buffer:
             yield TagReads.from_messages(buffer)
 
+    def epc_slices(self, slice_ns: int, chunk_size: int = DEFAULT_CHUNK_READS) -> Iterator[EpcSlice]:
+        """Every read of the file in one streaming pass, cut into time slices and split by EPC
+        (:class:`EpcSplitter`): memory holds one chunk of ``chunk_size`` reads and one slice,
+        whatever the file's length, and the slices do not depend on ``chunk_size``.
+
+        Raises:
+            RecordingError: a message breaks the contract.
+        """
+        splitter = EpcSplitter(slice_ns)
+        for chunk in self.read_chunks(chunk_size=chunk_size):
+            yield from splitter.push(chunk)
+        yield from splitter.flush()
+
     def reads(self, epc: str | None = None) -> TagReads:
         """All reads of ``epc`` (all EPCs when ``None``; EPCs compare without case), in time order.
 
@@ -473,6 +487,92 @@ class Recording:
                 f"({', '.join(sorted(counts)[:10])})"
             )
         return next(iter(counts))
+
+
+@dataclass(frozen=True)
+class EpcSlice:
+    """The reads of one time slice ``[start_ns, start_ns + slice_ns)``, split by EPC.
+
+    Attributes:
+        start_ns: the slice's start, a whole multiple of the splitter's ``slice_ns``.
+        reads: EPC (spelt as first read; EPCs compare without case) -> its reads in the
+            slice, in time order; the EPCs in the order of their lower-case spelling.
+    """
+
+    start_ns: int
+    reads: dict[str, TagReads]
+
+    def __len__(self) -> int:
+        return sum(len(r) for r in self.reads.values())
+
+
+class EpcSplitter:
+    """Cuts a time-ordered stream of reads (any EPCs, in chunks of any size) into time slices
+    split by EPC, without holding more than the open slice.
+
+    Slices start at whole multiples of ``slice_ns`` (of the recording's clock, not of the
+    stream's first read), and a slice is given out only when a later read closes it, so the
+    same reads give the same slices however the stream is chunked: what makes a tracker fed
+    slice by slice give the same track from a file, from a live stream or on another machine.
+    Slices without a read are skipped.
+
+    Args:
+        slice_ns: the slices' length.
+
+    Raises:
+        RecordingError: ``slice_ns`` is not positive.
+    """
+
+    def __init__(self, slice_ns: int):
+        if int(slice_ns) <= 0:
+            raise RecordingError(f"the slices of an EPC split must be positive, not {slice_ns} ns")
+        self.slice_ns = int(slice_ns)
+        self._open: TagReads | None = None  # the reads of the slice not yet closed
+        self._names: dict[str, str] = {}  # lower case -> the EPC as first read
+
+    def push(self, reads: TagReads) -> list[EpcSlice]:
+        """Adds reads (later than those pushed before) and returns the slices they closed.
+
+        Raises:
+            RecordingError: the reads are out of time order, or older than reads pushed before.
+        """
+        if len(reads) == 0:
+            return []
+        if np.any(np.diff(reads.t_ns) < 0) or (self._open is not None and reads.t_ns[0] < self._open.t_ns[-1]):
+            raise RecordingError("reads to split by EPC must come in time order (sort them by t_ns)")
+        if self._open is not None:
+            reads = TagReads.concatenate([self._open, reads])
+        bins = reads.t_ns // self.slice_ns
+        last = int(np.searchsorted(bins, bins[-1], "left"))
+        self._open = reads.select(slice(last, None))
+        return self._split(reads.select(slice(0, last)), bins[:last])
+
+    def flush(self) -> list[EpcSlice]:
+        """Ends the stream: the open slice, if any."""
+        if self._open is None:
+            return []
+        reads, self._open = self._open, None
+        return self._split(reads, reads.t_ns // self.slice_ns)
+
+    def _split(self, reads: TagReads, bins: NDArray[np.int64]) -> list[EpcSlice]:
+        if len(reads) == 0:
+            return []
+        lower = np.char.lower(reads.epc.astype(str))
+        keys, codes = np.unique(lower, return_inverse=True)
+        codes = codes.ravel()
+        for key, i in zip(keys.tolist(), np.unique(codes, return_index=True)[1].tolist()):
+            self._names.setdefault(key, str(reads.epc[i]))
+        # each (slice, EPC) group in time order: sorted by slice, then EPC, stable
+        order = np.lexsort((codes, bins))
+        b, c = bins[order], codes[order]
+        cuts = np.flatnonzero((np.diff(b) != 0) | (np.diff(c) != 0)) + 1
+        slices: list[EpcSlice] = []
+        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, order.size].tolist()):
+            start = int(b[lo]) * self.slice_ns
+            if not slices or slices[-1].start_ns != start:
+                slices.append(EpcSlice(start, {}))
+            slices[-1].reads[self._names[str(keys[c[lo]])]] = reads.select(order[lo:hi])
+        return slices
 
 
 def open_recording(path: str | os.PathLike[str]) -> Recording:

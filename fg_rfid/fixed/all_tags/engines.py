@@ -1,0 +1,402 @@
+"""Where the trackers run: in the caller's process, on a local process pool, or on Ray.
+
+Every engine holds ``workers`` :class:`~fg_rfid.fixed.all_tags.trackers.TrackerGroup` s and
+gives each the share of every routed slice that its tags own (``routing.worker_of``: a stable
+hash of the EPC), in order; the per-tag input is the router's, so the tracks do not depend on
+the engine or on the number of workers.
+
+- ``inline``: one group in the caller's process (the library's default for a live stream).
+- ``local``: ``workers`` processes of this machine (fresh interpreters), each
+  holding the trackers of its tags, fed batch by batch through a pipe; the next batch is
+  decoded while the workers track the last one.
+- ``ray``: ``workers`` Ray actors (one CPU each), each holding the trackers of its tags, on a
+  local Ray started for the run (``ray.init(num_cpus=workers)``) or on the cluster at
+  ``ray_address``; calls to one actor run in the order they were made, so each tag's slices
+  stay in order. Ray is an optional extra (``pip install 'fg-rfid[ray]'``); on a cluster,
+  every node needs fg_rfid installed.
+
+Workers run their linear algebra single-threaded (several trackers per core already fill the
+cores; BLAS threads would only contend for them), and compile the numba kernels into a
+writable cache (:func:`numba_cache_dir`) so that a worker compiles each kernel once per
+machine, not once per start.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from fg_rfid.errors import EngineError, FgRfidError
+from fg_rfid.fixed.all_tags.routing import RoutedSlice
+from fg_rfid.fixed.all_tags.trackers import TagPoint, TagTrack
+
+ENGINES = ("local", "ray")
+#: ``inline`` runs in the caller's process: for live streams and tests, not on the command line.
+LIBRARY_ENGINES = ("inline", *ENGINES)
+#: Thread counts of the numeric libraries in a worker.
+SINGLE_THREADED = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                          "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")}
+#: Seconds to wait for a Ray cluster's address to answer before calling it unreachable.
+RAY_CONNECT_TIMEOUT_S = 3.0
+#: Batches an actor may have queued before the driver waits for it (bounds the memory the
+#: queued slices take while reading runs ahead of tracking).
+RAY_QUEUED_BATCHES = 2
+
+
+def numba_cache_dir() -> Path:
+    """``$NUMBA_CACHE_DIR`` if set, else ``~/.cache/fg_rfid/numba``, else a folder in the
+    temporary directory: the first that can be written."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    candidates = [Path(env)] if env else []
+    candidates += [Path.home() / ".cache" / "fg_rfid" / "numba", Path(tempfile.gettempdir()) / f"fg_rfid-numba-{os.getuid()}"]
+    for path in candidates:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(path, os.W_OK):
+            return path
+    raise EngineError(f"no writable folder for the compiled kernels: tried {', '.join(map(str, candidates))}; set NUMBA_CACHE_DIR")
+
+
+def worker_environment() -> dict[str, str]:
+    """The environment variables of a worker: single-threaded numerics, the numba cache."""
+    return {**SINGLE_THREADED, "NUMBA_CACHE_DIR": str(numba_cache_dir())}
+
+
+def _prepare_worker() -> None:
+    """In a fresh worker, before the trackers are imported (numba reads its cache folder at
+    import): the environment, and BLAS held to one thread where it is already loaded."""
+    for name, value in SINGLE_THREADED.items():
+        os.environ[name] = value
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _group(args: tuple[Any, ...]) -> Any:
+    _prepare_worker()
+    from fg_rfid.fixed.all_tags.trackers import TrackerGroup
+
+    return TrackerGroup(*args)
+
+
+class InlineEngine:
+    """One group of trackers in the caller's process."""
+
+    name = "inline"
+
+    def __init__(self, group_args: tuple[Any, ...]):
+        from fg_rfid.fixed.all_tags.trackers import TrackerGroup
+
+        self.workers = 1
+        self._group = TrackerGroup(*group_args)
+
+    def feed(self, slices: list[RoutedSlice], live: bool) -> list[TagPoint]:
+        return self._group.feed(slices, live)
+
+    def finish(self) -> list[TagTrack]:
+        return self._group.finish()
+
+    def close(self) -> None:
+        self._group = None
+
+
+def serve(conn: Any) -> None:
+    """A pool worker's loop: builds its group from the first message, then feeds it what the
+    driver sends and answers every request (``fg_rfid.fixed.all_tags.worker`` runs it)."""
+    try:
+        group = _group(conn.recv())
+    except Exception as exc:  # noqa: BLE001 - relayed to the driver, which raises it
+        conn.send(("error", exc))
+        return
+    conn.send(("ok", None))
+    while True:
+        try:
+            kind, payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if kind == "stop":
+            return
+        try:
+            result = group.feed(*payload) if kind == "feed" else group.finish()
+            conn.send(("ok", result))
+        except Exception as exc:  # noqa: BLE001 - relayed to the driver, which raises it
+            try:
+                conn.send(("error", exc))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle
+                conn.send(("error", RuntimeError(f"{type(exc).__name__}: {exc}")))
+
+
+class _Pipe:
+    """A worker's two pipes, as the driver sees them."""
+
+    def __init__(self, to_worker: Any, from_worker: Any):
+        self.to_worker, self.from_worker = to_worker, from_worker
+
+    def send(self, message: Any) -> None:
+        self.to_worker.send(message)
+
+    def recv(self) -> Any:
+        return self.from_worker.recv()
+
+    def close(self) -> None:
+        self.to_worker.close()
+        self.from_worker.close()
+
+
+class LocalEngine:
+    """``workers`` spawned processes, each holding the trackers of its tags.
+
+    Raises:
+        EngineError: a worker could not start or died.
+    """
+
+    name = "local"
+
+    def __init__(self, group_args: tuple[Any, ...], workers: int):
+        # Workers are fresh interpreters (not forks of a process that may hold threads or a
+        # Ray connection), started as a module: unlike multiprocessing's spawn they do not run
+        # the caller's script again, which would need an ``if __name__ == "__main__"`` guard.
+        self.workers = workers
+        self._conns: list[_Pipe] = []
+        self._processes: list[subprocess.Popen[bytes]] = []
+        self._waiting = [0] * workers  # requests sent, not yet answered
+        env = {**os.environ, **worker_environment()}
+        try:
+            for _ in range(workers):
+                down_r, down_w = os.pipe()
+                up_r, up_w = os.pipe()
+                process = subprocess.Popen(
+                    [sys.executable, "-m", "fg_rfid.fixed.all_tags.worker", str(down_r), str(up_w)],
+                    pass_fds=(down_r, up_w), env=env, stdin=subprocess.DEVNULL,
+                )
+                os.close(down_r)
+                os.close(up_w)
+                self._conns.append(_Pipe(Connection(down_w, readable=False), Connection(up_r, writable=False)))
+                self._processes.append(process)
+            for w in range(workers):
+                self._send(w, group_args)
+            for w in range(workers):
+                self._collect(w)
+        except BaseException:
+            self.close()
+            raise
+
+    def _answer(self, w: int) -> Any:
+        try:
+            status, value = self._conns[w].recv()
+        except (EOFError, OSError):
+            code = self._processes[w].poll()
+            raise EngineError(f"tracker worker {w} died (exit code {code})") from None
+        if status == "error":
+            raise value
+        return value
+
+    def _collect(self, w: int) -> list[Any]:
+        out = []
+        while self._waiting[w]:
+            self._waiting[w] -= 1
+            out.append(self._answer(w))
+        return out
+
+    def feed(self, slices: list[RoutedSlice], live: bool) -> list[TagPoint]:
+        """Sends each worker its share; live, waits for the positions; else returns at once,
+        having collected the answers to the batch before (one batch in flight per worker)."""
+        points: list[TagPoint] = []
+        for w in range(self.workers):
+            share = [p for p in (s.part(w, self.workers) for s in slices) if p is not None]
+            if not share:
+                continue
+            if not live:
+                self._collect(w)
+            self._send(w, ("feed", (share, live)))
+        if live:
+            for w in range(self.workers):
+                for answer in self._collect(w):
+                    points.extend(answer)
+        return points
+
+    def _send(self, w: int, message: Any) -> None:
+        try:
+            self._conns[w].send(message)
+        except (BrokenPipeError, OSError):
+            raise EngineError(f"tracker worker {w} died (exit code {self._processes[w].poll()})") from None
+        self._waiting[w] += 1
+
+    def finish(self) -> list[TagTrack]:
+        tracks: list[TagTrack] = []
+        for w in range(self.workers):
+            self._collect(w)
+            self._send(w, ("finish", None))
+        for w in range(self.workers):
+            for answer in self._collect(w):
+                tracks.extend(answer)
+        return tracks
+
+    def close(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.send(("stop", None))
+            except (BrokenPipeError, OSError):
+                pass
+            conn.close()
+        for process in self._processes:
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self._conns, self._processes = [], []
+
+
+class _GroupActor:
+    """A Ray actor holding one :class:`TrackerGroup`."""
+
+    def __init__(self, group_args: tuple[Any, ...]):
+        self.group = _group(group_args)
+
+    def feed(self, slices: list[RoutedSlice], live: bool) -> list[TagPoint]:
+        return self.group.feed(slices, live)
+
+    def finish(self) -> list[TagTrack]:
+        return self.group.finish()
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise EngineError("--engine ray needs Ray, an optional extra: pip install 'fg-rfid[ray]'") from None
+    return ray
+
+
+def check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Checks that a Ray cluster's ``HOST:PORT`` (or ``ray://HOST:PORT``) accepts connections,
+    so that an unreachable address fails at once (``ray.init`` would retry for a minute).
+
+    Raises:
+        EngineError: the address is malformed or nothing answers there.
+    """
+    if address == "auto":
+        return
+    where = address.split("://", 1)[-1]
+    host, _, port = where.rpartition(":")
+    if not host or not port.isdigit():
+        raise EngineError(f"--ray-address {address!r} is not HOST:PORT (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise EngineError(f"cannot reach the Ray cluster at {address} ({reason}): start one with `ray start --head`, "
+                          "or leave out --ray-address for a local Ray") from None
+
+
+class RayEngine:
+    """``workers`` Ray actors, each holding the trackers of its tags.
+
+    Uses the Ray this process is connected to, if any; else starts a local one (or connects to
+    ``address``) and shuts it down at :meth:`close`.
+
+    Raises:
+        EngineError: Ray is not installed, or the cluster cannot be reached.
+    """
+
+    name = "ray"
+
+    def __init__(self, group_args: tuple[Any, ...], workers: int, address: str | None = None):
+        ray = self._ray = _import_ray()
+        self.workers = workers
+        self._started = False
+        runtime_env = {"env_vars": worker_environment()}
+        if not ray.is_initialized():
+            if address is not None:
+                check_reachable(address)
+            try:
+                ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                         log_to_driver=False, configure_logging=False)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise EngineError(f"Ray did not start{'' if address is None else ' at ' + address}: {exc}") from None
+            self._started = True
+        args = ray.put(group_args)
+        actor = ray.remote(num_cpus=1)(_GroupActor)
+        self._actors = [actor.options(runtime_env=runtime_env).remote(args) for _ in range(workers)]
+        self._queued: list[list[Any]] = [[] for _ in range(workers)]
+
+    def _get(self, refs: list[Any]) -> list[Any]:
+        try:
+            return self._ray.get(refs)
+        except self._ray.exceptions.RayTaskError as exc:
+            cause = exc.as_instanceof_cause()
+            if isinstance(cause, FgRfidError):
+                raise cause from None
+            raise
+        except self._ray.exceptions.RayActorError as exc:
+            raise EngineError(f"a tracker actor died: {exc}") from None
+
+    def feed(self, slices: list[RoutedSlice], live: bool) -> list[TagPoint]:
+        points: list[TagPoint] = []
+        sent = []
+        for w, actor in enumerate(self._actors):
+            share = [p for p in (s.part(w, self.workers) for s in slices) if p is not None]
+            if not share:
+                continue
+            queued = self._queued[w]
+            if len(queued) >= RAY_QUEUED_BATCHES:
+                self._get([queued.pop(0)])
+            ref = actor.feed.remote(share, live)
+            queued.append(ref)
+            sent.append(w)
+        if live:
+            for w in sent:
+                answers, self._queued[w] = self._get(self._queued[w]), []
+                for answer in answers:
+                    points.extend(answer)
+        return points
+
+    def finish(self) -> list[TagTrack]:
+        for w in range(self.workers):
+            self._get(self._queued[w])
+            self._queued[w] = []
+        tracks: list[TagTrack] = []
+        for answer in self._get([actor.finish.remote() for actor in self._actors]):
+            tracks.extend(answer)
+        return tracks
+
+    def close(self) -> None:
+        for actor in getattr(self, "_actors", []):
+            self._ray.kill(actor)
+        self._actors = []
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+def make_engine(name: str, group_args: tuple[Any, ...], workers: int | None = None,
+                ray_address: str | None = None) -> InlineEngine | LocalEngine | RayEngine:
+    """The engine ``name`` (``inline``, ``local`` or ``ray``) with ``workers`` workers
+    (default: this machine's cores).
+
+    Raises:
+        EngineError: unknown engine, a bad worker count, ``ray_address`` without Ray, or the
+            engine does not start.
+    """
+    if name not in LIBRARY_ENGINES:
+        raise EngineError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")
+    if ray_address is not None and name != "ray":
+        raise EngineError("--ray-address names a Ray cluster: it goes with --engine ray")
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise EngineError(f"--workers must be at least 1, not {n}")
+    if name == "inline":
+        return InlineEngine(group_args)
+    if name == "local":
+        return LocalEngine(group_args, n)
+    return RayEngine(group_args, n, ray_address)
