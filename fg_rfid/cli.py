@@ -179,6 +179,11 @@ def _cmd_track(args: argparse.Namespace) -> int | None:
     if args.three_d and args.method != "fg":
         raise EstimationError(f"--3d needs --method fg: {args.method} maps to positions in the tag's plane")
     options = {"state_dim": 3} if args.three_d else {}
+    if args.all_tags:
+        return _track_all_tags(args, options)
+    for flag, value in (("--engine", args.engine), ("--workers", args.workers), ("--ray-address", args.ray_address)):
+        if value is not None:
+            raise EstimationError(f"{flag} goes with --all-tags (one tracker per tag on an engine); add --all-tags, or leave {flag} out")
     if args.live:
         return _track_live(args, options)
     for flag, value in (("--speed", args.speed), ("--serve", args.serve)):
@@ -200,6 +205,85 @@ def _cmd_track(args: argparse.Namespace) -> int | None:
         sig = "" if p.sigma_x is None else f"  sigma ({p.sigma_x:.3f}, {p.sigma_y:.3f})"
         height = "" if p.z is None else f"  z {p.z:6.3f} m" + ("" if p.sigma_z is None else f" (sigma {p.sigma_z:.3f})")
         print(f"  t {(p.t_ns - t0) * 1e-9:8.2f} s  x {p.x:6.3f} m  y {p.y:6.3f} m{sig}{height}")
+
+
+def _track_all_tags(args: argparse.Namespace, options: dict[str, Any]) -> int | None:
+    """``track --all-tags``: every EPC but the reference tags, one tracker per tag on an engine."""
+    for flag, value in (("--epc", args.epc), ("--plot", args.plot), ("--tum", args.tum), ("--serve", args.serve)):
+        if value is not None:
+            raise EstimationError(f"--all-tags tracks every tag: {flag} is for one tag; leave it out")
+    engine = args.engine or "local"
+    if args.ray_address is not None and engine != "ray":
+        raise EstimationError("--ray-address names a Ray cluster: it goes with --engine ray")
+    if args.live:
+        return _track_all_tags_live(args, engine, options)
+    if args.speed is not None:
+        raise EstimationError("--speed goes with --live (a replay as the positions are estimated); add --live, or leave --speed out")
+    from fg_rfid.fixed.all_tags import track_all_tags
+
+    result = track_all_tags(args.file, args.method, engine=engine, workers=args.workers, ray_address=args.ray_address,
+                            model=args.model, **options)
+    if args.out:
+        from fg_rfid.export.foxglove import export_all_tags
+
+        with progress.stages(f"track {os.path.basename(args.file)}", 1) as report:
+            report.stage(f"writing {args.out}")
+            export_all_tags(args.file, result.tracks, args.out)
+    if args.json:
+        _print_json(result.to_json())
+        return None
+    tags = len({t.epc for t in result.tracks})
+    print(f"{result.method} on {result.engine} ({result.workers} worker(s)): {tags} tags, {len(result.tracks)} tracks, "
+          f"{result.duration_s:.1f} s of reads in {result.runtime_s:.2f} s")
+    for t in result.tracks:
+        if not t.positions:
+            print(f"  {t.epc} track {t.track}: {t.reads} reads, no positions ({t.error})")
+            continue
+        span = (t.positions[-1].t_ns - t.positions[0].t_ns) * 1e-9
+        print(f"  {t.epc} track {t.track}: {t.reads} reads, {len(t.positions)} positions over {span:.1f} s")
+    return None
+
+
+def _track_all_tags_live(args: argparse.Namespace, engine: str, options: dict[str, Any]) -> int | None:
+    """``track --all-tags --live``: the recording replayed at its pace (``--speed``) through
+    the fleet, one JSON line per position on stdout as it is estimated (``epc``, ``track``,
+    then the position's fields); Ctrl-C ends the replay with the positions so far (exit 130)."""
+    if args.method != "fg":
+        raise EstimationError(
+            f"--live needs --method fg: {args.method} averages 5 s windows of the whole recording offline"
+        )
+    from fg_rfid.fixed.all_tags import Fleet
+    from fg_rfid.fixed.all_tags.offline import open_all_tags
+    from fg_rfid.fixed.all_tags.replay import replay
+
+    rec, model = open_all_tags(args.file, "fg", args.model)
+    streamed: dict[tuple[str, int], list[Any]] = {}
+    interrupted = False
+
+    def emit(points: list[Any]) -> None:
+        for p in points:
+            streamed.setdefault((p.epc, p.track), []).append(p.point)
+            sys.stdout.write(json.dumps({"epc": p.epc, "track": p.track, **p.point.to_json()}, allow_nan=False) + "\n")
+        sys.stdout.flush()
+
+    with Fleet(rec.setup, model, engine=engine, workers=args.workers, ray_address=args.ray_address, **options) as fleet:
+        try:
+            for reads in replay(rec, speed=args.speed or 1.0):
+                emit(fleet.push(reads))
+            emit(fleet.flush())
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        print(f"fg-rfid track: interrupted after {sum(map(len, streamed.values()))} positions", file=sys.stderr)
+    if args.out and streamed:
+        from fg_rfid.export.foxglove import export_all_tags
+        from fg_rfid.fixed.all_tags import TagTrack
+
+        tracks = [TagTrack(epc, track, points) for (epc, track), points in sorted(streamed.items())]
+        with progress.stages(f"track {os.path.basename(args.file)}", 1) as report:
+            report.stage(f"writing {args.out}")
+            export_all_tags(args.file, tracks, args.out)
+    return 130 if interrupted else None
 
 
 def _write_track_outputs(args: argparse.Namespace, result: Any, report: Any) -> None:
@@ -452,6 +536,16 @@ def _port(text: str) -> int:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -534,6 +628,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--3d", dest="three_d", action="store_true", help="estimate the tag's height too (fg: Point3 states, held near the setup's tag_height_m); adds z and sigma_z")
     p.add_argument("--out", default=None, metavar="EST.mcap", help="write the recording and the track (Foxglove schemas) into this MCAP file")
     p.add_argument("--tum", default=None, metavar="FILE", help="write the track as a TUM trajectory (t x y z qx qy qz qw), e.g. for evo_ape")
+    p.add_argument("--all-tags", action="store_true", help="track every EPC but the setup's reference tags, one tracker per tag (JSON \"tracks\")")
+    p.add_argument("--engine", choices=("local", "ray"), default=None,
+                   help="with --all-tags: local (default: a process pool on this machine) or ray (a local Ray, or --ray-address)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="N", help="with --all-tags: processes or Ray actors (default: the cores)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR", help="with --engine ray: the cluster (HOST:PORT, ray://HOST:PORT or auto; default: a local Ray)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
 

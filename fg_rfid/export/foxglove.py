@@ -13,6 +13,11 @@ MCAP writer:
 | ``/setup/antennas`` | ``foxglove.SceneUpdate`` | the fixed antennas, or a moving antenna's path |
 | ``/estimate/user`` | ``foxglove.PoseInFrame`` | handheld: the user's pose at each SCAN |
 | ``/estimate/error`` | ``fg_rfid.EstimateError`` | distance to the truth, where the recording has it in the estimate's frame |
+| ``/estimate/tags`` | ``foxglove.SceneUpdate`` | every tag (``track --all-tags``): one entity per EPC at each position, with its trail |
+
+With every tag (``track --all-tags``), the tags share ``/estimate/tags``, ``/estimate/uncertainty``
+and ``/estimate/error``: one scene entity per EPC (its id is the EPC; its trail ``EPC/trail``),
+removed when the tag's track ends, so that the 3-D panel shows every visitor at once.
 
 Frames: ``world`` for fixed and known-trajectory recordings, ``first_scan`` (the user at the
 first SCAN at the origin, facing +y) for handheld ones.
@@ -41,6 +46,7 @@ UNCERTAINTY = "/estimate/uncertainty"
 ANTENNAS = "/setup/antennas"
 USER = "/estimate/user"
 ERROR = "/estimate/error"
+TAGS = "/estimate/tags"
 
 #: Seconds of track each ``/estimate/track`` message shows, and how often one is written.
 TRAIL_S = 30.0
@@ -68,6 +74,7 @@ ESTIMATE_SCHEMAS = {
     ANTENNAS: fm.SCENE_UPDATE,
     USER: fm.POSE_IN_FRAME,
     ERROR: ERROR_SCHEMA_NAME,
+    TAGS: fm.SCENE_UPDATE,
 }
 
 
@@ -142,6 +149,48 @@ def track_messages(recording: Recording, result: TrackResult) -> list[EstimateMe
             error = _error_message(truth, result.epc, p.t_ns, p.x, p.y)
             if error is not None:
                 out.append(error)
+    return out
+
+
+def all_tags_messages(recording: Recording, tracks: list[Any]) -> list[EstimateMessage]:
+    """The estimate topics of every tag's tracks (``TagTrack`` s of ``track --all-tags``)."""
+    frame = "world"
+    starts = [t.positions[0].t_ns for t in tracks if t.positions]
+    if not starts:
+        return []
+    height = recording.setup.tag_height_m or 0.0
+    out = _antenna_messages(recording, min(starts), frame)
+    truth_all = recording.truth_tag_positions()
+    truth_epcs = np.char.lower(truth_all.epc.astype(str))
+    for track in tracks:
+        if not track.positions:
+            continue
+        epc = track.epc
+        mine = truth_all.select(truth_epcs == epc.lower())
+        truth = (mine.t_ns, np.stack([mine.x, mine.y], axis=1)) if len(mine) else None
+        trail: list[tuple[int, tuple[float, float, float]]] = []
+        next_trail_ns = track.positions[0].t_ns
+        label = f"{epc[-6:]} #{track.track}"
+        for i, p in enumerate(track.positions):
+            z = height if p.z is None else p.z
+            entities = [fm.tag_entity(p.t_ns, frame, epc, label, p.x, p.y, z)]
+            cov = fm.covariance_of(p.sigma_x, p.sigma_y, p.covariance)
+            if cov is not None:
+                out.append(EstimateMessage(p.t_ns, UNCERTAINTY, fm.scene_update([fm.ellipse_entity(p.t_ns, frame, epc, p.x, p.y, z, cov)])))
+            trail.append((p.t_ns, (p.x, p.y, z)))
+            if p.t_ns >= next_trail_ns or i == len(track.positions) - 1:
+                since = p.t_ns - int(TRAIL_S * 1e9)
+                points = np.array([xyz for t, xyz in trail if t >= since])
+                entities.append(fm.path_entity(p.t_ns, frame, f"{epc}/trail", points, fm.ESTIMATE_COLOR))
+                next_trail_ns = p.t_ns + int(TRACK_PERIOD_S * 1e9)
+            out.append(EstimateMessage(p.t_ns, TAGS, fm.scene_update(entities)))
+            if truth is not None:
+                error = _error_message(truth, epc, p.t_ns, p.x, p.y)
+                if error is not None:
+                    out.append(error)
+        end = track.positions[-1].t_ns + 1
+        for topic, entity in ((TAGS, epc), (TAGS, f"{epc}/trail"), (UNCERTAINTY, epc)):
+            out.append(EstimateMessage(end, topic, fm.deletion(end, entity)))
     return out
 
 
@@ -310,8 +359,17 @@ def export_track(source: str | os.PathLike[str], result: TrackResult, out: str |
     return write_with_estimates(source, out, track_messages(open_recording(source), result))
 
 
+def export_all_tags(source: str | os.PathLike[str], tracks: list[Any], out: str | os.PathLike[str]) -> dict[str, int]:
+    """Writes ``source`` with every tag's tracks (``track --all-tags``) into ``out``.
+
+    Raises:
+        RecordingError, ExportError: as :func:`write_with_estimates`.
+    """
+    return write_with_estimates(source, out, all_tags_messages(open_recording(source), tracks))
+
+
 __all__ = [
-    "ANTENNAS", "ERROR", "ESTIMATE_SCHEMAS", "EstimateMessage", "TAG", "TRACK", "UNCERTAINTY",
-    "USER", "export_locate", "export_track", "locate_messages", "schema_bytes", "track_messages",
-    "write_with_estimates",
+    "ANTENNAS", "ERROR", "ESTIMATE_SCHEMAS", "EstimateMessage", "TAG", "TAGS", "TRACK", "UNCERTAINTY",
+    "USER", "all_tags_messages", "export_all_tags", "export_locate", "export_track", "locate_messages",
+    "schema_bytes", "track_messages", "write_with_estimates",
 ]

@@ -26,6 +26,7 @@ USER_COLOR = (0.3, 0.8, 0.35, 1.0)
 #: Height drawn for a flat 1-sigma ellipse (a squashed sphere), metres.
 ELLIPSE_THICKNESS_M = 0.01
 ANTENNA_SIZE_M = 0.08
+TAG_SIZE_M = 0.12
 
 
 def timestamp(t_ns: int) -> dict[str, int]:
@@ -88,6 +89,20 @@ def _entity(t_ns: int, frame_id: str, entity_id: str, *, spheres: list[dict[str,
 def scene_update(entities: list[dict[str, Any]]) -> dict[str, Any]:
     """A ``foxglove.SceneUpdate`` that adds (or replaces) ``entities``."""
     return {"deletions": [], "entities": entities}
+
+
+def deletion(t_ns: int, entity_id: str) -> dict[str, Any]:
+    """A ``foxglove.SceneUpdate`` that removes the entity ``entity_id`` (a track that ended)."""
+    return {"deletions": [{"timestamp": timestamp(t_ns), "type": 0, "id": entity_id}], "entities": []}  # 0: MATCHING_ID
+
+
+def tag_entity(t_ns: int, frame_id: str, entity_id: str, label: str, x: float, y: float, z: float) -> dict[str, Any]:
+    """One tag of many: a sphere at its estimate and its label."""
+    size = _vector(TAG_SIZE_M, TAG_SIZE_M, TAG_SIZE_M)
+    sphere = {"pose": pose(x, y, z), "size": size, "color": _color(ESTIMATE_COLOR)}
+    text = {"pose": pose(x, y, z + TAG_SIZE_M), "billboard": True, "font_size": 12.0, "scale_invariant": True,
+            "color": _color(ESTIMATE_COLOR), "text": label}
+    return _entity(t_ns, frame_id, entity_id, spheres=[sphere], texts=[text])
 
 
 def ellipse_axes(covariance: np.ndarray) -> tuple[float, float, float]:
