@@ -547,6 +547,11 @@ class EpcSplitter:
         self._open = reads.select(slice(last, None))
         return self._split(reads.select(slice(0, last)), bins[:last])
 
+    @property
+    def held(self) -> int:
+        """Reads held back in the open slice (all the splitter keeps between pushes)."""
+        return 0 if self._open is None else len(self._open)
+
     def flush(self) -> list[EpcSlice]:
         """Ends the stream: the open slice, if any."""
         if self._open is None:

@@ -316,9 +316,9 @@ class RayEngine:
         self.workers = workers
         self._started = False
         runtime_env = {"env_vars": worker_environment()}
+        if address is not None:
+            check_reachable(address)
         if not ray.is_initialized():
-            if address is not None:
-                check_reachable(address)
             try:
                 ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
                          log_to_driver=False, configure_logging=False)

@@ -1,0 +1,205 @@
+"""Every tag at once: identical tracks on every engine, reference reads to all, retirement."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fg_rfid.errors import EngineError, EstimationError
+from fg_rfid.fixed.all_tags import Fleet, track_all_tags
+from fg_rfid.fixed.all_tags.routing import Router, worker_of
+from fg_rfid.recording import open_recording
+from fg_rfid.recording.reader import EpcSplitter
+from fg_rfid.recording.types import TagReads
+from fg_rfid.sim.fixed import simulate_fixed
+from tests.cli_helpers import assert_clean_error, run_cli
+
+
+@pytest.fixture(scope="module")
+def two_visitors(tmp_path_factory):
+    """9 s of two visitors and one reference tag, ETSI hopping, uncalibrated antennas."""
+    path = tmp_path_factory.mktemp("alltags") / "two.mcap"
+    simulate_fixed("human", 5, path, duration_s=9.0, keep_messages=False, second_tag=True, reference_tags=1,
+                   channel_plan="etsi", random_offsets=True)
+    return path
+
+
+@pytest.fixture(scope="module")
+def inline_tracks(two_visitors):
+    return track_all_tags(two_visitors, engine="inline")
+
+
+def test_every_tag_but_the_reference_tags(two_visitors, inline_tracks):
+    rec = open_recording(two_visitors)
+    references = {t["epc"] for t in rec.setup.reference_tags}
+    tags = set(rec.epc_counts()) - references
+    assert len(tags) == 2 and len(references) == 1
+    assert {t.epc for t in inline_tracks.tracks} == tags
+    truth = rec.truth_tag_positions()
+    for t in inline_tracks.tracks:
+        assert t.track == 0 and t.error is None and t.reads == rec.epc_counts()[t.epc]
+        mine = truth.select(truth.epc == t.epc)
+        times = np.array([p.t_ns for p in t.positions], dtype=float)
+        xy = np.array([[p.x, p.y] for p in t.positions])
+        true = np.stack([np.interp(times, mine.t_ns, mine.x), np.interp(times, mine.t_ns, mine.y)], axis=1)
+        # calibrated from the reference tag as the reads arrive: a visitor to within 0.35 m
+        assert np.mean(np.linalg.norm(xy - true, axis=1)) < 0.35
+
+
+def _documents(result):
+    return [t.to_json() for t in result.tracks]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_pool_gives_the_inline_tracks(two_visitors, inline_tracks, workers):
+    result = track_all_tags(two_visitors, engine="local", workers=workers)
+    assert (result.engine, result.workers) == ("local", workers)
+    assert _documents(result) == _documents(inline_tracks)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray cluster of two CPUs for this module's tests."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'fg-rfid[ray]')")
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    except Exception as exc:  # noqa: BLE001 - any reason Ray cannot start here skips, with it
+        pytest.skip(f"a local Ray cannot start on this machine: {exc}")
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_actors_give_the_inline_tracks(two_visitors, inline_tracks, local_ray):
+    result = track_all_tags(two_visitors, engine="ray", workers=2)
+    assert result.engine == "ray"
+    assert _documents(result) == _documents(inline_tracks)
+    # the run used the cluster it found and left it running
+    assert local_ray.is_initialized()
+
+
+def test_live_positions_are_the_same_on_every_engine_and_push_size(two_visitors, local_ray):
+    rec = open_recording(two_visitors)
+    reads = rec.reads()
+
+    def stream(engine, workers, push):
+        out = []
+        with Fleet(rec.setup, engine=engine, workers=workers) as fleet:
+            for lo in range(0, len(reads), push):
+                out += fleet.push(reads.select(slice(lo, lo + push)))
+            out += fleet.flush()
+            tracks = fleet.tracks()
+        return [(p.epc, p.track, p.point.to_json()) for p in out], [t.to_json() for t in tracks]
+
+    inline = stream("inline", 1, 500)
+    assert len(inline[0]) > 100
+    # each tag's positions come in time order, as estimated
+    for epc in {e for e, _, _ in inline[0]}:
+        times = [p["t_ns"] for e, _, p in inline[0] if e == epc]
+        assert times == sorted(times)
+    assert stream("local", 2, 37) == inline
+    assert stream("ray", 2, 2000) == inline
+
+
+def test_a_tag_that_leaves_retires_and_comes_back_as_a_new_track(two_visitors):
+    rec = open_recording(two_visitors)
+    reads = rec.reads()
+    references = {t["epc"] for t in rec.setup.reference_tags}
+    gone, stays = sorted(set(rec.epc_counts()) - references)
+    t0 = int(reads.t_ns[0])
+    away = (reads.epc == gone) & (reads.t_ns > t0 + 3e9) & (reads.t_ns < t0 + 6e9)
+    reads = reads.select(~away)
+    live = []
+    with Fleet(rec.setup, retire_after_s=2.0) as fleet:
+        for lo in range(0, len(reads), 200):
+            fleet.push(reads.select(slice(lo, lo + 200)))
+            live.append((int(reads.t_ns[min(lo + 199, len(reads) - 1)]) - t0, fleet.live_tags, fleet._engine._group.live_tags))
+        fleet.flush()
+        tracks = fleet.tracks()
+    # 2 s after its last read the tag's tracker is gone (and its memory with it), then back
+    assert any(5.2e9 < t < 5.9e9 and n == 1 and held == 1 for t, n, held in live)
+    assert live[-1][1:] == (2, 2)
+    by_tag = {(t.epc, t.track): t for t in tracks}
+    assert set(by_tag) == {(gone, 0), (gone, 1), (stays, 0)}
+    assert by_tag[(gone, 0)].positions[-1].t_ns < t0 + 3.5e9
+    assert by_tag[(gone, 1)].positions[0].t_ns > t0 + 6e9
+    assert by_tag[(gone, 0)].reads + by_tag[(gone, 1)].reads == int(np.sum(reads.epc == gone))
+
+
+def test_reference_reads_go_to_every_worker_with_tags():
+    epcs = ["E2000001", "E2000002", "E2000003", "E2000004", "E2AAAAAA"]
+    n = 400
+    t = np.arange(n, dtype=np.int64) * 20_000_000  # every 100 ms slice reads each EPC once
+
+    reads = TagReads(t_ns=t, epc=np.array([epcs[i % 5] for i in range(n)]), antenna=np.ones(n, dtype=np.int64),
+                     phase_rad=np.zeros(n), frequency_hz=np.full(n, 866.9e6), rssi_dbm=np.zeros(n),
+                     doppler_hz=np.zeros(n))
+    router = Router(["e2aaaaaa"], retire_after_s=10.0)
+    splitter = EpcSplitter(100_000_000)
+    routed = [router.route(s) for s in splitter.push(reads) + splitter.flush()]
+    assert all(s.reference is not None and set(s.reference.epc) == {"E2AAAAAA"} for s in routed)
+    assert not any("E2AAAAAA" in s.reads or "E2AAAAAA" in s.born for s in routed)
+    assert sorted(e for s in routed for e in s.born) == epcs[:4]
+    for w in range(3):
+        parts = [s.part(w, 3) for s in routed]
+        assert all(p is not None and p.reference is s.reference for p, s in zip(parts, routed))
+        assert all(worker_of(e, 3) == w for p in parts for e in p.reads)
+    # a tag born later starts from the reference reads before its first read
+    late = Router(["e2aaaaaa"], history_s=1.0)
+    slices = splitter.push(reads.select(np.array([e != "E2000004" or i > 200 for i, e in enumerate(reads.epc)])))
+    slices += splitter.flush()
+    births = [(s.start_ns, s.born) for s in map(late.route, slices) if "E2000004" in s.born]
+    (start, born), = births
+    history = born["E2000004"].history
+    assert np.all(history.t_ns < start) and np.all(history.t_ns >= start - 1e9) and len(history) > 0
+
+
+def test_bad_engines_and_options():
+    from fg_rfid.fixed.all_tags.engines import make_engine
+    from fg_rfid.fixed.all_tags.fleet import method_options
+
+    group = (None, None, "fg", None)
+    with pytest.raises(EngineError, match="unknown engine"):
+        make_engine("spark", group)
+    with pytest.raises(EngineError, match="at least 1"):
+        make_engine("local", group, workers=0)
+    with pytest.raises(EngineError, match="cannot reach the Ray cluster"):
+        make_engine("ray", group, workers=1, ray_address="127.0.0.1:1")
+    with pytest.raises(EngineError, match="not HOST:PORT"):
+        make_engine("ray", group, workers=1, ray_address="nowhere")
+    with pytest.raises(EstimationError, match="unknown tracking method"):
+        method_options("pf", {})
+
+
+def test_cli_json_of_every_tag(two_visitors):
+    proc = run_cli("track", two_visitors, "--all-tags", "--workers", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert {"method", "engine", "runtime_s", "tracks"} <= set(doc)
+    assert (doc["method"], doc["engine"]) == ("fg", "local")
+    assert len(doc["tracks"]) == 2
+    for track in doc["tracks"]:
+        assert {"epc", "track", "positions"} <= set(track)
+        assert {"t_ns", "x", "y", "sigma_x", "sigma_y"} <= set(track["positions"][0])
+    refs = {t["epc"] for t in open_recording(two_visitors).setup.reference_tags}
+    assert not refs & {t["epc"] for t in doc["tracks"]}
+
+
+def test_cli_live_json_lines(two_visitors):
+    proc = run_cli("track", two_visitors, "--all-tags", "--live", "--speed", "1000", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len({line["epc"] for line in lines}) == 2
+    assert all({"epc", "track", "t_ns", "x", "y", "sigma_x", "sigma_y"} <= set(line) for line in lines)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--all-tags", "--engine", "spark"], "invalid choice: 'spark'"),
+    (["--all-tags", "--epc", "E2"], "--epc is for one tag"),
+    (["--engine", "ray"], "--engine goes with --all-tags"),
+    (["--all-tags", "--engine", "ray", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at 127.0.0.1:1"),
+    (["--all-tags", "--ray-address", "127.0.0.1:1"], "goes with --engine ray"),
+    (["--all-tags", "--workers", "0"], "at least 1"),
+])
+def test_cli_errors(two_visitors, args, message):
+    line = assert_clean_error(run_cli("track", two_visitors, *args, timeout=120))
+    assert message in line
