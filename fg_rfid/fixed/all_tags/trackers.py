@@ -72,14 +72,20 @@ class _FactorGraphTag:
         self.first: TagReads | None = birth.history
         self.reads = 0
         self._last_ns = -1
+        #: why the tracker stopped, when it raised (it then ignores the tag's further reads)
+        self.failure: str | None = None
 
     def push(self, reference: TagReads | None, own: TagReads | None) -> list[TrackPoint]:
         self.reads += 0 if own is None else len(own)
         reads = _joined([self.first, reference, own])
         self.first = None
-        if reads is None:
+        if reads is None or self.failure is not None:
             return []
-        return self._forward(self.tracker.push(reads))
+        try:
+            return self._forward(self.tracker.push(reads))
+        except Exception as exc:  # noqa: BLE001 - one tag's failure must not end every tag's tracking
+            self.failure = _failure(exc, reads)
+            return []
 
     def _forward(self, points: list[TrackPoint]) -> list[TrackPoint]:
         """The positions that move the stream forward in time (a re-seeded window's states come
@@ -92,12 +98,25 @@ class _FactorGraphTag:
         return out
 
     def finish(self) -> tuple[list[TrackPoint], TagTrack]:
-        tail = self._forward(self.tracker.flush())
+        tail: list[TrackPoint] = []
+        if self.failure is None:
+            try:
+                tail = self._forward(self.tracker.flush())
+            except Exception as exc:  # noqa: BLE001 - as in push
+                self.failure = _failure(exc, None)
         positions = self.tracker.smoothed()
-        error = None if positions else (
-            "its reads never supported a track: too few reads per antenna, or no position in the area "
-            "explains their phase differences")
+        error = self.failure
+        if error is None and not positions:
+            error = ("its reads never supported a track: too few reads per antenna, or no position in the area "
+                     "explains their phase differences")
         return tail, TagTrack(self.epc, self.track, positions, self.reads, error)
+
+
+def _failure(exc: Exception, reads: TagReads | None) -> str:
+    """What a tracker that raised says in its track's ``error`` (the positions before stay)."""
+    where = "at the end" if reads is None else f"at t_ns {int(reads.t_ns[-1])}"
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"the tracker stopped {where}: {type(exc).__name__}: {first}"
 
 
 class _NnKfTag:
