@@ -69,7 +69,8 @@ def local_ray():
     ray.shutdown()
 
 
-def test_ray_actors_give_the_inline_tracks(two_visitors, inline_tracks, local_ray):
+def test_ray_tasks_give_the_inline_tracks(two_visitors, inline_tracks, local_ray):
+    # a recording: one Ray task per tag and stay
     result = track_all_tags(two_visitors, engine="ray", workers=2)
     assert result.engine == "ray"
     assert _documents(result) == _documents(inline_tracks)
@@ -97,6 +98,7 @@ def test_live_positions_are_the_same_on_every_engine_and_push_size(two_visitors,
         times = [p["t_ns"] for e, _, p in inline[0] if e == epc]
         assert times == sorted(times)
     assert stream("local", 2, 37) == inline
+    # a live stream on Ray: actors holding the trackers
     assert stream("ray", 2, 2000) == inline
 
 
@@ -203,3 +205,32 @@ def test_cli_live_json_lines(two_visitors):
 def test_cli_errors(two_visitors, args, message):
     line = assert_clean_error(run_cli("track", two_visitors, *args, timeout=120))
     assert message in line
+
+
+def test_nn_kf_per_tag_is_the_single_tag_pipeline(two_visitors):
+    from fg_rfid.fixed.track import track
+
+    result = track_all_tags(two_visitors, "nn-kf", engine="inline")
+    assert len(result.tracks) == 2
+    for t in result.tracks:
+        alone = track(two_visitors, method="nn-kf", epc=t.epc)
+        assert [p.to_json() for p in t.positions] == [p.to_json() for p in alone.positions]
+
+
+def test_a_tracker_that_raises_stops_only_its_own_tag(two_visitors, inline_tracks, monkeypatch):
+    from fg_rfid.fixed.factor_graph import FactorGraphTracker
+
+    broken = inline_tracks.tracks[0].epc
+    push = FactorGraphTracker.push
+
+    def failing(self, reads):
+        if self.epc == broken.lower() and np.any(np.char.lower(reads.epc.astype(str)) == self.epc):
+            raise RuntimeError("Indeterminate linear system detected")
+        return push(self, reads)
+
+    monkeypatch.setattr(FactorGraphTracker, "push", failing)
+    result = track_all_tags(two_visitors, engine="inline")
+    by_epc = {t.epc: t for t in result.tracks}
+    assert by_epc[broken].positions == [] and "RuntimeError: Indeterminate" in by_epc[broken].error
+    other = next(t for t in inline_tracks.tracks if t.epc != broken)
+    assert by_epc[other.epc].to_json() == other.to_json()

@@ -9,11 +9,13 @@ the engine or on the number of workers.
 - ``local``: ``workers`` processes of this machine (fresh interpreters), each
   holding the trackers of its tags, fed batch by batch through a pipe; the next batch is
   decoded while the workers track the last one.
-- ``ray``: ``workers`` Ray actors (one CPU each), each holding the trackers of its tags, on a
-  local Ray started for the run (``ray.init(num_cpus=workers)``) or on the cluster at
-  ``ray_address``; calls to one actor run in the order they were made, so each tag's slices
-  stay in order. Ray is an optional extra (``pip install 'fg-rfid[ray]'``); on a cluster,
-  every node needs fg_rfid installed.
+- ``ray``: on a local Ray started for the run (``ray.init(num_cpus=workers)``) or on the
+  cluster at ``ray_address``. A live stream: ``workers`` actors (one CPU each), each holding
+  the trackers of its tags; calls to one actor run in the order they were made, so each tag's
+  slices stay in order. A recording: one task per tag and stay, submitted when the tag
+  retires, with the slices its tracker would have been pushed (:class:`RayEngine`). Ray is an
+  optional extra (``pip install 'fg-rfid[ray]'``); on a cluster, every node needs fg_rfid
+  installed.
 
 Workers run their linear algebra single-threaded (several trackers per core already fill the
 cores; BLAS threads would only contend for them), and compile the numba kernels into a
@@ -299,11 +301,34 @@ def check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> N
                           "or leave out --ray-address for a local Ray") from None
 
 
-class RayEngine:
-    """``workers`` Ray actors, each holding the trackers of its tags.
+def _track_span(group_args: tuple[Any, ...], *blocks: list[RoutedSlice]) -> list[TagTrack]:
+    """A Ray task: one tag's stay, from its birth to its retirement, replayed slice by slice
+    through a group of its own (the slices its tracker would have been pushed in an actor)."""
+    group = _group(group_args)
+    for block in blocks:
+        group.feed(block, False)
+    return group.finish()
 
-    Uses the Ray this process is connected to, if any; else starts a local one (or connects to
-    ``address``) and shuts it down at :meth:`close`.
+
+class _Span:
+    """A live tag's slices so far, in Ray's object store block by block."""
+
+    def __init__(self) -> None:
+        self.blocks: list[Any] = []  # object refs, one per fed batch
+        self.pending: list[RoutedSlice] = []  # this batch's slices, not yet put
+
+
+class RayEngine:
+    """The trackers on Ray.
+
+    A live stream (``live``) goes to ``workers`` actors (one CPU each), each holding the
+    trackers of its tags, fed in order. A recording goes to tasks, one per tag and stay: the
+    driver puts each live tag's slices into the object store batch by batch (its own memory
+    holds references, the store spills to disk) and submits the tag's task when it retires, so
+    Ray spreads the stays over the cluster as cores free up, with no tag held to one worker.
+
+    Uses the Ray this process is connected to, if any; else starts a local one (``workers``
+    CPUs) or connects to ``address``, and shuts it down at :meth:`close`.
 
     Raises:
         EngineError: Ray is not installed, or the cluster cannot be reached.
@@ -311,11 +336,11 @@ class RayEngine:
 
     name = "ray"
 
-    def __init__(self, group_args: tuple[Any, ...], workers: int, address: str | None = None):
+    def __init__(self, group_args: tuple[Any, ...], workers: int, address: str | None = None, live: bool = True):
         ray = self._ray = _import_ray()
-        self.workers = workers
+        self.workers, self.live = workers, live
         self._started = False
-        runtime_env = {"env_vars": worker_environment()}
+        self._runtime_env = {"env_vars": worker_environment()}
         if address is not None:
             check_reachable(address)
         if not ray.is_initialized():
@@ -325,16 +350,22 @@ class RayEngine:
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise EngineError(f"Ray did not start{'' if address is None else ' at ' + address}: {exc}") from None
             self._started = True
-        args = ray.put(group_args)
-        actor = ray.remote(num_cpus=1)(_GroupActor)
-        self._actors = [actor.options(runtime_env=runtime_env).remote(args) for _ in range(workers)]
+        self._args = ray.put(group_args)
+        self._actors: list[Any] = []
         self._queued: list[list[Any]] = [[] for _ in range(workers)]
+        self._spans: dict[str, _Span] = {}
+        self._tasks: list[Any] = []
+        if live:
+            actor = ray.remote(num_cpus=1)(_GroupActor)
+            self._actors = [actor.options(runtime_env=self._runtime_env).remote(self._args) for _ in range(workers)]
+        else:
+            self._task = ray.remote(num_cpus=1)(_track_span).options(runtime_env=self._runtime_env)
 
     def _get(self, refs: list[Any]) -> list[Any]:
         try:
             return self._ray.get(refs)
         except self._ray.exceptions.RayTaskError as exc:
-            cause = exc.as_instanceof_cause()
+            cause = getattr(exc, "cause", None)
             if isinstance(cause, FgRfidError):
                 raise cause from None
             raise
@@ -342,6 +373,9 @@ class RayEngine:
             raise EngineError(f"a tracker actor died: {exc}") from None
 
     def feed(self, slices: list[RoutedSlice], live: bool) -> list[TagPoint]:
+        if not self.live:
+            self._feed_spans(slices)
+            return []
         points: list[TagPoint] = []
         sent = []
         for w, actor in enumerate(self._actors):
@@ -361,17 +395,50 @@ class RayEngine:
                     points.extend(answer)
         return points
 
+    def _feed_spans(self, slices: list[RoutedSlice]) -> None:
+        """Each live tag's share of the batch into its span; retired tags' spans to tasks."""
+        for piece in slices:
+            for epc in piece.retired:
+                self._submit(epc)
+            for epc in piece.born:
+                self._spans[epc] = _Span()
+            for epc, span in self._spans.items():
+                own = piece.reads.get(epc)
+                if own is None and piece.reference is None and epc not in piece.born:
+                    continue
+                span.pending.append(RoutedSlice(piece.start_ns, piece.reference, {} if own is None else {epc: own},
+                                                {epc: piece.born[epc]} if epc in piece.born else {}))
+        for span in self._spans.values():
+            self._put(span)
+
+    def _put(self, span: _Span) -> None:
+        if span.pending:
+            span.blocks.append(self._ray.put(span.pending))
+            span.pending = []
+
+    def _submit(self, epc: str) -> None:
+        span = self._spans.pop(epc)
+        self._put(span)
+        self._tasks.append(self._task.remote(self._args, *span.blocks))
+
     def finish(self) -> list[TagTrack]:
+        tracks: list[TagTrack] = []
+        if not self.live:
+            for epc in list(self._spans):
+                self._submit(epc)
+            tasks, self._tasks = self._tasks, []
+            for answer in self._get(tasks):
+                tracks.extend(answer)
+            return tracks
         for w in range(self.workers):
             self._get(self._queued[w])
             self._queued[w] = []
-        tracks: list[TagTrack] = []
         for answer in self._get([actor.finish.remote() for actor in self._actors]):
             tracks.extend(answer)
         return tracks
 
     def close(self) -> None:
-        for actor in getattr(self, "_actors", []):
+        for actor in self._actors:
             self._ray.kill(actor)
         self._actors = []
         if self._started:
@@ -380,9 +447,10 @@ class RayEngine:
 
 
 def make_engine(name: str, group_args: tuple[Any, ...], workers: int | None = None,
-                ray_address: str | None = None) -> InlineEngine | LocalEngine | RayEngine:
+                ray_address: str | None = None, live: bool = True) -> InlineEngine | LocalEngine | RayEngine:
     """The engine ``name`` (``inline``, ``local`` or ``ray``) with ``workers`` workers
-    (default: this machine's cores).
+    (default: this machine's cores); ``live``: a stream whose positions are wanted as they
+    come (Ray: actors; else tasks, see :class:`RayEngine`).
 
     Raises:
         EngineError: unknown engine, a bad worker count, ``ray_address`` without Ray, or the
@@ -399,4 +467,4 @@ def make_engine(name: str, group_args: tuple[Any, ...], workers: int | None = No
         return InlineEngine(group_args)
     if name == "local":
         return LocalEngine(group_args, n)
-    return RayEngine(group_args, n, ray_address)
+    return RayEngine(group_args, n, ray_address, live)

@@ -80,7 +80,7 @@ class Fleet:
         references = [str(t.get("epc")) for t in setup.reference_tags or []]
         self._splitter = EpcSplitter(int(round(slice_s * 1e9)))
         self._router = Router(references, retire_after_s, REFERENCE_HISTORY_S)
-        self._engine = make_engine(engine, (setup, model, method, built), workers, ray_address)
+        self._engine = make_engine(engine, (setup, model, method, built), workers, ray_address, live)
         self._tracks: list[TagTrack] = []
         self.reads = 0
 
