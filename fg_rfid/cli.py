@@ -229,6 +229,10 @@ def _track_all_tags(args: argparse.Namespace, options: dict[str, Any]) -> int | 
         with progress.stages(f"track {os.path.basename(args.file)}", 1) as report:
             report.stage(f"writing {args.out}")
             export_all_tags(args.file, result.tracks, args.out)
+    failed = [t for t in result.tracks if t.error is not None]
+    if failed:
+        progress.note(f"fg-rfid track: warning: {len(failed)} of {len(result.tracks)} tracks have an error "
+                      f"(first: {failed[0].epc} track {failed[0].track}: {failed[0].error})")
     if args.json:
         _print_json(result.to_json())
         return None
