@@ -100,8 +100,7 @@ class Scene:
 class Plan:
     """What a run measures: the scenes of each experiment."""
 
-    speed: tuple[Scene, ...]
-    speed_runs: tuple[tuple[str, int], ...]
+    speed: tuple[tuple[Scene, tuple[tuple[str, int], ...]], ...]
     visitors: tuple[Scene, ...]
     readers: tuple[Scene, ...]
     twelve: tuple[Scene, ...]
@@ -116,16 +115,17 @@ def _readers_for(visitors: int) -> int:
 
 def plan(quick: bool) -> Plan:
     """The full plan, or the quick one (short recordings, two sizes)."""
+    every = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))
     if quick:
-        speed = tuple(Scene(v, _readers_for(v), d, "realistic") for v, d in ((10, 15.0), (50, 8.0)))
-        return Plan(speed=speed, speed_runs=(("local", 1), ("local", 2), ("ray", 1), ("ray", 2)),
+        speed = ((Scene(10, 1, 15.0, "realistic"), every), (Scene(50, 4, 8.0, "realistic"), every[1::2]))
+        return Plan(speed=speed,
                     visitors=(Scene(10, 1, 15.0, "realistic"), Scene(50, 1, 15.0, "realistic")),
                     readers=(Scene(12, 1, 10.0, "realistic"), Scene(24, 2, 10.0, "realistic")),
                     twelve=(Scene(12, 1, 20.0, "ideal"), Scene(12, 1, 20.0, "realistic")),
                     fifty=Scene(50, 4, 20.0, "realistic"), memory=Scene(50, 4, 20.0, "realistic"), memory_s=15.0)
-    speed = tuple(Scene(v, _readers_for(v), d, "realistic") for v, d in ((10, 120.0), (50, 120.0), (200, 60.0)))
+    speed = tuple((Scene(v, _readers_for(v), d, "realistic"), every) for v, d in ((10, 120.0), (50, 120.0), (200, 60.0)))
     twelve = tuple(Scene(12, 1, 120.0, c, REPORT_SEED + i) for c in ("ideal", "realistic") for i in range(3))
-    return Plan(speed=speed, speed_runs=(("local", 1), ("local", 2), ("ray", 1), ("ray", 2)),
+    return Plan(speed=speed,
                 visitors=tuple(Scene(v, 1, 60.0, "realistic") for v in (10, 50, 200)),
                 readers=tuple(Scene(12 * r, r, 60.0, "realistic") for r in (1, 2, 3)),
                 twelve=twelve, fifty=Scene(50, 4, 600.0, "realistic"), memory=Scene(50, 4, 600.0, "realistic"),
@@ -254,10 +254,10 @@ def _tracks_doc(result: Any) -> list[dict[str, Any]]:
 # -- experiments ----------------------------------------------------------------------------
 
 
-def speed(recordings: Recordings, scenes: tuple[Scene, ...], runs: tuple[tuple[str, int], ...]) -> list[dict[str, Any]]:
-    """Each scene tracked on each (engine, workers); identical tracks checked against the first."""
+def speed(recordings: Recordings, plan: tuple[tuple[Scene, tuple[tuple[str, int], ...]], ...]) -> list[dict[str, Any]]:
+    """Each scene tracked on each of its (engine, workers); identical tracks checked against the first."""
     rows = []
-    for scene in scenes:
+    for scene, runs in plan:
         path = recordings.path(scene)
         reference = None
         for engine, workers in runs:
@@ -385,7 +385,8 @@ def projection(doc: dict[str, Any]) -> dict[str, Any]:
     driver = doc["driver"]
     driver_share = site_reads_s * SITE_REAL_TIME_FACTOR / driver["reads_per_s"]
     nodes = math.ceil((tracker_cores + math.ceil(driver_share)) / NODE_CORES)
-    limit = "the driver (one process reads, splits and routes every read)" if driver_share > 1 else "the trackers' cores"
+    limit = ("the driver: one process reads, splits and routes every read of a stream, and the site's reads "
+             "outrun one" if driver_share > 1 else "the trackers' cores: one driver keeps up with the site's reads")
     return {
         "from_row": f"{biggest['tags']} tags, ray, 2 workers", "tags_x_real_time_per_core": per_core,
         "core_s_per_tag_s": core_s_per_tag_s, "reads_per_tag_s": reads_per_tag_s, "site_tags": SITE_TAGS,
@@ -415,10 +416,12 @@ def _projection_text(f: dict[str, Any]) -> list[str]:
         f"- Nodes of {f['node_cores']} cores: ceil(({f['tracker_cores']:.0f} + {math.ceil(f['drivers_needed'])}) / "
         f"{f['node_cores']}) = **{f['nodes']}**.",
         "",
-        f"What limits it: **{f['limit']}**. The trackers spread over actors (a tag's tracker depends on "
-        "no other's); the driver is one process per stream, so a site whose reads outrun one driver splits its "
-        "readers' streams among several drivers (each reader's tags are tracked where its reads arrive; a tag "
-        "seen by two readers' streams needs both in one driver, so the split follows the fields' overlaps).",
+        f"What limits it: **{f['limit']}**. The cores go to the trackers, which spread over Ray with no "
+        "limit of their own (a tag's tracker depends on no other's: one task per tag and stay); the driver is "
+        "one process per stream and does not spread. A site whose reads outrun one driver splits its readers' "
+        "streams among several drivers, one `track --all-tags` (or `Fleet`) each; a tag seen by two readers "
+        "needs both readers in one driver, so the split follows the fields' overlaps (groups of adjoining "
+        "rooms).",
     ]
 
 
@@ -520,8 +523,8 @@ def main(argv: list[str] | None = None) -> None:
         _say("acceptance: 50 visitors ...")
         doc["fifty"] = fifty(recordings, p.fifty)
         _say("speed ...")
-        doc["speed"] = speed(recordings, p.speed, p.speed_runs)
-        doc["driver"] = driver_rate(recordings.path(p.speed[-1]))
+        doc["speed"] = speed(recordings, p.speed)
+        doc["driver"] = driver_rate(recordings.path(p.speed[-1][0]))
         _say("memory ...")
         doc["memory"] = memory(recordings, p.memory, p.memory_s)
         _say("accuracy against visitors and readers ...")
