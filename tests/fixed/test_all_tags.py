@@ -234,3 +234,16 @@ def test_a_tracker_that_raises_stops_only_its_own_tag(two_visitors, inline_track
     assert by_epc[broken].positions == [] and "RuntimeError: Indeterminate" in by_epc[broken].error
     other = next(t for t in inline_tracks.tracks if t.epc != broken)
     assert by_epc[other.epc].to_json() == other.to_json()
+
+
+def test_without_reference_tags_each_track_is_the_single_tag_track(tmp_path):
+    from fg_rfid.fixed.track import track
+
+    path = tmp_path / "two-calibrated.mcap"
+    simulate_fixed("human", 8, path, duration_s=8.0, keep_messages=False, second_tag=True)
+    result = track_all_tags(path, engine="inline")
+    assert len(result.tracks) == 2
+    # pushed slice by slice or all at once, a tracker sees the same intervals; only the
+    # reference tags' calibration could tell the two apart, and there are none here
+    for t in result.tracks:
+        assert [p.to_json() for p in t.positions] == [p.to_json() for p in track(path, epc=t.epc).positions]
