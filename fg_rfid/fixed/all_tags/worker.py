@@ -6,6 +6,7 @@ trackers (``engines.serve``) until the driver says stop or closes the pipe.
 
 from __future__ import annotations
 
+import signal
 import sys
 from multiprocessing.connection import Connection
 
@@ -27,6 +28,9 @@ class _Ends:
 
 
 def main(argv: list[str]) -> None:
+    # Ctrl-C reaches the whole process group: the driver ends the run and closes the pipes,
+    # which ends this loop; the worker itself must not die mid-answer with a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     serve(_Ends(int(argv[0]), int(argv[1])))
 
 
