@@ -247,3 +247,24 @@ def test_without_reference_tags_each_track_is_the_single_tag_track(tmp_path):
     # reference tags' calibration could tell the two apart, and there are none here
     for t in result.tracks:
         assert [p.to_json() for p in t.positions] == [p.to_json() for p in track(path, epc=t.epc).positions]
+
+
+def test_ctrl_c_ends_a_live_run_on_the_pool_cleanly(two_visitors):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "fg_rfid", "track", str(two_visitors), "--all-tags", "--live", "--workers", "1"]
+    # a session of its own: Ctrl-C at a terminal reaches the driver and its workers at once
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        first = json.loads(proc.stdout.readline())
+        assert {"epc", "track", "t_ns"} <= set(first)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert "Traceback" not in err
+    assert err.splitlines()[-1].startswith("fg-rfid track: interrupted after")
