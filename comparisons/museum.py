@@ -443,8 +443,13 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "slow every figure here).", "",
         "Recordings: `fg-rfid simulate museum`, report seeds 1001 and up; ideal: `" + " ".join(CONDITIONS["ideal"])
         + "`, realistic: `" + " ".join(CONDITIONS["realistic"]) + "`; tracked by `track --all-tags` (fg).", "",
-        "## The issue's acceptance rows", "",
     ]
+    scored = doc["twelve"] + [doc["fifty"]["local"]] + doc["visitors"] + doc["readers"]
+    tracked, visitors = sum(r["tracked"] for r in scored), sum(r["visitors"] for r in scored)
+    md += [f"Visitors tracked over every scored recording: {tracked} of {visitors}."
+           + ("" if tracked else " No tag was tracked at all: this checkout's tracker does not follow tags read this "
+              "sparsely (issue 16, 'Sparse reads'), and the speed rows time trackers that never start a track.") , "",
+           "## The issue's acceptance rows", ""]
     rows = []
     for r in doc["twelve"]:
         goal = GOALS[f"{r['scene']['conditions']}_mean_error_m"]

@@ -659,7 +659,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--all-tags", action="store_true", help="track every EPC but the setup's reference tags, one tracker per tag (JSON \"tracks\")")
     p.add_argument("--engine", choices=("local", "ray"), default=None,
                    help="with --all-tags: local (default: a process pool on this machine) or ray (a local Ray, or --ray-address)")
-    p.add_argument("--workers", type=_positive_int, default=None, metavar="N", help="with --all-tags: processes or Ray actors (default: the cores)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="N", help="with --all-tags: processes, or the local Ray's CPUs (default: the cores; on a cluster, the actors of --live)")
     p.add_argument("--ray-address", default=None, metavar="ADDR", help="with --engine ray: the cluster (HOST:PORT, ray://HOST:PORT or auto; default: a local Ray)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=_cmd_track)
