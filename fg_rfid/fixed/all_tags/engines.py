@@ -1,9 +1,9 @@
 """Where the trackers run: in the caller's process, on a local process pool, or on Ray.
 
-Every engine holds ``workers`` :class:`~fg_rfid.fixed.all_tags.trackers.TrackerGroup` s and
-gives each the share of every routed slice that its tags own (``routing.worker_of``: a stable
-hash of the EPC), in order; the per-tag input is the router's, so the tracks do not depend on
-the engine or on the number of workers.
+Every engine carries the routed slices to :class:`~fg_rfid.fixed.all_tags.trackers.TrackerGroup` s,
+in order: a group per worker, holding the tags a stable hash of the EPC gives it
+(``routing.worker_of``), or, for a recording on Ray, a group per tag and stay. Each tag's input
+is the router's either way, so the tracks depend neither on the engine nor on the workers.
 
 - ``inline``: one group in the caller's process (the library's default for a live stream).
 - ``local``: ``workers`` processes of this machine (fresh interpreters), each
