@@ -268,3 +268,34 @@ def test_ctrl_c_ends_a_live_run_on_the_pool_cleanly(two_visitors):
     assert proc.returncode == 130
     assert "Traceback" not in err
     assert err.splitlines()[-1].startswith("fg-rfid track: interrupted after")
+
+
+def test_out_writes_one_scene_entity_per_tag(two_visitors, inline_tracks, tmp_path):
+    from collections import defaultdict
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from fg_rfid.export.foxglove import TAGS, UNCERTAINTY, export_all_tags
+
+    out = tmp_path / "est.mcap"
+    export_all_tags(two_visitors, inline_tracks.tracks, out)
+    entities, deleted = defaultdict(int), set()
+    with open(out, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in (TAGS, UNCERTAINTY):
+                continue
+            doc = json.loads(message.data)
+            jsonschema.validate(doc, json.loads(schema.data))
+            for entity in doc["entities"]:
+                entities[(channel.topic, entity["id"])] += 1
+            deleted |= {(channel.topic, d["id"]) for d in doc["deletions"]}
+    epcs = {t.epc for t in inline_tracks.tracks}
+    for t in inline_tracks.tracks:
+        # a sphere per position, an ellipse per position, a trail about once a second
+        assert entities[(TAGS, t.epc)] == len(t.positions) == entities[(UNCERTAINTY, t.epc)]
+        assert 0 < entities[(TAGS, f"{t.epc}/trail")] <= len(t.positions)
+    assert {e for _, e in entities} == epcs | {f"{e}/trail" for e in epcs}
+    assert deleted == {(TAGS, e) for e in epcs} | {(TAGS, f"{e}/trail") for e in epcs} | {(UNCERTAINTY, e) for e in epcs}
+    # the recording is copied too: the output is itself a recording with every tag's reads
+    assert open_recording(out).epc_counts() == open_recording(two_visitors).epc_counts()
