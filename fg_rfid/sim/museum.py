@@ -5,8 +5,10 @@ partitions between them; room k is watched by reader ``reader-{k+1}`` with two a
 placed as ``fg_rfid.sim.installation`` places them (each pair on a wall of its room or up to
 0.1 m behind it, no pair axis through the walked part of the hall, the two axes at 90 +- 10
 degrees): one pair on a long wall with its axis along that wall, one on the room's left
-partition (the hall's end wall for room 1) with its axis along the partition. Each antenna
-faces its room; partitions take ``PARTITION_LOSS_DB`` off a link that passes through them, so
+partition (the hall's end wall for room 1) with its axis along the partition. The points
+mirrored about that axis, which give the same phase difference, lie in the neighbouring
+room, behind the pair (its back lobe, through the partition), where it hardly reads. Each
+antenna faces its room; partitions take ``PARTITION_LOSS_DB`` off a link that passes through them, so
 the readers' fields overlap through the doorways and, weakly, through the walls. Antenna ids
 are installation-wide (reader k's ports 1-4 are ids 4k-3 .. 4k); the setup's ``antennas``
 entries carry ``reader`` and ``reader_port``.
@@ -24,7 +26,9 @@ A read tag flips its session flag (session S0, whose flag is lost when the anten
 off, so every dwell starts afresh): it stays quiet while the reader inventories the other
 tags, and only when a Q = 0 round finds nobody left does the reader turn to the other target
 (dual-target search) and read the tags again. One tag alone is thus read back to back; in a
-crowd, a dwell ends before every tag has had its turn, so no tag is read twice in a dwell.
+crowd, a dwell ends before every tag has had its turn, so a tag is read at most once a dwell
+(but for the dwells where bodies leave only a few tags energised: 0.7 % of a tag's dwells
+with 12 visitors, ``tests/sim/test_museum.py``).
 Slot lengths come from the link timings of ``Gen2Link`` (Tari 25 us, 250 kHz, Miller 4,
 pilot tone: a dense-reader mode).
 
@@ -582,6 +586,7 @@ class _MuseumWorld:
             link.query_s, link.query_adjust_s, link.query_rep_s, link.empty_s, link.collided_s, link.single_s, link.read_delay_s,
         )
         self._dwell_log: dict[str, list[tuple[NDArray[np.int64], ...]]] = {}
+        self.keep_truth = False
         self._truth_next = 0
         self._t_s = 0.0
 
@@ -647,7 +652,8 @@ class _MuseumWorld:
                 pair = self.geometry.pairs[2 * room + int(d.rng.integers(2))]
                 end = float(start + d.rng.uniform(*opt.dropout_length_s))
                 d.intervals.append((float(start), end, pair))
-                self.dropout_log.append((epc, int(self._to_ns(start)), int(self._to_ns(end)), pair))
+                if self.keep_truth:
+                    self.dropout_log.append((epc, int(self._to_ns(start)), int(self._to_ns(end)), pair))
 
     def _own_body(self, start_s: NDArray[np.float64], end_s: NDArray[np.float64], antenna: NDArray[np.int64]) -> NDArray[np.bool_]:
         """(visitors, dwells): the visitor's own body hides its tag from the dwell's antenna
@@ -667,24 +673,29 @@ class _MuseumWorld:
         if not self.options.other_bodies_block or n_visitors < 1:
             return blocked
         tags, dwells = np.nonzero(candidates)
-        # In blocks, so that (links x visitors) stays small with hundreds of visitors.
+        # In blocks, so that (links x visitors) stays small with hundreds of visitors; single
+        # precision is plenty for tens of centimetres.
+        body_xy = tag_xy[:n_visitors].astype(np.float32)
         for lo in range(0, tags.size, 4096):
             tag, dwell = tags[lo : lo + 4096], dwells[lo : lo + 4096]
-            a = ant_xy[dwell]  # (m, 2)
-            seg = tag_xy[tag, dwell] - a
-            bodies = tag_xy[:n_visitors, dwell].transpose(1, 0, 2)  # (m, visitors, 2)
-            length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-9)
-            u = np.einsum("mvj,mj->mv", bodies - a[:, None, :], seg) / length2[:, None]
+            a = ant_xy[dwell].astype(np.float32)  # (m, 2)
+            seg = tag_xy[tag, dwell].astype(np.float32) - a
+            length2 = np.maximum(seg[:, 0] ** 2 + seg[:, 1] ** 2, 1e-9)[:, None]
+            rel_x = body_xy[:, dwell, 0].T - a[:, :1]  # (m, visitors)
+            rel_y = body_xy[:, dwell, 1].T - a[:, 1:]
+            along = rel_x * seg[:, :1] + rel_y * seg[:, 1:]
+            across = rel_x * seg[:, 1:] - rel_y * seg[:, :1]
             # A body between the two (one behind the antenna or beyond the tag is no obstacle) ...
-            between = (u > 0.0) & (u < 1.0)
-            between &= np.sum((bodies - (a[:, None, :] + u[..., None] * seg[:, None, :])) ** 2, axis=2) < BODY_RADIUS_M**2
+            near = (along > 0.0) & (along < length2) & (across**2 < BODY_RADIUS_M**2 * length2)
+            chance = np.full(near.shape, BODY_BLOCK_PROBABILITY, dtype=np.float32)
             # ... or at a static tag, which it detunes and shadows for every antenna at once (the
             # simulated visitors walk through each other, real bodies keep more than
             # BODY_RADIUS_M apart: no such rule for a carried tag).
-            at_tag = np.sum((bodies - tag_xy[tag, dwell][:, None, :]) ** 2, axis=2) < BODY_RADIUS_M**2
-            at_tag &= (tag >= n_visitors)[:, None]
-            near = between | at_tag
-            chance = np.where(at_tag, TAG_SHADOW_PROBABILITY, BODY_BLOCK_PROBABILITY)
+            static = np.flatnonzero(tag >= n_visitors)
+            if static.size:
+                at_tag = (rel_x[static] - seg[static, :1]) ** 2 + (rel_y[static] - seg[static, 1:]) ** 2 < BODY_RADIUS_M**2
+                near[static] |= at_tag
+                chance[static] = np.where(at_tag, TAG_SHADOW_PROBABILITY, BODY_BLOCK_PROBABILITY)
             own = np.flatnonzero(tag < n_visitors)
             near[own, tag[own]] = False  # a visitor's own body is the dropouts' business
             hits = np.zeros(near.shape, dtype=bool)
@@ -872,7 +883,9 @@ class _MuseumWorld:
 
     def chunks(self, keep: bool) -> Iterator[tuple[Messages, dict[str, dict[str, NDArray[Any]]]]]:
         """Yields ``(messages, track truth)`` for successive stretches of time; each reader's
-        log lines of the stretch are left in its ``log_lines``."""
+        log lines of the stretch are left in its ``log_lines``. ``keep``: collect the truth
+        of dwells and dropouts too (else nothing grows with the recording's length)."""
+        self.keep_truth = keep
         references = [{"t_ns": self.t0_ns, "epc": e, "x": x, "y": y, "z": z} for e, (x, y, z) in self.reference_tags.items()]
         duration = self.options.duration_s
         while self._t_s < duration:
