@@ -117,12 +117,12 @@ def plan(quick: bool) -> Plan:
     """The full plan, or the quick one (short recordings, two sizes)."""
     every = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))
     if quick:
-        speed = ((Scene(10, 1, 15.0, "realistic"), every), (Scene(50, 4, 8.0, "realistic"), every[1::2]))
+        speed = ((Scene(10, 1, 10.0, "realistic"), every), (Scene(50, 4, 8.0, "realistic"), every[1::2]))
         return Plan(speed=speed,
-                    visitors=(Scene(10, 1, 15.0, "realistic"), Scene(50, 1, 15.0, "realistic")),
-                    readers=(Scene(12, 1, 10.0, "realistic"), Scene(24, 2, 10.0, "realistic")),
-                    twelve=(Scene(12, 1, 20.0, "ideal"), Scene(12, 1, 20.0, "realistic")),
-                    fifty=Scene(50, 4, 20.0, "realistic"), memory=Scene(50, 4, 20.0, "realistic"), memory_s=15.0)
+                    visitors=(Scene(10, 1, 10.0, "realistic"), Scene(50, 1, 10.0, "realistic")),
+                    readers=(Scene(12, 1, 8.0, "realistic"), Scene(24, 2, 8.0, "realistic")),
+                    twelve=(Scene(12, 1, 12.0, "ideal"), Scene(12, 1, 12.0, "realistic")),
+                    fifty=Scene(50, 4, 12.0, "realistic"), memory=Scene(50, 4, 12.0, "realistic"), memory_s=10.0)
     speed = tuple((Scene(v, _readers_for(v), d, "realistic"), every) for v, d in ((10, 120.0), (50, 120.0), (200, 60.0)))
     twelve = tuple(Scene(12, 1, 120.0, c, REPORT_SEED + i) for c in ("ideal", "realistic") for i in range(3))
     return Plan(speed=speed,
@@ -521,6 +521,12 @@ def main(argv: list[str] | None = None) -> None:
     doc: dict[str, Any] = {"machine": machine_info(), "ray_version": ray_version, "quick": args.quick,
                            "command": "python -m comparisons.museum" + (" --quick" if args.quick else ""),
                            "load_before": os.getloadavg()}
+    import ray
+
+    # one local Ray for every run (the engine uses the Ray it finds; its tasks and actors
+    # take ``workers`` CPUs at a time), started before the clock of any run
+    ray.init(num_cpus=max(w for _, runs in p.speed for _, w in runs), include_dashboard=False, log_to_driver=False,
+             configure_logging=False)
     with tempfile.TemporaryDirectory() as tmp:
         recordings = Recordings(Path(tmp))
         _say("acceptance: 12 visitors ...")
@@ -536,6 +542,7 @@ def main(argv: list[str] | None = None) -> None:
         doc["visitors"] = accuracy(recordings, p.visitors)
         doc["readers"] = accuracy(recordings, p.readers)
         doc["simulation_s"] = recordings.simulation_s
+    ray.shutdown()
     doc["projection"] = projection(doc)
     doc["load_after"] = os.getloadavg()
     doc["wall_time_s"] = time.perf_counter() - tic

@@ -324,8 +324,9 @@ class RayEngine:
     A live stream (``live``) goes to ``workers`` actors (one CPU each), each holding the
     trackers of its tags, fed in order. A recording goes to tasks, one per tag and stay: the
     driver puts each live tag's slices into the object store batch by batch (its own memory
-    holds references, the store spills to disk) and submits the tag's task when it retires, so
-    Ray spreads the stays over the cluster as cores free up, with no tag held to one worker.
+    holds references, the store spills to disk) and submits the tag's task when it retires,
+    ``workers`` at a time, so Ray spreads the stays over the cluster as cores free up, with no
+    tag held to one worker.
 
     Uses the Ray this process is connected to, if any; else starts a local one (``workers``
     CPUs) or connects to ``address``, and shuts it down at :meth:`close`.
@@ -354,7 +355,8 @@ class RayEngine:
         self._actors: list[Any] = []
         self._queued: list[list[Any]] = [[] for _ in range(workers)]
         self._spans: dict[str, _Span] = {}
-        self._tasks: list[Any] = []
+        self._tasks: list[Any] = []  # running or queued
+        self._done: list[Any] = []  # ended, not yet collected
         if live:
             actor = ray.remote(num_cpus=1)(_GroupActor)
             self._actors = [actor.options(runtime_env=self._runtime_env).remote(self._args) for _ in range(workers)]
@@ -417,8 +419,12 @@ class RayEngine:
             span.pending = []
 
     def _submit(self, epc: str) -> None:
+        """The retired tag's task; at most ``workers`` run at once (waits for one to end)."""
         span = self._spans.pop(epc)
         self._put(span)
+        while len(self._tasks) >= self.workers:
+            done, self._tasks = self._ray.wait(self._tasks, num_returns=1)
+            self._done.extend(done)
         self._tasks.append(self._task.remote(self._args, *span.blocks))
 
     def finish(self) -> list[TagTrack]:
@@ -426,7 +432,7 @@ class RayEngine:
         if not self.live:
             for epc in list(self._spans):
                 self._submit(epc)
-            tasks, self._tasks = self._tasks, []
+            tasks, self._tasks, self._done = self._done + self._tasks, [], []
             for answer in self._get(tasks):
                 tracks.extend(answer)
             return tracks
