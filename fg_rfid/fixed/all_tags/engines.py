@@ -172,6 +172,9 @@ class LocalEngine:
         self._processes: list[subprocess.Popen[bytes]] = []
         self._waiting = [0] * workers  # requests sent, not yet answered
         env = {**os.environ, **worker_environment()}
+        # the workers import this fg_rfid, wherever the caller found it (a checkout on sys.path too)
+        here = str(Path(__file__).resolve().parents[3])
+        env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [os.environ.get("PYTHONPATH")])])
         try:
             for _ in range(workers):
                 down_r, down_w = os.pipe()
