@@ -79,3 +79,8 @@ class TrainingUnavailableError(FgRfidError):
 class CalibrationFileError(FgRfidError):
     """A platform calibration (``fg-rfid calibrate-platform``) or a file of known tag positions
     is missing, not JSON, of another version, or not of its form."""
+
+
+class EngineError(FgRfidError):
+    """The engine that runs the trackers of every tag cannot run them: an unknown engine, Ray
+    not installed or its cluster unreachable, a worker process that died."""
