@@ -15,8 +15,8 @@ MCAP writer:
 | ``/estimate/error`` | ``fg_rfid.EstimateError`` | distance to the truth, where the recording has it in the estimate's frame |
 | ``/estimate/tags`` | ``foxglove.SceneUpdate`` | every tag (``track --all-tags``): one entity per EPC at each position, with its trail |
 
-With every tag (``track --all-tags``), the tags share ``/estimate/tags``, ``/estimate/uncertainty``
-and ``/estimate/error``: one scene entity per EPC (its id is the EPC; its trail ``EPC/trail``),
+With every tag (``track --all-tags``), the tags share ``/estimate/tag`` (a pose per estimate),
+``/estimate/tags``, ``/estimate/uncertainty`` and ``/estimate/error``: one scene entity per EPC (its id is the EPC; its trail ``EPC/trail``),
 removed when the tag's track ends, so that the 3-D panel shows every visitor at once.
 
 With every tag of a known-trajectory recording (``locate --all-tags``), each located tag has
@@ -181,6 +181,8 @@ def all_tags_messages(recording: Recording, tracks: list[Any]) -> list[EstimateM
         for i, p in enumerate(track.positions):
             z = height if p.z is None else p.z
             entities = [fm.tag_entity(p.t_ns, frame, epc, label, p.x, p.y, z)]
+            # the contract's /estimate/tag, a pose per estimate; the scene entity names the EPC
+            out.append(EstimateMessage(p.t_ns, TAG, fm.pose_in_frame(p.t_ns, frame, p.x, p.y, z)))
             cov = fm.covariance_of(p.sigma_x, p.sigma_y, p.covariance)
             if cov is not None:
                 out.append(EstimateMessage(p.t_ns, UNCERTAINTY, fm.scene_update([fm.ellipse_entity(p.t_ns, frame, epc, p.x, p.y, z, cov)])))

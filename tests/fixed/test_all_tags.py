@@ -276,13 +276,17 @@ def test_out_writes_one_scene_entity_per_tag(two_visitors, inline_tracks, tmp_pa
     import jsonschema
     from mcap.reader import make_reader
 
-    from fg_rfid.export.foxglove import TAGS, UNCERTAINTY, export_all_tags
+    from fg_rfid.export.foxglove import TAG, TAGS, UNCERTAINTY, export_all_tags
 
     out = tmp_path / "est.mcap"
     export_all_tags(two_visitors, inline_tracks.tracks, out)
-    entities, deleted = defaultdict(int), set()
+    entities, deleted, poses = defaultdict(int), set(), 0
     with open(out, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic == TAG:
+                # the contract's /estimate/tag: one pose per estimate
+                jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+                poses += 1
             if channel.topic not in (TAGS, UNCERTAINTY):
                 continue
             doc = json.loads(message.data)
@@ -297,5 +301,6 @@ def test_out_writes_one_scene_entity_per_tag(two_visitors, inline_tracks, tmp_pa
         assert 0 < entities[(TAGS, f"{t.epc}/trail")] <= len(t.positions)
     assert {e for _, e in entities} == epcs | {f"{e}/trail" for e in epcs}
     assert deleted == {(TAGS, e) for e in epcs} | {(TAGS, f"{e}/trail") for e in epcs} | {(UNCERTAINTY, e) for e in epcs}
+    assert poses == sum(len(t.positions) for t in inline_tracks.tracks)
     # the recording is copied too: the output is itself a recording with every tag's reads
     assert open_recording(out).epc_counts() == open_recording(two_visitors).epc_counts()
