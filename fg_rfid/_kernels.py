@@ -592,3 +592,36 @@ def window_lm(
                         absolute_tol):
             break
     return x, error
+
+
+@njit(cache=True)
+def couple_costs(
+    grid: np.ndarray, velocities: np.ndarray, plane_z: float, t_a: np.ndarray, t_b: np.ndarray,
+    a_xyz: np.ndarray, b_xyz: np.ndarray, kappa: np.ndarray, measured: np.ndarray, harmonic: float,
+) -> np.ndarray:
+    """The misfit of straight-line tracks to pair couples: the loop of
+    ``fg_rfid.fixed.factor_graph.seeding.couple_hypotheses`` (documented there).
+
+    Returns:
+        ``cost[g, v] = sum_c 1 - cos(harmonic * (measured_c - kappa_c (d_a - d_b)))`` for the
+        track through ``grid[g]`` at time 0 with velocity ``velocities[v]``, ``d_a`` the range
+        of ``a_xyz[c]`` at ``t_a[c]`` and ``d_b`` that of ``b_xyz[c]`` at ``t_b[c]``.
+    """
+    n_grid, n_v, n_c = grid.shape[0], velocities.shape[0], t_a.size
+    cost = np.zeros((n_grid, n_v))
+    for g in range(n_grid):
+        x0, y0 = grid[g, 0], grid[g, 1]
+        for v in range(n_v):
+            vx, vy = velocities[v, 0], velocities[v, 1]
+            total = 0.0
+            for c in range(n_c):
+                ax = x0 + vx * t_a[c] - a_xyz[c, 0]
+                ay = y0 + vy * t_a[c] - a_xyz[c, 1]
+                az = plane_z - a_xyz[c, 2]
+                bx = x0 + vx * t_b[c] - b_xyz[c, 0]
+                by = y0 + vy * t_b[c] - b_xyz[c, 1]
+                bz = plane_z - b_xyz[c, 2]
+                dd = math.sqrt(ax * ax + ay * ay + az * az) - math.sqrt(bx * bx + by * by + bz * bz)
+                total += 1.0 - math.cos(harmonic * (measured[c] - kappa[c] * dd))
+            cost[g, v] = total
+    return cost

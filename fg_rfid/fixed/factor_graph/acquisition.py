@@ -11,8 +11,8 @@ from numpy.typing import NDArray
 from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval, StateClock
 from fg_rfid.fixed.factor_graph.options import COARSE_ITERATIONS, MAX_SPEED_M_S, TrackerOptions
-from fg_rfid.fixed.factor_graph.runs import coarse_intervals
-from fg_rfid.fixed.factor_graph.seeding import dwell_velocity, hypothesis_centres
+from fg_rfid.fixed.factor_graph.runs import ReadPattern, coarse_intervals
+from fg_rfid.fixed.factor_graph.seeding import couple_hypotheses, dwell_velocity, hypothesis_centres
 from fg_rfid.fixed.factor_graph.track_factors import StatePlane
 from fg_rfid.fixed.factor_graph.windows import Batch, Windows, optimize
 from fg_rfid.fixed.inputs import HyperbolaMap
@@ -57,10 +57,12 @@ class Acquisition:
         clock, plane: the states' times and space.
         options: the acquisition settings.
         wrap_rad: the reader's phase wrap.
+        pattern: the measured density of the reads (for the coarse runs).
     """
 
     def __init__(self, epc: str, geometry: Geometry, calibration: PhaseOffsetCalibration, model: HyperbolaMap,
-                 windows: Windows, clock: StateClock, plane: StatePlane, options: TrackerOptions, wrap_rad: float):
+                 windows: Windows, clock: StateClock, plane: StatePlane, options: TrackerOptions, wrap_rad: float,
+                 pattern: ReadPattern | None = None):
         self.epc = epc
         self.geometry = geometry
         self.calibration = calibration
@@ -70,6 +72,7 @@ class Acquisition:
         self.plane = plane
         self.options = options
         self.wrap_rad = wrap_rad
+        self.pattern = pattern
         #: The intervals gathered since the last track ended.
         self.buffer: list[Interval] = []
         self._last_attempt_ns: int | None = None
@@ -110,15 +113,10 @@ class Acquisition:
         # coarse to fine: runs of about one reader dwell first (a wide basin), then the real ones
         coarse = fine = None
         solutions, solved = [], []
-        centres = hypothesis_centres(self.buffer, self.epc, self.geometry, self.calibration, self.model,
-                                     self.wrap_rad, o.area_margin_m)
-        for centre in centres:
-            centre = self.plane.lift(centre)
-            velocity = dwell_velocity(self.buffer, centre, self.plane)
-            if velocity is None or np.linalg.norm(velocity) > MAX_SPEED_M_S:
-                continue
+        for centre, velocity in self._hypotheses(clock.origin_ns + int(round(t_mid * 1e9))):
             if coarse is None:
-                short = coarse_intervals(self.buffer, self.geometry.pairs, self.calibration, o.run_gap_s)
+                short = coarse_intervals(self.buffer, self.geometry.pairs, self.calibration, o.run_gap_s,
+                                         self.pattern)
                 coarse, fine = self.windows.window(track, short), self.windows.window(track, self.buffer)
             positions = centre[None, :] + (state_t - t_mid)[:, None] * velocity[None, :]
             rough, _ = optimize(self.windows.batch(coarse, positions, np.broadcast_to(velocity, positions.shape)),
@@ -133,3 +131,22 @@ class Acquisition:
         _, batch, solution = solutions[0]
         intervals, self.buffer = self.buffer, []
         return Decision(start=Acquired(intervals, batch, solution))
+
+    def _hypotheses(self, t_mid_ns: int) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        """The seeds ``(position at t_mid_ns, velocity)`` of the gathered intervals: from the
+        aligned pairs and the dwells' velocity where the reads allow (several reads per dwell,
+        every pair of the setup read), else from the pair couples (sparse reads, or a tag that
+        only some of the pairs read)."""
+        seeds = []
+        centres = hypothesis_centres(self.buffer, self.epc, self.geometry, self.calibration, self.model,
+                                     self.wrap_rad, self.options.area_margin_m)
+        for centre in centres:
+            centre = self.plane.lift(centre)
+            velocity = dwell_velocity(self.buffer, centre, self.plane)
+            if velocity is not None and np.linalg.norm(velocity) <= MAX_SPEED_M_S:
+                seeds.append((centre, velocity))
+        if seeds:
+            return seeds
+        couples = couple_hypotheses(self.buffer, self.geometry, self.calibration, self.wrap_rad,
+                                    self.options.area_margin_m, t_mid_ns)
+        return [(self.plane.lift(p), self.plane.lift(v, velocity=True)) for p, v in couples]

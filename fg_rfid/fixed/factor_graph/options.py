@@ -145,6 +145,44 @@ TURN_MARGIN = 3.0
 #: The current track's intervals kept for turn checks (longer than any turn check's window).
 RECENT_S = 2.0
 
+#: Sparse reads. Consecutive reads of one antenna this close see a walking tag (up to 1.5 m/s)
+#: move by less than a quarter wavelength of range, so their phases unwrap against each other
+#: without a motion model: a read that follows its antenna's previous read this closely is a
+#: coherent read.
+COHERENT_GAP_S = 0.06
+#: Reads whose share of coherent reads, measured over about this many latest reads, is at
+#: least ``COHERENT_SHARE`` come from dwells with several reads (a reader that reads the tag
+#: often): a run may then bridge ``run_gap_s``, since the dwells' radial velocities predict the
+#: phase across the gaps. Below it (a tag sharing the reader with many others: about one read
+#: per dwell, 0.2-0.5 s between an antenna's reads) the phase between two reads of an antenna
+#: has moved by several wraps that the motion model cannot count (1 m/s walks 12 rad of phase
+#: in 0.33 s; the model's velocity is known to a few tenths of a m/s), so a run ends at the
+#: first gap beyond ``COHERENT_GAP_S``, and what the reads say is the pairs' phase differences.
+COHERENT_SHARE = 0.5
+PATTERN_READS = 60
+#: With sparse reads, a run of one antenna of a pair is linked to the partner's run when the
+#: partner was read at most this long before (about one reader cycle of four 50 ms dwells): a
+#: pair difference from two reads that far apart in time is carried by the motion model between
+#: them (its velocity error of about 0.1 m/s moves the difference by a quarter radian). Each run
+#: takes part in one link, so that no chain of links ties an antenna's reads across a gap the
+#: phase cannot bridge.
+COUPLE_S = 0.2
+
+#: Seeds from pair couples (``seeding.couple_hypotheses``): straight tracks through a grid of
+#: this spacing (the pairs' differences vary over metres across the area, so their misfit is
+#: smooth on it), at velocities on a grid of this spacing (a velocity error of half a step
+#: moves a couple's difference by at most ``COUPLE_S`` * 0.1 m/s, a quarter radian of phase),
+#: from at most ``MAX_COUPLES`` couples; at least ``MIN_COUPLES`` from at least two pairs
+#: (four unknowns, each pair's differences a family of hyperbolas), at walking speeds up to
+#: ``SEED_MAX_SPEED_M_S``; at most ``MAX_SEEDS`` seeds, at least ``SEED_SEPARATION_M`` apart.
+SEED_GRID_M = 0.2
+SEED_VELOCITY_STEP_M_S = 0.25
+MAX_COUPLES = 32
+MIN_COUPLES = 6
+SEED_MAX_SPEED_M_S = 1.5
+MAX_SEEDS = 6
+SEED_SEPARATION_M = 0.5
+
 #: Relinearisation threshold of the variables that enter linearly (offsets, velocities).
 LINEAR_THRESHOLD = 0.5
 

@@ -14,10 +14,18 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import NO_INTERVAL, Interval, StateClock
 from fg_rfid.fixed.factor_graph.options import (
+    COUPLE_S,
+    MAX_COUPLES,
+    MAX_SEEDS,
     MAX_SPEED_M_S,
     MIN_ALIGNED,
+    MIN_COUPLES,
     MIN_DWELLS,
     SEED_DD_TOLERANCE_M,
+    SEED_GRID_M,
+    SEED_MAX_SPEED_M_S,
+    SEED_SEPARATION_M,
+    SEED_VELOCITY_STEP_M_S,
     TURN_RATE_M_S2,
     TURN_SIGMA_M_S,
 )
@@ -26,6 +34,7 @@ from fg_rfid.fixed.inputs import HyperbolaMap
 from fg_rfid.fixed.pairs import align_reads, candidate_shifts, pair_differences
 from fg_rfid.recording.types import TagReads
 from fg_rfid.geometry import Geometry
+from fg_rfid.signal import TWO_PI
 
 
 class ExactHyperbolaSolver:
@@ -148,6 +157,87 @@ def hypothesis_centres(
     explained = np.abs(geometry.distance_differences(xy[:, 0], xy[:, 1]) - dd).max(axis=1) < SEED_DD_TOLERANCE_M
     inside = geometry.area.contains(xy[:, 0], xy[:, 1], margin_m=area_margin_m)
     return list(xy[explained & inside])
+
+
+def couple_hypotheses(
+    intervals: Sequence[Interval], geometry: Geometry, calibration: PhaseOffsetCalibration, wrap_rad: float,
+    area_margin_m: float, t_mid_ns: int,
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Straight-line tracks ``(position at t_mid_ns, velocity)`` in the tag's plane that explain
+    the pairs' phase differences of the intervals' reads, for reads too sparse to align.
+
+    A couple is a read of each antenna of a pair on one carrier, at most ``COUPLE_S`` apart:
+    its phase difference less the calibrated offsets' is ``4 pi / lambda (d_a(t_a) -
+    d_b(t_b))`` modulo the wrap ([P2] eq. 5 and 8, with the track moving between the two
+    reads, so that no read need have a partner at its own time). Each read joins the couple
+    of its nearest partner read. Every pair that reads the tag gives couples, one reader's two
+    pairs or several readers' (a tag in one field only is not seen by the others, and their
+    pairs give none); the exact hyperbola geometry of those pairs is all that is used, no
+    map trained for another set of pairs.
+
+    The misfit ``sum 1 - cos(2 pi / wrap (phi_a - phi_b - o_a + o_b - 4 pi / lambda (d_a -
+    d_b)))`` (the von Mises log-likelihood; it does not care about whole wraps) is evaluated
+    for straight tracks through a grid of the area (``SEED_GRID_M``) at a grid of velocities
+    (``SEED_VELOCITY_STEP_M_S``, up to ``SEED_MAX_SPEED_M_S``): a walk over a few seconds is nearly
+    straight, and the batch window the seeds start refines the rest. The best ``MAX_SEEDS``
+    tracks at least ``SEED_SEPARATION_M`` apart are returned, best first; none before the
+    window holds ``MIN_COUPLES`` couples of at least two pairs.
+    """
+    buffer = [iv for iv in intervals if iv.n_reads]
+    if not buffer:
+        return []
+    t_ns = np.concatenate([iv.t_ns for iv in buffer])
+    port = np.concatenate([iv.port for iv in buffer])
+    freq = np.concatenate([iv.freq_key for iv in buffer])
+    phase = np.concatenate([iv.phase_rad for iv in buffer])
+    kappa = np.concatenate([iv.kappa for iv in buffer])
+    t_s = (t_ns - t_mid_ns) * 1e-9
+    couples: list[tuple[int, int, float]] = []  # (read of a, read of b, o_a - o_b)
+    pairs_seen = 0
+    for a, b in geometry.pairs:
+        reads_a, reads_b = np.flatnonzero(port == a), np.flatnonzero(port == b)
+        if not (reads_a.size and reads_b.size):
+            continue
+        found: set[tuple[int, int]] = set()
+        for mine, other, a_first in ((reads_b, reads_a, False), (reads_a, reads_b, True)):
+            for i in mine.tolist():
+                near = other[(freq[other] == freq[i]) & (np.abs(t_s[other] - t_s[i]) <= COUPLE_S)]
+                if near.size:
+                    j = int(near[np.argmin(np.abs(t_s[near] - t_s[i]))])
+                    found.add((i, j) if a_first else (j, i))
+        size = len(couples)
+        for i, j in sorted(found):
+            oa, ob = calibration.offset(a, freq[i]), calibration.offset(b, freq[j])
+            if oa is not None and ob is not None:
+                couples.append((i, j, oa - ob))
+        pairs_seen += len(couples) > size
+    if len(couples) < MIN_COUPLES or pairs_seen < 2:
+        return []
+    if len(couples) > MAX_COUPLES:  # evenly over the window
+        couples = [couples[i] for i in np.linspace(0, len(couples) - 1, MAX_COUPLES).round().astype(int)]
+    ia = np.array([c[0] for c in couples])
+    ib = np.array([c[1] for c in couples])
+    measured = phase[ia] - phase[ib] - np.array([c[2] for c in couples])
+    xyz = np.array([geometry.antenna_position(p) for p in port.tolist()]).reshape(-1, 3)
+    area = geometry.area
+    axes = [np.arange(lo - area_margin_m, hi + area_margin_m + 1e-9, SEED_GRID_M)
+            for lo, hi in ((area.x_min, area.x_max), (area.y_min, area.y_max))]
+    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+    steps = np.arange(-SEED_MAX_SPEED_M_S, SEED_MAX_SPEED_M_S + 1e-9, SEED_VELOCITY_STEP_M_S)
+    velocities = np.stack(np.meshgrid(steps, steps), axis=-1).reshape(-1, 2)
+    velocities = velocities[np.hypot(velocities[:, 0], velocities[:, 1]) <= SEED_MAX_SPEED_M_S + 1e-9]
+    cost = _kernels.couple_costs(grid, velocities, float(geometry.tag_height_m), t_s[ia], t_s[ib], xyz[ia],
+                                 xyz[ib], kappa[ia], measured, TWO_PI / wrap_rad)
+    # the best velocity for each grid point, then the best points, far enough apart
+    best_v = np.argmin(cost, axis=1)
+    point_cost = cost[np.arange(grid.shape[0]), best_v]
+    seeds: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+    for g in np.argsort(point_cost, kind="stable").tolist():
+        if all(np.hypot(*(grid[g] - p)) >= SEED_SEPARATION_M for p, _ in seeds):
+            seeds.append((grid[g].copy(), velocities[best_v[g]].copy()))
+            if len(seeds) == MAX_SEEDS:
+                break
+    return seeds
 
 
 def dwell_velocity(

@@ -27,7 +27,7 @@ from fg_rfid.fixed.factor_graph.options import (
     TrackerOptions,
     tracker_options,
 )
-from fg_rfid.fixed.factor_graph.runs import ChannelRuns
+from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import (
@@ -85,14 +85,16 @@ class FactorGraphTracker:
         self.clock = StateClock(o.state_rate_hz)
         self.plane = StatePlane(o.state_dim, float(self.geometry.tag_height_m))
         self.reads = IntervalReads(self.clock, antennas, self.wrap_rad, o.phase_sigma_rad)
-        self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s)
+        #: How densely the tag is read (measured): decides how the reads are cut into runs.
+        self.pattern = ReadPattern()
+        self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s, self.pattern)
         self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad)
         self.windows = Windows(self.factors)
         self.smoother = Smoother(self.clock, o.state_dim, o)
         self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
-                                       self.clock, self.plane, o, self.wrap_rad)
+                                       self.clock, self.plane, o, self.wrap_rad, self.pattern)
         self.turns = TurnWatcher(self.clock, self.plane, self.smoother, self.windows, self.geometry.pairs,
-                                 self.calibration, o.run_gap_s)
+                                 self.calibration, o.run_gap_s, self.pattern)
         self._ports = list(antennas)
 
         self._pending_k = 0
@@ -212,6 +214,7 @@ class FactorGraphTracker:
         if parts:
             interval = Interval.join(k, parts)
             self.reads.measure_dwells(interval)
+            self.pattern.observe(interval)
             self._last_read_ns = interval.last_read_ns
         else:
             interval = self.reads.interval(k, None)

@@ -25,7 +25,7 @@ from fg_rfid.fixed.factor_graph.options import (
     TURN_SETTLE_S,
     TURN_TIME_SHIFTS_S,
 )
-from fg_rfid.fixed.factor_graph.runs import coarse_intervals
+from fg_rfid.fixed.factor_graph.runs import ReadPattern, coarse_intervals
 from fg_rfid.fixed.factor_graph.seeding import dwell_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import StatePlane, position_key, velocity_key
@@ -50,11 +50,12 @@ class TurnWatcher:
         clock, plane: the states' times and space.
         smoother: the running track's solver.
         windows: builds and solves the windows.
-        pairs, calibration, run_gap_s: for the coarse runs of a turn model's first pass.
+        pairs, calibration, run_gap_s, pattern: for the coarse runs of a turn model's first pass.
     """
 
     def __init__(self, clock: StateClock, plane: StatePlane, smoother: Smoother, windows: Windows,
-                 pairs: Sequence[tuple[int, int]], calibration: PhaseOffsetCalibration, run_gap_s: float):
+                 pairs: Sequence[tuple[int, int]], calibration: PhaseOffsetCalibration, run_gap_s: float,
+                 pattern: ReadPattern | None = None):
         self.clock = clock
         self.plane = plane
         self.smoother = smoother
@@ -62,6 +63,7 @@ class TurnWatcher:
         self._pairs = pairs
         self._calibration = calibration
         self._run_gap_s = run_gap_s
+        self._pattern = pattern
         self._recent: deque[Interval] = deque()  # the current track's latest intervals
         self._turn_ns: int | None = None  # time of a sharp turn waiting to be checked
         self._before_turn: tuple[int, NDArray, NDArray] = (0, np.zeros(plane.dim), np.zeros(plane.dim))  # (t, p, v)
@@ -149,7 +151,7 @@ class TurnWatcher:
         fine = windows.window(track, window)
         x, cost = optimize(windows.batch(fine, positions, velocities, start))
         solutions = [(cost, x)]
-        coarse = windows.window(track, coarse_intervals(window, self._pairs, self._calibration, self._run_gap_s))
+        coarse = windows.window(track, coarse_intervals(window, self._pairs, self._calibration, self._run_gap_s, self._pattern))
         solved: SolvedStarts = []
         for p_seed, v_seed in seeds[1:]:
             rough, _ = optimize(windows.batch(coarse, p_seed, v_seed, start), COARSE_ITERATIONS)
