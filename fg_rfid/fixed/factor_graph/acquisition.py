@@ -147,6 +147,5 @@ class Acquisition:
                 seeds.append((centre, velocity))
         if seeds:
             return seeds
-        couples = couple_hypotheses(self.buffer, self.geometry, self.calibration, self.wrap_rad,
-                                    self.options.area_margin_m, t_mid_ns)
+        couples = couple_hypotheses(self.buffer, self.geometry, self.calibration, self.wrap_rad, t_mid_ns)
         return [(self.plane.lift(p), self.plane.lift(v, velocity=True)) for p, v in couples]

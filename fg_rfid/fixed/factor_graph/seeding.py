@@ -161,7 +161,7 @@ def hypothesis_centres(
 
 def couple_hypotheses(
     intervals: Sequence[Interval], geometry: Geometry, calibration: PhaseOffsetCalibration, wrap_rad: float,
-    area_margin_m: float, t_mid_ns: int,
+    t_mid_ns: int,
 ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """Straight-line tracks ``(position at t_mid_ns, velocity)`` in the tag's plane that explain
     the pairs' phase differences of the intervals' reads, for reads too sparse to align.
@@ -177,7 +177,9 @@ def couple_hypotheses(
 
     The misfit ``sum 1 - cos(2 pi / wrap (phi_a - phi_b - o_a + o_b - 4 pi / lambda (d_a -
     d_b)))`` (the von Mises log-likelihood; it does not care about whole wraps) is evaluated
-    for straight tracks through a grid of the area (``SEED_GRID_M``) at a grid of velocities
+    for straight tracks through a grid of the area (``SEED_GRID_M``; the people carrying the tags
+    walk in it, and the pairs' hyperbolas have mirror images outside it, on and behind the
+    antennas' walls, that fit the couples as well) at a grid of velocities
     (``SEED_VELOCITY_STEP_M_S``, up to ``SEED_MAX_SPEED_M_S``): a walk over a few seconds is nearly
     straight, and the batch window the seeds start refines the rest. The best ``MAX_SEEDS``
     tracks at least ``SEED_SEPARATION_M`` apart are returned, best first; none before the
@@ -220,7 +222,7 @@ def couple_hypotheses(
     measured = phase[ia] - phase[ib] - np.array([c[2] for c in couples])
     xyz = np.array([geometry.antenna_position(p) for p in port.tolist()]).reshape(-1, 3)
     area = geometry.area
-    axes = [np.arange(lo - area_margin_m, hi + area_margin_m + 1e-9, SEED_GRID_M)
+    axes = [np.arange(lo, hi + 1e-9, SEED_GRID_M)
             for lo, hi in ((area.x_min, area.x_max), (area.y_min, area.y_max))]
     grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
     steps = np.arange(-SEED_MAX_SPEED_M_S, SEED_MAX_SPEED_M_S + 1e-9, SEED_VELOCITY_STEP_M_S)

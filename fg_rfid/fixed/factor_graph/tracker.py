@@ -274,16 +274,27 @@ class FactorGraphTracker:
             self.turns.clear()
             self.runs.reset()
 
-    def _misfit(self, interval: Interval, factor: IntervalFactor) -> bool:
+    def _misfit(self, interval: Interval, factor: IntervalFactor) -> bool | None:
         """Whether the interval's reads misfit the updated track: more than half of its phase
         residuals beyond ``MISFIT_SIGMAS``. A track whose intervals keep misfitting has lost
-        the tag (a wrong basin of the wrapped phase) and is re-acquired."""
-        if interval.n_reads < MISFIT_MIN_READS:
-            return False
+        the tag (a wrong basin of the wrapped phase) and is re-acquired.
+
+        An interval of sparse reads (fewer than ``MISFIT_MIN_READS``) is judged by the reads of
+        the pair couples it closes (the runs its links join): a read alone in its run fits any
+        track (its offset takes it up), but the two reads of a couple share the misfit of the
+        pair's phase difference. ``None``: the interval says nothing (no couple).
+        """
         track, k, smoother = self._track, interval.k, self.smoother
+        if interval.n_reads < MISFIT_MIN_READS:
+            coupled = {run for link in interval.links for run in link[:2]}
+            judged = np.isin(interval.run, list(coupled))
+            if not judged.any():
+                return None
+        else:
+            judged = np.ones(interval.n_reads, dtype=bool)
         offsets = np.array([smoother.offset(key) for key in factor.keys[-factor.rows.n_offsets :]])
         r = factor.read_residuals(smoother.position(position_key(track, k)),
-                                  smoother.position(position_key(track, k + 1)), offsets)
+                                  smoother.position(position_key(track, k + 1)), offsets)[judged]
         return np.count_nonzero(np.abs(r) > MISFIT_SIGMAS * self.options.phase_sigma_rad) > 0.5 * r.size
 
     def _check_turn(self, turn_ns: int) -> list[TrackPoint]:
@@ -383,7 +394,9 @@ class FactorGraphTracker:
         smoother.store_covariance(track, k + 1)
         point = smoother.point(track, k + 1)
         self.update_times_s.append(time.perf_counter() - tic)
-        self._streak = self._streak + 1 if factor is not None and self._misfit(interval, factor) else 0
+        misfit = None if factor is None else self._misfit(interval, factor)
+        if misfit is not None:
+            self._streak = self._streak + 1 if misfit else 0
         self.misfits += self._streak > 0
         if self._streak >= self.options.lost_intervals or not self._inside(k + 1):
             self._lose_track()
