@@ -66,12 +66,38 @@ class Smoother:
         params.findUnusedFactorSlots = True
         self._solver = gtsam.ISAM2(params) if o.lag_s is None else gtsam.IncrementalFixedLagSmoother(o.lag_s, params)
 
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
-        """One incremental update with new factors and variables (``stamps``: their times, s)."""
-        if self.options.lag_s is None:
-            self._solver.update(graph, values)
-        else:
-            self._solver.update(graph, values, stamps)
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> bool:
+        """One incremental update with new factors and variables (``stamps``: their times, s).
+
+        Returns ``False`` when iSAM2 finds its linear system indeterminate: the incremental
+        elimination of a track whose reads barely constrain it (sparse reads, a lost track's
+        tail still in the window) can lose positive definiteness, and GTSAM then throws. The
+        solver is then dropped (the states it held keep their last estimates, as if they had
+        left the window) and the caller ends the track; the next reads start a new solver.
+        """
+        try:
+            if self.options.lag_s is None:
+                self._solver.update(graph, values)
+            else:
+                self._solver.update(graph, values, stamps)
+        except RuntimeError as exc:
+            if "Indeterminate" not in str(exc):
+                raise
+            self._drop_solver()
+            return False
+        return True
+
+    def _drop_solver(self) -> None:
+        """Forgets the solver, keeping its reported states' estimates in the history."""
+        for track, k in self._states:
+            if self._owner.get(k) == track and self.options.keep_history:
+                self._history[k] = self.point(track, k)
+            self._owner.pop(k, None)
+        self._states.clear()
+        self._covariances.clear()
+        self._last_covariance = None
+        self.live_runs = {}
+        self._solver = None
 
     def hold(self, track: int, ks: Iterable[int]) -> None:
         """The states ``ks`` of ``track`` entered the solver; ``track`` reports them."""

@@ -339,7 +339,9 @@ class FactorGraphTracker:
             stamps[offset_key(run)] = stamp(t_ns)
         tic = time.perf_counter()
         smoother.retire(t(ks[-1]))
-        smoother.update(batch.factor_graph(), batch.window.values(solution), stamps)
+        if not smoother.update(batch.factor_graph(), batch.window.values(solution), stamps):
+            self._end_track()
+            return []
         self.update_times_s.append(time.perf_counter() - tic)
         smoother.hold(track, ks)
         smoother.reorder()
@@ -387,7 +389,10 @@ class FactorGraphTracker:
                 live[run] = interval.last_read_ns
             stamps[offset_key(run)] = stamp(live.setdefault(run, t_new))
         smoother.retire(t_new)
-        smoother.update(graph, values, stamps)
+        if not smoother.update(graph, values, stamps):
+            self.losses += 1
+            self._end_track()
+            return []
         smoother.hold(track, [k + 1])
         self._k = k + 1
         self.turns.remember(interval, self._k)
