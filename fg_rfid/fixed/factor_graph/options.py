@@ -21,7 +21,13 @@ class TrackerOptions:
         robust_threshold: the kernel's width, in standard deviations.
         link_sigma_rad: standard deviation of a pair link (calibration and multipath bias of
             the pair's phase difference).
-        accel_psd: power spectral density of the white-noise acceleration, m^2 / s^3.
+        accel_psd: power spectral density of the white-noise acceleration, m^2 / s^3, while
+            the reader dwells hold several reads of the tag (their radial velocities see a
+            sharp turn, so the motion prior may allow one).
+        sparse_accel_psd: the same when the reads are sparse (``COHERENT_SHARE``): only the
+            pairs' couples, a few a second, hold the track, and a prior loose enough for a
+            sharp turn lets it drift between them into the hyperbolas' aliases; a walking
+            visitor's velocity changes little within a second.
         lost_intervals: this many consecutive intervals misfitting the updated track lose it;
             it is then re-acquired.
         run_gap_s: an antenna that misses the tag this long starts a new run of its channel.
@@ -54,6 +60,7 @@ class TrackerOptions:
     robust_threshold: float = 2.5
     link_sigma_rad: float = 0.03
     accel_psd: float = 1.0
+    sparse_accel_psd: float = 0.25
     lost_intervals: int = 10
     run_gap_s: float = 0.5
     max_run_s: float = 5.0
@@ -77,9 +84,9 @@ class TrackerOptions:
             raise EstimationError(f"robust must be huber, cauchy or gaussian, not {self.robust!r}")
         if self.state_dim not in (2, 3):
             raise EstimationError(f"state_dim must be 2 or 3, not {self.state_dim!r}")
-        positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "run_gap_s",
-                    "max_run_s", "track_gap_s", "acquisition_s", "max_acquisition_s", "robust_threshold",
-                    "height_sigma_m")
+        positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "sparse_accel_psd",
+                    "run_gap_s", "max_run_s", "track_gap_s", "acquisition_s", "max_acquisition_s",
+                    "robust_threshold", "height_sigma_m")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise EstimationError(f"option {name} must be positive, not {getattr(self, name)!r}")

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from fg_rfid.factors import IntervalFactor, IntervalRows
 from fg_rfid.fixed.factor_graph.intervals import Interval, StateClock
 from fg_rfid.fixed.factor_graph.options import TRACK_SHIFT, TrackerOptions
+from fg_rfid.fixed.factor_graph.runs import ReadPattern
 from fg_rfid.signal import circular_mean
 
 
@@ -57,14 +58,18 @@ class TrackFactors:
         clock: the states' times.
         options: the noise and robust settings.
         wrap_rad: the reader's phase wrap.
+        pattern: the measured density of the reads (sparse reads take ``sparse_accel_psd``).
     """
 
-    def __init__(self, plane: StatePlane, clock: StateClock, options: TrackerOptions, wrap_rad: float):
+    def __init__(self, plane: StatePlane, clock: StateClock, options: TrackerOptions, wrap_rad: float,
+                 pattern: ReadPattern | None = None):
         self.plane = plane
         self.clock = clock
         self.options = options
         self.wrap_rad = float(wrap_rad)
+        self.pattern = pattern
         self._q = np.full(plane.dim, options.accel_psd)
+        self._q_sparse = np.full(plane.dim, options.sparse_accel_psd)
         self._wnoa = gtsam.WnoaMotionFactorPoint2 if plane.dim == 2 else gtsam.WnoaMotionFactorPoint3
         # x and y free (zero precision), z about the plane
         self._height_noise = gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, options.height_sigma_m**-2]))
@@ -114,12 +119,14 @@ class TrackFactors:
             values.insert(offset_key(run), circular_mean(r[interval.run == run], self.wrap_rad))
 
     def motion_factor(self, track: int, k: int) -> gtsam.NonlinearFactor:
-        """White-noise-acceleration prior between states k and k+1 (GTSAM's WNOA factor)."""
+        """White-noise-acceleration prior between states k and k+1 (GTSAM's WNOA factor), with
+        the PSD the reads' measured density calls for."""
         t, stamp = self.clock.t, self.clock.stamp
+        sparse = self.pattern is not None and not self.pattern.several_per_dwell
         return self._wnoa(
             gtsam.StateData(position_key(track, k), velocity_key(track, k), stamp(t(k))),
             gtsam.StateData(position_key(track, k + 1), velocity_key(track, k + 1), stamp(t(k + 1))),
-            self._q,
+            self._q_sparse if sparse else self._q,
         )
 
     def height_prior(self, key: int) -> gtsam.NonlinearFactor:

@@ -88,7 +88,7 @@ class FactorGraphTracker:
         #: How densely the tag is read (measured): decides how the reads are cut into runs.
         self.pattern = ReadPattern()
         self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s, self.pattern)
-        self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad)
+        self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad, self.pattern)
         self.windows = Windows(self.factors)
         self.smoother = Smoother(self.clock, o.state_dim, o)
         self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
