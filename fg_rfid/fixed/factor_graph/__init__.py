@@ -37,6 +37,26 @@ Pair links (``fg_rfid.factors.pair_link_residual``)
     reads of the setup's ``reference_tags`` (circular mean of ``phi - 4 pi d / lambda``, per
     antenna and carrier, as they arrive), else zero (calibrated).
 
+Sparse reads (``runs.ReadPattern``, ``options.COHERENT_SHARE``)
+    A reader shared by a dozen visitors reads each tag about once every third dwell (3 reads
+    per antenna per second, 0.2-0.5 s apart): the phase of one antenna moves by several wraps
+    between its reads (12 rad in 0.33 s at 1 m/s), more than the motion model can count, and
+    no dwell holds two reads to measure a radial velocity. The tracker measures this from the
+    reads (the share of reads that follow their antenna's previous read within a dwell) and
+    then cuts a run at every gap beyond a dwell; a run is linked to the partner antenna's run
+    read at most ``COUPLE_S`` before, once (no chain of links ties an antenna's reads across
+    a gap): each such couple is the pair's phase difference ([P2] eq. 5), carried by the
+    motion model between its two reads, and the motion model (``sparse_accel_psd``) carries
+    the track between couples. Acquisition then seeds from the couples
+    (``seeding.couple_hypotheses``: straight tracks on a grid of the area), which need no
+    alignment and no two reads per antenna in any window.
+Several readers
+    The setup may hold the pairs of several readers (installation-wide antenna ids); a tag is
+    read by the pairs of the fields it is in. Every read enters the graph through its own
+    antenna; the seeds come from the aligned pairs when every pair of the setup reads the tag
+    (the hyperbola map is made for that set of pairs), else from the couples of the pairs
+    that read it, with their exact geometry.
+
 All residuals of one interval (its reads, dwells and the links its new runs bring) form one
 vector-valued factor (``fg_rfid.factors.IntervalFactor`` on the interval's ``IntervalRows``,
 prepared once; a ``gtsam.CustomFactor`` for iSAM2): one Python call per interval and
