@@ -27,7 +27,7 @@ from fg_rfid.fixed.factor_graph.options import (
     TrackerOptions,
     tracker_options,
 )
-from fg_rfid.fixed.factor_graph.runs import ChannelRuns
+from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import (
@@ -85,14 +85,16 @@ class FactorGraphTracker:
         self.clock = StateClock(o.state_rate_hz)
         self.plane = StatePlane(o.state_dim, float(self.geometry.tag_height_m))
         self.reads = IntervalReads(self.clock, antennas, self.wrap_rad, o.phase_sigma_rad)
-        self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s)
-        self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad)
+        #: How densely the tag is read (measured): decides how the reads are cut into runs.
+        self.pattern = ReadPattern()
+        self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s, self.pattern)
+        self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad, self.pattern)
         self.windows = Windows(self.factors)
         self.smoother = Smoother(self.clock, o.state_dim, o)
         self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
-                                       self.clock, self.plane, o, self.wrap_rad)
+                                       self.clock, self.plane, o, self.wrap_rad, self.pattern)
         self.turns = TurnWatcher(self.clock, self.plane, self.smoother, self.windows, self.geometry.pairs,
-                                 self.calibration, o.run_gap_s)
+                                 self.calibration, o.run_gap_s, self.pattern)
         self._ports = list(antennas)
 
         self._pending_k = 0
@@ -212,6 +214,7 @@ class FactorGraphTracker:
         if parts:
             interval = Interval.join(k, parts)
             self.reads.measure_dwells(interval)
+            self.pattern.observe(interval)
             self._last_read_ns = interval.last_read_ns
         else:
             interval = self.reads.interval(k, None)
@@ -271,16 +274,27 @@ class FactorGraphTracker:
             self.turns.clear()
             self.runs.reset()
 
-    def _misfit(self, interval: Interval, factor: IntervalFactor) -> bool:
+    def _misfit(self, interval: Interval, factor: IntervalFactor) -> bool | None:
         """Whether the interval's reads misfit the updated track: more than half of its phase
         residuals beyond ``MISFIT_SIGMAS``. A track whose intervals keep misfitting has lost
-        the tag (a wrong basin of the wrapped phase) and is re-acquired."""
-        if interval.n_reads < MISFIT_MIN_READS:
-            return False
+        the tag (a wrong basin of the wrapped phase) and is re-acquired.
+
+        An interval of sparse reads (fewer than ``MISFIT_MIN_READS``) is judged by the reads of
+        the pair couples it closes (the runs its links join): a read alone in its run fits any
+        track (its offset takes it up), but the two reads of a couple share the misfit of the
+        pair's phase difference. ``None``: the interval says nothing (no couple).
+        """
         track, k, smoother = self._track, interval.k, self.smoother
+        if interval.n_reads < MISFIT_MIN_READS:
+            coupled = {run for link in interval.links for run in link[:2]}
+            judged = np.isin(interval.run, list(coupled))
+            if not judged.any():
+                return None
+        else:
+            judged = np.ones(interval.n_reads, dtype=bool)
         offsets = np.array([smoother.offset(key) for key in factor.keys[-factor.rows.n_offsets :]])
         r = factor.read_residuals(smoother.position(position_key(track, k)),
-                                  smoother.position(position_key(track, k + 1)), offsets)
+                                  smoother.position(position_key(track, k + 1)), offsets)[judged]
         return np.count_nonzero(np.abs(r) > MISFIT_SIGMAS * self.options.phase_sigma_rad) > 0.5 * r.size
 
     def _check_turn(self, turn_ns: int) -> list[TrackPoint]:
@@ -325,7 +339,9 @@ class FactorGraphTracker:
             stamps[offset_key(run)] = stamp(t_ns)
         tic = time.perf_counter()
         smoother.retire(t(ks[-1]))
-        smoother.update(batch.factor_graph(), batch.window.values(solution), stamps)
+        if not smoother.update(batch.factor_graph(), batch.window.values(solution), stamps):
+            self._end_track()
+            return []
         self.update_times_s.append(time.perf_counter() - tic)
         smoother.hold(track, ks)
         smoother.reorder()
@@ -373,14 +389,19 @@ class FactorGraphTracker:
                 live[run] = interval.last_read_ns
             stamps[offset_key(run)] = stamp(live.setdefault(run, t_new))
         smoother.retire(t_new)
-        smoother.update(graph, values, stamps)
+        if not smoother.update(graph, values, stamps):
+            self.losses += 1
+            self._end_track()
+            return []
         smoother.hold(track, [k + 1])
         self._k = k + 1
         self.turns.remember(interval, self._k)
         smoother.store_covariance(track, k + 1)
         point = smoother.point(track, k + 1)
         self.update_times_s.append(time.perf_counter() - tic)
-        self._streak = self._streak + 1 if factor is not None and self._misfit(interval, factor) else 0
+        misfit = None if factor is None else self._misfit(interval, factor)
+        if misfit is not None:
+            self._streak = self._streak + 1 if misfit else 0
         self.misfits += self._streak > 0
         if self._streak >= self.options.lost_intervals or not self._inside(k + 1):
             self._lose_track()
