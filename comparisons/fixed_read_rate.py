@@ -1,6 +1,6 @@
 """The factor-graph tracker's error and speed against the read rate (issue 16, sparse reads).
 
-``python -m tests.fixed.read_rate_figures [--rates 120 40 12 6] [--seeds 1001 1002 1003 1004]``
+``python -m comparisons.fixed_read_rate [--rates 120 40 12 6] [--seeds 1001 1002 1003 1004]``
 simulates a museum visitor (``human`` path, 30 s) in a room drawn per seed, ideal (calibrated,
 one channel, no multipath) and realistic (random offsets learnt from one reference tag, ETSI
 hopping, two scatterers, a body blocking one pair for 1.5-4 s six times a minute), at each
@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from fg_rfid.errors import EstimationError
 from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
 from fg_rfid.fixed.inputs import recording_geometry
 from fg_rfid.fixed.track import track
@@ -45,7 +46,7 @@ def one_recording(rate_hz: float, seed: int, condition: str) -> dict[str, float]
                              duration_s=DURATION_S, **CONDITIONS[condition])
         try:
             result = track(path, method="fg", model=ExactHyperbolaSolver(recording_geometry(open_recording(path))))
-        except Exception:  # noqa: BLE001 - a failed track is a figure too
+        except EstimationError:  # a failed track is a figure too
             return None
         t, xy = result.as_arrays()
         errors = np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
