@@ -332,7 +332,8 @@ def _track_all_tags_live(args: argparse.Namespace, engine: str, options: dict[st
         )
     from fg_rfid.fixed.all_tags import Fleet
     from fg_rfid.fixed.all_tags.offline import open_all_tags
-    from fg_rfid.fixed.all_tags.replay import replay
+    from fg_rfid.fixed.all_tags.fleet import LIVE_CHUNK_READS, LIVE_STEP_S
+    from fg_rfid.fixed.streaming import replay
 
     rec, model = open_all_tags(args.file, "fg", args.model)
     streamed: dict[tuple[str, int], list[Any]] = {}
@@ -346,7 +347,7 @@ def _track_all_tags_live(args: argparse.Namespace, engine: str, options: dict[st
 
     with Fleet(rec.setup, model, engine=engine, workers=args.workers, ray_address=args.ray_address, **options) as fleet:
         try:
-            for reads in replay(rec, speed=args.speed or 1.0):
+            for reads in replay(rec, step_s=LIVE_STEP_S, speed=args.speed or 1.0, chunk_size=LIVE_CHUNK_READS):
                 emit(fleet.push(reads))
             emit(fleet.flush())
         except KeyboardInterrupt:

@@ -18,6 +18,9 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint
 from fg_rfid.fixed.factor_graph import FactorGraphTracker, tracker_options
 from fg_rfid.fixed.inputs import FixedRecording
+from fg_rfid.recording import Recording
+from fg_rfid.recording.reader import DEFAULT_CHUNK_READS
+from fg_rfid.recording.types import TagReads
 
 
 def track_live(
@@ -51,37 +54,58 @@ def track_live(
     Raises:
         EstimationError: a bad option or speed.
     """
-    if not speed > 0:
-        raise EstimationError(f"speed must be positive, not {speed!r}")
     opts = tracker_options(**options)
     rec = recording.recording
     tracker = FactorGraphTracker(rec.setup, recording.epc, model=recording.model, options=opts)
-    step_ns = int(round(1e9 / opts.state_rate_hz))
-    start_wall: float | None = None
-    start_ns = 0
     last_ns = -1
-    for chunk in rec.read_chunks():
-        if start_wall is None and len(chunk):
-            start_wall, start_ns = clock(), int(chunk.t_ns[0])
-        bins = (chunk.t_ns - start_ns) // step_ns
-        for lo, hi in zip(*_equal_stretches(bins)):
-            part = chunk.select(slice(lo, hi))
-            if realtime:
-                due = start_wall + (int(part.t_ns[-1]) - start_ns) * 1e-9 / speed
-                wait = due - clock()
-                if wait > 0:
-                    sleep(wait)
-            for point in tracker.push(part):
-                if point.t_ns > last_ns:
-                    last_ns = point.t_ns
-                    yield point
+    for part in replay(rec, step_s=1.0 / opts.state_rate_hz, paced=realtime, speed=speed, clock=clock, sleep=sleep):
+        for point in tracker.push(part):
+            if point.t_ns > last_ns:
+                last_ns = point.t_ns
+                yield point
     for point in tracker.flush():
         if point.t_ns > last_ns:
             last_ns = point.t_ns
             yield point
 
 
-def _equal_stretches(bins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end indices of the stretches of equal values of a sorted array."""
-    cuts = np.flatnonzero(np.diff(bins)) + 1
-    return np.r_[0, cuts], np.r_[cuts, bins.size]
+def replay(
+    recording: Recording,
+    *,
+    step_s: float,
+    paced: bool = True,
+    speed: float = 1.0,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    chunk_size: int = DEFAULT_CHUNK_READS,
+) -> Iterator[TagReads]:
+    """A recording as a live stream: its reads (every EPC) in stretches of ``step_s`` of
+    recording time, each yielded (with ``paced``) when the recording's clock, run ``speed``
+    times faster than recorded from the first read, reaches its last read.
+
+    A stretch never spans two decoded chunks of ``chunk_size`` reads: one that crosses a
+    chunk's end comes in two parts.
+
+    Raises:
+        EstimationError: ``speed`` is not positive.
+        RecordingError: a message breaks the contract.
+    """
+    if not speed > 0:
+        raise EstimationError(f"speed must be positive, not {speed!r}")
+    step_ns = int(round(step_s * 1e9))
+    start_wall: float | None = None
+    start_ns = 0
+    for chunk in recording.read_chunks(chunk_size=chunk_size):
+        if not len(chunk):
+            continue
+        if start_wall is None:
+            start_wall, start_ns = clock(), int(chunk.t_ns[0])
+        bins = (chunk.t_ns - start_ns) // step_ns
+        cuts = np.flatnonzero(np.diff(bins)) + 1
+        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, bins.size].tolist()):
+            part = chunk.select(slice(lo, hi))
+            if paced:
+                wait = start_wall + (int(part.t_ns[-1]) - start_ns) * 1e-9 / speed - clock()
+                if wait > 0:
+                    sleep(wait)
+            yield part

@@ -17,7 +17,7 @@ streaming :class:`Fleet` follow them all:
 
 Since the router alone shapes each tag's input, the tracks are identical on every engine and
 for any number of workers. Where the time goes, and what a site of 5,000 tags needs:
-``comparisons/results/museum/README.md``.
+``python -m comparisons.museum`` (the committed run, ``--quick``: ``comparisons/results/museum-quick/README.md``).
 """
 
 from fg_rfid.fixed.all_tags.engines import ENGINES, LIBRARY_ENGINES

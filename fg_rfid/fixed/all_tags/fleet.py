@@ -15,6 +15,10 @@ from fg_rfid.recording.types import TagReads
 #: The slices of ``nn-kf``: the pipeline runs once per track over all its reads, so slices
 #: only carry reads to it; longer ones cost fewer messages.
 NN_KF_SLICE_S = 1.0
+#: ``track --all-tags --live`` replays a recording in stretches of this much recording time
+#: (a live reader's reports come about as often), decoding this many reads at a time.
+LIVE_STEP_S = 0.1
+LIVE_CHUNK_READS = 1024
 
 
 def method_options(method: str, options: dict[str, Any]) -> Any:
