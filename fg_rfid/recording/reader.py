@@ -529,6 +529,7 @@ class EpcSplitter:
         self.slice_ns = int(slice_ns)
         self._open: TagReads | None = None  # the reads of the slice not yet closed
         self._names: dict[str, str] = {}  # lower case -> the EPC as first read
+        self._now_ns: int | None = None  # the stream's clock, as :meth:`advance` last set it
 
     def push(self, reads: TagReads) -> list[EpcSlice]:
         """Adds reads (later than those pushed before) and returns the slices they closed.
@@ -540,6 +541,9 @@ class EpcSplitter:
             return []
         if np.any(np.diff(reads.t_ns) < 0) or (self._open is not None and reads.t_ns[0] < self._open.t_ns[-1]):
             raise RecordingError("reads to split by EPC must come in time order (sort them by t_ns)")
+        if self._now_ns is not None and reads.t_ns[0] < self._now_ns:
+            raise RecordingError(f"reads at {int(reads.t_ns[0])} ns came after the stream's clock reached "
+                                 f"{self._now_ns} ns: a live stream's reads must come in time order")
         if self._open is not None:
             reads = TagReads.concatenate([self._open, reads])
         bins = reads.t_ns // self.slice_ns
@@ -551,6 +555,16 @@ class EpcSplitter:
     def held(self) -> int:
         """Reads held back in the open slice (all the splitter keeps between pushes)."""
         return 0 if self._open is None else len(self._open)
+
+    def advance(self, t_ns: int) -> list[EpcSlice]:
+        """The stream's clock reached ``t_ns`` with no read since the last push: returns the open
+        slice when ``t_ns`` lies past its end (no later read can join it), else nothing. The
+        slices are those the reads alone would give; reads older than ``t_ns`` may not follow."""
+        t_ns = int(t_ns)
+        self._now_ns = t_ns if self._now_ns is None else max(self._now_ns, t_ns)
+        if self._open is None or t_ns // self.slice_ns == int(self._open.t_ns[-1]) // self.slice_ns:
+            return []
+        return self.flush()
 
     def flush(self) -> list[EpcSlice]:
         """Ends the stream: the open slice, if any."""

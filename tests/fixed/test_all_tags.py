@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from fg_rfid.errors import EngineError, EstimationError
+from fg_rfid.errors import EngineError, EstimationError, RecordingError
 from fg_rfid.fixed.all_tags import Fleet, track_all_tags
 from fg_rfid.fixed.all_tags.routing import Router, worker_of
 from fg_rfid.recording import open_recording
@@ -125,6 +125,43 @@ def test_a_tag_that_leaves_retires_and_comes_back_as_a_new_track(two_visitors):
     assert by_tag[(gone, 0)].positions[-1].t_ns < t0 + 3.5e9
     assert by_tag[(gone, 1)].positions[0].t_ns > t0 + 6e9
     assert by_tag[(gone, 0)].reads + by_tag[(gone, 1)].reads == int(np.sum(reads.epc == gone))
+
+
+def test_the_clock_retires_trackers_when_no_read_comes(two_visitors):
+    """A quiet stream: ``advance`` retires every tracker on time, and the tracks are the ones
+    the reads alone give (cut at the same gap, the same reads in each)."""
+    rec = open_recording(two_visitors)
+    reads = rec.reads()
+    t0 = int(reads.t_ns[0])
+    quiet = (reads.t_ns > t0 + 3e9) & (reads.t_ns < t0 + 6e9)
+    before, after = reads.select((reads.t_ns <= t0 + 3e9)), reads.select(reads.t_ns >= t0 + 6e9)
+
+    def run(ticks: bool) -> tuple[list, list[int], list]:
+        live, retired = [], []
+        with Fleet(rec.setup, retire_after_s=2.0) as fleet:
+            fleet.push(before)
+            if ticks:
+                for t in range(int(3.5e9), int(6e9), int(0.5e9)):
+                    retired.extend(fleet.advance(t0 + t))
+                    live.append(fleet.live_tags)
+            fleet.push(after)
+            fleet.flush()
+            return fleet.tracks(), live, retired
+
+    untold, _, _ = run(False)
+    tracks, live, retired = run(True)
+    assert live[0] == 2 and live[-1] == 0  # both tags were read until ~3 s: gone 2 s later
+    assert {p.epc for p in retired} <= {t.epc for t in tracks}
+    assert all(p.point.t_ns <= t0 + 3.1e9 for p in retired)
+    assert [(t.epc, t.track, t.reads) for t in tracks] == [(t.epc, t.track, t.reads) for t in untold]
+    own = ~np.isin(reads.epc, [r["epc"] for r in rec.setup.reference_tags])
+    assert {t.track for t in tracks} == {0, 1} and sum(t.reads for t in tracks) == int(np.sum(own & ~quiet))
+    # a read older than the clock is refused, not silently split into the past
+    splitter = EpcSplitter(100_000_000)
+    splitter.push(before)
+    splitter.advance(t0 + int(4e9))
+    with pytest.raises(RecordingError, match="time order"):
+        splitter.push(before.select(slice(-1, None)))
 
 
 def test_reference_reads_go_to_every_worker_with_tags():

@@ -45,7 +45,8 @@ class Fleet:
     ``push`` reads as they come (any EPCs, all readers on the installation's clock, in time
     order); it returns the positions estimated since, tagged with their EPC and track.
     A tag's tracker is born at its first read and retires after ``retire_after_s`` without
-    one (its last positions come out then); a tag read again later starts a new track. The
+    one (its last positions come out then; :meth:`advance` retires it on time when no read
+    comes at all); a tag read again later starts a new track. The
     setup's reference tags get no tracker: their reads go to every tracker, which calibrates
     its phase offsets from them. The reads are cut into slices of one tracker state
     (``routing``), so the positions are the same whatever the engine, the number of workers
@@ -119,6 +120,19 @@ class Fleet:
         if not slices:
             return []
         return self._engine.feed([self._router.route(s) for s in slices], self.live)
+
+    def advance(self, t_ns: int) -> list[TagPoint]:
+        """Tells the fleet the stream's clock (the installation's, as the reads' ``t_ns``)
+        reached ``t_ns`` with no read since the last push, e.g. from a reader's keep-alive or
+        the wall clock of a quiet installation: the open slice is closed once ``t_ns`` is past
+        it, and the trackers of tags unread for ``retire_after_s`` retire now (their last
+        positions are returned) instead of at the next read. Reads older than ``t_ns`` may not
+        be pushed after."""
+        routed = [self._router.route(s) for s in self._splitter.advance(t_ns)]
+        ended = self._router.advance(t_ns)
+        if ended is not None:
+            routed.append(ended)
+        return self._engine.feed(routed, self.live) if routed else []
 
     def flush(self) -> list[TagPoint]:
         """Ends the stream: every tracker retires; returns their last positions. The tracks are

@@ -127,6 +127,18 @@ class Router:
             self._history.append(reference)
         return RoutedSlice(start, reference, reads, born, retired)
 
+    def advance(self, t_ns: int) -> RoutedSlice | None:
+        """The stream's clock reached ``t_ns``: the trackers of tags unread for longer than
+        ``retire_after_s`` by then retire (``None`` when none does). A live stream whose reads stop
+        (every visitor gone, a reader silent) retires its trackers on time instead of at the
+        next read; the tracks are those the reads alone give, cut at the same gaps."""
+        retired = tuple(e for e, last in self.live.items() if int(t_ns) - last > self.retire_after_ns)
+        if not retired:
+            return None
+        for e in retired:
+            del self.live[e]
+        return RoutedSlice(int(t_ns), None, retired=retired)
+
     def flush(self) -> RoutedSlice | None:
         """Ends the stream: every live tracker retires (``None`` when none is live)."""
         if not self.live:
