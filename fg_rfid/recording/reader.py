@@ -7,6 +7,14 @@ memory for recordings too large to hold; :meth:`Recording.epc_slices` splits the
 same single pass, slice by slice (:class:`EpcSplitter`, what tracking every tag reads). Every message is checked as it passes; anything that breaks the contract raises ``RecordingError``
 with the topic, the message's position and what to fix.
 
+The typed arrays are decoded a chunk at a time (issue 14: ``fg-rfid info`` under 0.5 s): each
+message is parsed straight into a typed record (``msgspec``, which checks the types and the
+required fields while it parses), the columns are built and range-checked with numpy, and the
+time order is checked per column. A chunk where anything fails that test, or that the fast
+path cannot read (text that is not ASCII), is read again message by message through the
+checker, which raises the first error in file order with its message, as before; a chunk that
+passes it holds nothing the checker would refuse (``tests/recording`` compares the two).
+
 Files from other writers are read too: extra fields are ignored, schemas are not required to
 be fg_rfid's own, and a file without a summary section is read by streaming alone. Topics
 outside the format (a robot's camera, protobuf or CDR messages, fg_rfid's own estimates) are
@@ -22,19 +30,21 @@ import re
 import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from operator import attrgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Optional
 
+import msgspec
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Metadata, Schema
 from numpy.typing import NDArray
 from zstandard import ZstdError
 
 from fg_rfid.errors import RecordingError
-from fg_rfid.recording.mcap_records import iter_records
+from fg_rfid.recording.mcap_records import MessageBatch, iter_items, iter_records
 from fg_rfid.recording.schemas import (
     COMMAND,
     DEVICE_POSE,
@@ -47,7 +57,7 @@ from fg_rfid.recording.schemas import (
     YAW,
 )
 from fg_rfid.recording.setup import Setup
-from fg_rfid.recording.types import Commands, DevicePoses, TagPositions, TagReads, UserPoses, YawSamples
+from fg_rfid.recording.types import Commands, DevicePoses, TagPositions, TagReads, UserPoses, YawSamples, _Columns
 from fg_rfid.signal import FREQUENCY_RANGE_HZ
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -92,6 +102,56 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+#: The typed arrays of each topic (their fields are the schema's properties).
+_TYPES: dict[str, type[_Columns]] = {READS: TagReads, YAW: YawSamples, COMMAND: Commands, DEVICE_POSE: DevicePoses,
+                                     TRUTH_USER_POSE: UserPoses, TRUTH_TAG_POSITION: TagPositions}
+
+
+def _record_type(topic: str) -> tuple[type[msgspec.Struct], tuple[tuple[str, type], ...]]:
+    """The ``msgspec`` record a topic's messages decode into, and its columns' (field, dtype).
+
+    The record's types are the schema's: ``msgspec`` refuses a bool or a float for an integer,
+    null for a number, a value outside an enum, a missing required field, and any text that is
+    not JSON (NaN and Infinity included), so what it accepts the checker accepts too, short of
+    the ranges, the EPC's digits and the time order, which the columns are tested for. A number
+    that may be absent and not null (``/device/pose`` ``yaw_rad``) is NaN when absent, as the
+    typed arrays hold it; JSON has no NaN, so a NaN there can only mean absent.
+    """
+    name, properties, required = TOPICS[topic]
+    fields: list[tuple[Any, ...]] = []
+    columns: list[tuple[str, type]] = []
+    for key, spec in properties.items():
+        kind = spec.get("type")
+        if "enum" in spec:
+            kind_type, dtype = Literal[tuple(spec["enum"])], str
+        elif kind == ["number", "null"]:
+            kind_type, dtype = Optional[float], float
+        else:
+            kind_type, dtype = {"integer": (int, np.int64), "number": (float, float), "string": (str, str)}[kind]
+        if key in required:
+            fields.append((key, kind_type))
+        else:
+            fields.append((key, kind_type, math.nan if kind == "number" else None))
+        columns.append((key, dtype))
+    return msgspec.defstruct(name.replace(".", "_"), fields, kw_only=True), tuple(columns)
+
+
+_RECORDS = {topic: _record_type(topic) for topic in _TYPES}
+_DECODERS = {topic: msgspec.json.Decoder(record).decode for topic, (record, _) in _RECORDS.items()}
+#: The fields that must be finite numbers (required, not nullable).
+_FINITE = {topic: tuple(key for key, spec in TOPICS[topic][1].items()
+                        if spec.get("type") == "number" and key in TOPICS[topic][2]) for topic in _TYPES}
+
+
+@dataclass
+class _Order:
+    """Where a pass over the messages is: per topic, the next message's index and the last
+    ``t_ns`` (each topic must be in time order across chunks too)."""
+
+    index: Counter[str] = field(default_factory=Counter)
+    last_t: dict[str, int] = field(default_factory=dict)
+
+
 class Recording:
     """An fg_rfid recording opened for reading.
 
@@ -108,8 +168,10 @@ class Recording:
     def __init__(self, path: str | os.PathLike[str]):
         self.path = Path(path)
         self._check_envelope()
+        self._summary: Any = None  # the file's summary section (mcap Summary), read once at opening
         self._summary_counts: dict[str, int] | None = None
         self._valid_epcs: set[str] = set()  # EPCs already checked, in reads that passed
+        self._typed: dict[str, _Columns] = {}  # topic -> its typed arrays, decoded once (see _topics)
         self._reads: tuple[TagReads, list[str], NDArray[np.int64]] | None = None  # see _every_read
         self._first_read: dict[str, int] = {}  # EPC -> index of its first read
         self.setup = Setup.from_metadata(self._load_setup())
@@ -143,7 +205,7 @@ class Recording:
         try:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f)
-                summary = reader.get_summary()
+                summary = self._summary = reader.get_summary()
                 if summary is not None and summary.statistics is not None:
                     names = {ch.id: ch.topic for ch in summary.channels.values()}
                     counts: Counter[str] = Counter()
@@ -154,7 +216,7 @@ class Recording:
                     if record.name == SETUP_METADATA_NAME:
                         return dict(record.metadata)
         except (*_CORRUPT_MCAP, OSError):
-            self._summary_counts = None
+            self._summary, self._summary_counts = None, None
         for record in self._records():
             if isinstance(record, Metadata) and record.name == SETUP_METADATA_NAME:
                 return dict(record.metadata)
@@ -163,14 +225,25 @@ class Recording:
             "(see docs/contract.md section 2; `fg-rfid import` turns reader logs into recordings)"
         )
 
-    def _records(self) -> Iterator[Any]:
+    def _records(self, items: bool = False) -> Iterator[Any]:
+        """The file's records (``items``: with each run of messages as one ``MessageBatch``)."""
         try:
             with open(self.path, "rb") as f:
                 # No record is longer than the file: a corrupt length must not allocate more.
                 limit = max(self.path.stat().st_size, 1 << 12)
-                yield from iter_records(f, record_size_limit=limit)
+                yield from (iter_items if items else iter_records)(f, record_size_limit=limit)
         except _CORRUPT_MCAP as exc:
             raise RecordingError(f"{self.path} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
+
+    def _batches(self) -> Iterator[tuple[MessageBatch, dict[int, str]]]:
+        """Every run of messages with the channels defined before it (channel id -> topic; the
+        same dictionary each time, which grows as the file defines channels)."""
+        channels: dict[int, str] = {}
+        for item in self._records(items=True):
+            if isinstance(item, MessageBatch):
+                yield item, channels
+            elif isinstance(item, Channel):
+                channels[item.id] = item.topic
 
     def raw_records(self) -> Iterator[Any]:
         """Every MCAP record of the file in file order, undecoded (``mcap.records`` types), for
@@ -195,33 +268,104 @@ class Recording:
                 comes earlier than the one before it on its topic.
         """
         wanted = set(TOPICS) if topics is None else set(topics) & set(TOPICS)
-        channels: dict[int, str] = {}
-        last_t: dict[str, int] = {}
-        index: Counter[str] = Counter()
-        for record in self._records():
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-                continue
-            if not isinstance(record, Message):
-                continue
+        order = _Order()
+        for batch, channels in self._batches():
+            yield from self._checked(batch, channels, wanted, order)
+
+    def _checked(self, batch: MessageBatch, channels: dict[int, str], wanted: set[str],
+                 order: _Order) -> Iterator[tuple[str, dict[str, Any]]]:
+        """The batch's messages of ``wanted`` topics, decoded and checked one by one in file order."""
+        for record in batch.messages():
             topic = channels.get(record.channel_id)
             if topic is None:
                 raise RecordingError(f"{self.path}: a message refers to channel {record.channel_id}, which is never defined")
             if topic not in wanted:
                 continue
-            i = index[topic]
-            index[topic] += 1
+            i = order.index[topic]
+            order.index[topic] += 1
             message = self._decode(record.data, topic, i)
             if not self._is_valid(topic, message):
                 self._check_message(topic, i, message)
             t = message["t_ns"]
-            if t < last_t.get(topic, t):
+            last = order.last_t.get(topic, t)
+            if t < last:
                 raise RecordingError(
                     f"{self.path}: timestamps out of order on {topic}: message {i} has t_ns={t}, "
-                    f"earlier than the message before it (t_ns={last_t[topic]}); sort the recording by time"
+                    f"earlier than the message before it (t_ns={last}); sort the recording by time"
                 )
-            last_t[topic] = t
+            order.last_t[topic] = t
             yield topic, message
+
+    def _typed_batches(self, wanted: tuple[str, ...]) -> Iterator[dict[str, _Columns]]:
+        """Per run of messages, the typed arrays of its messages of the ``wanted`` topics (the
+        topics it has), every message checked (see the module doc)."""
+        order = _Order()
+        for batch, channels in self._batches():
+            typed = self._fast_batch(batch, channels, wanted, order)
+            if typed is None:  # message by message: raises the first error, in file order
+                found: dict[str, list[dict[str, Any]]] = {topic: [] for topic in wanted}
+                for topic, message in self._checked(batch, channels, set(wanted), order):
+                    found[topic].append(message)
+                typed = {topic: _TYPES[topic].from_messages(ms) for topic, ms in found.items() if ms}
+            yield typed
+
+    def _fast_batch(self, batch: MessageBatch, channels: dict[int, str], wanted: tuple[str, ...],
+                    order: _Order) -> dict[str, _Columns] | None:
+        """The batch's typed arrays when every message passes the column test, else ``None``
+        (then nothing is taken from the batch, and ``order`` is as it was)."""
+        ids = np.array(batch.channel_ids)
+        present = np.unique(ids).tolist()
+        if any(channel not in channels for channel in present):
+            return None
+        typed: dict[str, _Columns] = {}
+        for topic in wanted:
+            mine = [channel for channel in present if channels[channel] == topic]
+            if not mine:
+                continue
+            if len(mine) == len(present):
+                taken = batch.payloads
+            else:
+                taken = [batch.payloads[i] for i in np.flatnonzero(np.isin(ids, mine)).tolist()]
+            columns = self._columns(topic, taken)
+            if columns is None:
+                return None
+            t = columns["t_ns"]
+            if t[0] < order.last_t.get(topic, t[0]) or bool(np.any(t[1:] < t[:-1])):
+                return None
+            typed[topic] = _TYPES[topic](**columns)
+        for topic, columns in typed.items():
+            order.index[topic] += len(columns)
+            order.last_t[topic] = int(columns.t_ns[-1])
+        return typed
+
+    def _columns(self, topic: str, payloads: list[bytes]) -> dict[str, NDArray[Any]] | None:
+        """The columns of one topic's messages, or ``None`` when one of them may break the contract."""
+        # json's own rules for text that is not ASCII (encodings, surrogates) are the checker's to apply
+        if not b"".join(payloads).isascii():
+            return None
+        try:
+            records = list(map(_DECODERS[topic], payloads))
+            columns = {key: np.array(list(map(attrgetter(key), records)), dtype=dtype)
+                       for key, dtype in _RECORDS[topic][1]}
+        except (msgspec.DecodeError, OverflowError):  # OverflowError: an integer beyond int64
+            return None
+        for key in _FINITE[topic]:
+            if not np.isfinite(columns[key]).all():
+                return None
+        if topic == READS and not self._reads_in_range(columns):
+            return None
+        return columns
+
+    def _reads_in_range(self, columns: dict[str, NDArray[Any]]) -> bool:
+        """The checks of :meth:`_check_read` on columns (types already checked)."""
+        for epc in set(columns["epc"].tolist()) - self._valid_epcs:
+            if not _HEX_EPC.fullmatch(epc):
+                return False
+            self._valid_epcs.add(epc)
+        phase, frequency = columns["phase_rad"], columns["frequency_hz"]
+        return bool(columns["antenna"].min() >= 1 and phase.min() >= 0.0
+                    and phase.max() <= self.setup.phase_wrap_rad + PHASE_TOLERANCE_RAD
+                    and frequency.min() >= FREQUENCY_RANGE_HZ[0] and frequency.max() <= FREQUENCY_RANGE_HZ[1])
 
     def _decode(self, data: bytes, topic: str, i: int) -> Any:
         try:
@@ -319,17 +463,29 @@ class Recording:
     # -- typed arrays --------------------------------------------------------------------
 
     def read_chunks(self, epc: str | None = None, chunk_size: int = DEFAULT_CHUNK_READS) -> Iterator[TagReads]:
-        """Yields the reads (of one EPC, or all) as typed arrays of at most ``chunk_size`` reads."""
+        """Yields the reads (of one EPC, or all) as typed arrays of ``chunk_size`` reads (the last
+        one shorter): streamed from the file, or cut from the kept reads once :meth:`reads` has
+        decoded them."""
         want = None if epc is None else epc.lower()
-        buffer: list[dict[str, Any]] = []
-        for _, m in self.messages([READS]):
-            if want is None or m["epc"].lower() == want:
-                buffer.append(m)
-                if len(buffer) >= chunk_size:
-                    yield TagReads.from_messages(buffer)
-                    buffer = []
-        if buffer:
-            yield TagReads.from_messages(buffer)
+        if READS in self._typed:
+            parts: Iterable[TagReads] = [self._typed[READS]]
+        else:
+            parts = (typed[READS] for typed in self._typed_batches((READS,)) if READS in typed)
+        held: list[TagReads] = []
+        for part in parts:
+            if want is not None:
+                part = part.select(np.char.lower(part.epc) == want)
+            held.append(part)
+            if sum(map(len, held)) < chunk_size:
+                continue
+            every = TagReads.concatenate(held)
+            cut = len(every) - len(every) % chunk_size
+            for start in range(0, cut, chunk_size):
+                yield every.select(slice(start, start + chunk_size))
+            held = [every.select(slice(cut, None))]
+        rest = TagReads.concatenate(held) if held else TagReads.empty()
+        if len(rest):
+            yield rest
 
     def epc_slices(self, slice_ns: int, chunk_size: int = DEFAULT_CHUNK_READS) -> Iterator[EpcSlice]:
         """Every read of the file in one streaming pass, cut into time slices and split by EPC
@@ -373,30 +529,47 @@ class Recording:
     def _every_read(self) -> tuple[TagReads, list[str], NDArray[np.int64]]:
         """Every read, the distinct EPCs and each read's index into them (decoded once)."""
         if self._reads is None:
-            chunks = list(self.read_chunks())
-            every = TagReads.concatenate(chunks) if chunks else TagReads.empty()
+            every = self._topic(READS)
             epcs, first, which = np.unique(every.epc, return_index=True, return_inverse=True)
             self._first_read = {str(e): int(i) for e, i in zip(epcs, first)}
             self._reads = (every, [str(e) for e in epcs], which.astype(np.int64).ravel())
         return self._reads
 
-    def _collect(self, topic: str) -> list[dict[str, Any]]:
-        return [m for _, m in self.messages([topic])]
+    def _topic(self, topic: str) -> Any:
+        """A topic's typed arrays. The topics the recording's mode needs are decoded together,
+        in one pass, the first time one of them is asked for (a handheld session takes the
+        reads, the yaw and the commands); any other topic in a pass of its own."""
+        needed = REQUIRED_TOPICS[self.setup.mode]
+        return self._topics(needed if topic in needed else (topic,))[topic]
+
+    def _topics(self, topics: Iterable[str]) -> dict[str, Any]:
+        """The typed arrays of ``topics``, those not yet decoded decoded in one pass and kept."""
+        topics = tuple(topics)
+        missing = tuple(topic for topic in topics if topic not in self._typed)
+        if missing:
+            parts: dict[str, list[_Columns]] = {topic: [] for topic in missing}
+            for typed in self._typed_batches(missing):
+                for topic, columns in typed.items():
+                    parts[topic].append(columns)
+            for topic, found in parts.items():
+                kind = _TYPES[topic]
+                self._typed[topic] = kind.concatenate(found) if found else kind.from_messages([])
+        return {topic: self._typed[topic] for topic in topics}
 
     def yaw(self) -> YawSamples:
-        return YawSamples.from_messages(self._collect(YAW))
+        return self._topic(YAW)
 
     def commands(self) -> Commands:
-        return Commands.from_messages(self._collect(COMMAND))
+        return self._topic(COMMAND)
 
     def device_poses(self) -> DevicePoses:
-        return DevicePoses.from_messages(self._collect(DEVICE_POSE))
+        return self._topic(DEVICE_POSE)
 
     def truth_user_poses(self) -> UserPoses:
-        return UserPoses.from_messages(self._collect(TRUTH_USER_POSE))
+        return self._topic(TRUTH_USER_POSE)
 
     def truth_tag_positions(self) -> TagPositions:
-        return TagPositions.from_messages(self._collect(TRUTH_TAG_POSITION))
+        return self._topic(TRUTH_TAG_POSITION)
 
     # -- requirements ----------------------------------------------------------------------
 
@@ -405,12 +578,9 @@ class Recording:
         if self._summary_counts is not None:
             return dict(self._summary_counts)
         counts: Counter[str] = Counter()
-        channels: dict[int, str] = {}
-        for record in self._records():
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, Message):
-                counts[channels.get(record.channel_id, "?")] += 1
+        for batch, channels in self._batches():
+            for channel, n in Counter(batch.channel_ids).items():
+                counts[channels.get(channel, "?")] += n
         return dict(counts)
 
     def foreign_topics(self) -> dict[str, ForeignTopic]:
@@ -421,15 +591,11 @@ class Recording:
         """
         schemas: dict[int, Schema] = {}
         channels: list[Channel] = []
-        try:
-            with open(self.path, "rb") as f:
-                summary = SeekingReader(f).get_summary()
-        except (*_CORRUPT_MCAP, OSError):
-            summary = None
+        summary = self._summary
         if summary is not None and summary.channels:
             schemas, channels = dict(summary.schemas), list(summary.channels.values())
         else:
-            for record in self._records():
+            for record in self._records(items=True):
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -632,24 +798,17 @@ class RecordingSummary:
 
 
 def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
-    """Summarises a recording in one streaming pass, validating every message of the format's
-    topics on the way; the other topics are listed as ``foreign_topics``, undecoded."""
+    """Summarises a recording in one pass, which decodes and checks every message of the
+    format's topics into typed arrays; the other topics are listed as ``foreign_topics``,
+    undecoded."""
     rec = Recording(path)
-    topics: Counter[str] = Counter()
-    epcs: Counter[str] = Counter()
-    freqs: set[float] = set()
-    antennas: set[int] = set()
-    t_min = t_max = None
-    for topic, m in rec.messages():
-        topics[topic] += 1
-        t = m.get("t_ns") if isinstance(m, dict) else None
-        if isinstance(t, int):
-            t_min = t if t_min is None else min(t_min, t)
-            t_max = t if t_max is None else max(t_max, t)
-        if topic == READS:
-            epcs[m["epc"]] += 1
-            freqs.add(float(m["frequency_hz"]))
-            antennas.add(int(m["antenna"]))
+    typed = {topic: columns for topic, columns in rec._topics(TOPICS).items() if len(columns)}
+    topics: Counter[str] = Counter({topic: len(columns) for topic, columns in typed.items()})
+    t_min = min((int(c.t_ns.min()) for c in typed.values()), default=None)
+    t_max = max((int(c.t_ns.max()) for c in typed.values()), default=None)
+    reads = rec._topics((READS,))[READS]
+    epc, counts = np.unique(reads.epc, return_counts=True)
+    epcs = dict(zip(epc.tolist(), counts.tolist()))
     duration = 0.0 if t_min is None else (t_max - t_min) * 1e-9
     foreign = rec.foreign_topics()
     topics.update({topic: f.messages for topic, f in foreign.items()})
@@ -662,8 +821,8 @@ def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
         end_t_ns=t_max,
         topics=dict(sorted(topics.items())),
         epcs=dict(sorted(epcs.items(), key=lambda kv: (-kv[1], kv[0]))),
-        frequencies_hz=sorted(freqs),
-        antennas=sorted(antennas),
+        frequencies_hz=np.unique(reads.frequency_hz).tolist(),
+        antennas=np.unique(reads.antenna).tolist(),
         target_epc=rec.setup.target_epc,
         foreign_topics=foreign,
     )
