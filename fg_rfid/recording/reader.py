@@ -96,6 +96,8 @@ _PLANS = {topic: _plan(topic) for topic in TOPICS}
 _HEX_EPC = re.compile(r"[0-9A-Fa-f]+")
 #: The exact types of a JSON number as ``json`` decodes it (``bool`` is not one).
 _NUMBER_TYPES = (int, float)
+#: The integers the typed arrays hold (``t_ns``, ``antenna``: numpy int64).
+_INT64_RANGE = (-(2 ** 63), 2 ** 63 - 1)
 
 
 def _is_number(value: Any) -> bool:
@@ -390,7 +392,7 @@ class Recording:
             if key not in m:
                 return False
         for key in plan.integers:
-            if key in m and type(m[key]) is not int:
+            if key in m and not (type(m[key]) is int and _INT64_RANGE[0] <= m[key] <= _INT64_RANGE[1]):
                 return False
         for key in plan.numbers:
             value = m.get(key, 0.0)
@@ -432,6 +434,8 @@ class Recording:
             value, kind = m[key], spec.get("type")
             if kind == "integer" and not (isinstance(value, int) and not isinstance(value, bool)):
                 raise RecordingError(f"{where}: {key} must be an integer, not {value!r}")
+            if kind == "integer" and not _INT64_RANGE[0] <= value <= _INT64_RANGE[1]:
+                raise RecordingError(f"{where}: {key} {value} does not fit in a 64-bit integer")
             if kind == "number" and not (_is_number(value) and math.isfinite(value)):
                 raise RecordingError(f"{where}: {key} must be a finite number, not {value!r}")
             if kind == ["number", "null"] and value is not None and not (_is_number(value) and math.isfinite(value)):
