@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+import fg_rfid._numba_cache  # noqa: F401 - the compiled kernels' cache folder, set before they are decorated
+
 from fg_rfid import levenberg_marquardt as lm
 
 #: Robust losses, by code: plain whitening, Huber, Cauchy.

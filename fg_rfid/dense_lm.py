@@ -31,9 +31,8 @@ from typing import Protocol
 
 import gtsam
 import numpy as np
+from numpy.linalg import LinAlgError  # scipy.linalg's is this one
 from numpy.typing import NDArray
-from scipy.linalg import LinAlgError
-from scipy.linalg.lapack import dpotrf, dpotrs
 from threadpoolctl import ThreadpoolController
 
 from fg_rfid import levenberg_marquardt as lm
@@ -51,6 +50,10 @@ def _blas() -> ThreadpoolController:
 def _cholesky(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     """The lower Cholesky factor (LAPACK directly: scipy's checking wrappers cost as much as
     the factorisation of a 100-dimensional matrix)."""
+    # scipy.linalg loads on the first solve: the fixed-antenna tracker, which takes only
+    # single_threaded_blas from here, starts without it (a few tenths of a second).
+    from scipy.linalg.lapack import dpotrf
+
     factor, info = dpotrf(matrix, lower=1, clean=0)
     if info != 0:
         raise LinAlgError(f"the matrix is not positive definite (LAPACK info {info})")
@@ -58,6 +61,8 @@ def _cholesky(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _cho_solve(factor: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    from scipy.linalg.lapack import dpotrs
+
     out, info = dpotrs(factor, rhs, lower=1)
     if info != 0:
         raise LinAlgError(f"LAPACK dpotrs failed (info {info})")

@@ -43,6 +43,8 @@ import math
 import numpy as np
 from numba import njit
 
+import fg_rfid._numba_cache  # noqa: F401 - the compiled kernels' cache folder, set before they are decorated
+
 #: The stopping rules (see the module's docstring).
 MARQUARDT, GTSAM = 0, 1
 

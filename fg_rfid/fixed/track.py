@@ -15,7 +15,6 @@ from typing import Any
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackResult
-from fg_rfid.fixed.factor_graph import track_factor_graph
 from fg_rfid.fixed.inputs import open_fixed
 
 METHODS = ("fg", "nn-kf")
@@ -56,9 +55,12 @@ def track(
     # the network's outputs (eq. 11) and carry its error; run on the exact solver it would be
     # another, better method, and the baseline's figures would not be [P2]'s. So it trains first.
     recording = open_fixed(path, epc, model, train_missing=method == "nn-kf")
+    # Each method's modules load when it is chosen: the factor graph's GTSAM and compiled
+    # kernels, the baseline's scipy.signal (for its Savitzky-Golay filter), each over a second.
     if method == "fg":
+        from fg_rfid.fixed.factor_graph import track_factor_graph
+
         return track_factor_graph(recording, **options)
-    # The baseline's Savitzky-Golay filter loads scipy.signal (over a second): only when asked.
     from fg_rfid.fixed.nn_kf import track_nn_kf
 
     return track_nn_kf(recording, **options)

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+import fg_rfid._numba_cache  # noqa: F401 - the compiled kernels' cache folder, set before they are decorated
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter
 

@@ -29,11 +29,11 @@ import os
 import socket
 import subprocess
 import sys
-import tempfile
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from fg_rfid._numba_cache import numba_cache_dir
 from fg_rfid.errors import EngineError, FgRfidError
 from fg_rfid.fixed.all_tags.routing import RoutedSlice
 from fg_rfid.fixed.all_tags.trackers import TagPoint, TagTrack
@@ -49,22 +49,6 @@ RAY_CONNECT_TIMEOUT_S = 3.0
 #: Batches an actor may have queued before the driver waits for it (bounds the memory the
 #: queued slices take while reading runs ahead of tracking).
 RAY_QUEUED_BATCHES = 2
-
-
-def numba_cache_dir() -> Path:
-    """``$NUMBA_CACHE_DIR`` if set, else ``~/.cache/fg_rfid/numba``, else a folder in the
-    temporary directory: the first that can be written."""
-    env = os.environ.get("NUMBA_CACHE_DIR")
-    candidates = [Path(env)] if env else []
-    candidates += [Path.home() / ".cache" / "fg_rfid" / "numba", Path(tempfile.gettempdir()) / f"fg_rfid-numba-{os.getuid()}"]
-    for path in candidates:
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(path, os.W_OK):
-            return path
-    raise EngineError(f"no writable folder for the compiled kernels: tried {', '.join(map(str, candidates))}; set NUMBA_CACHE_DIR")
 
 
 def worker_environment() -> dict[str, str]:
