@@ -21,8 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -30,6 +30,9 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.session import MIN_FIT_READS, Scan, Session
 from fg_rfid.signal import wrap_deg
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 #: Assumed radius of the SCAN arc. The paper's simulations use a true radius of 0.5 m, an
 #: adult's forearm plus the device; Section II-C shows the bearing does not depend on it.
@@ -123,6 +126,10 @@ def _round_up(value: int, step: int) -> int:
 @lru_cache(maxsize=64)
 def _solver(n: int, runs: int) -> ca.Function:
     """An ipopt solver of cost (11) for ``n`` reads in ``runs`` runs; data enter as parameters."""
+    # casadi loads here, at the first SCAN fit: the particle filter and the factor graph import
+    # this module for its constants and start without it
+    import casadi as ca
+
     x = ca.SX.sym("x", 2)
     phase, k, px, py = (ca.SX.sym(name, n) for name in ("phase", "k", "px", "py"))
     m = ca.SX.sym("m", n, runs)

@@ -41,6 +41,14 @@ def test_each_track_method_loads_its_own_modules():
     assert {"gtsam", "numba"} <= fg
 
 
+def test_the_particle_filter_starts_without_casadi():
+    """casadi (ipopt) is the single-SCAN least squares' alone: ``locate --method pf`` skips it."""
+    pf = _loaded_after("import fg_rfid.handheld.particle_filter")
+    assert "casadi" not in pf
+    scan = _loaded_after("from fg_rfid.handheld.scan_ls import _solver\n_solver(12, 1)")
+    assert "casadi" in scan
+
+
 def test_the_kernel_cache_is_numba_cache_dir(tmp_path):
     """NUMBA_CACHE_DIR is respected; without it, a writable folder is chosen before the kernels
     are decorated, also when the home folder cannot be written."""
