@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval, StateClock
+from fg_rfid.fixed.factor_graph.mirrors import SignalStrength
 from fg_rfid.fixed.factor_graph.options import COARSE_ITERATIONS, MAX_SPEED_M_S, TrackerOptions
 from fg_rfid.fixed.factor_graph.runs import ReadPattern, coarse_intervals
 from fg_rfid.fixed.factor_graph.seeding import couple_hypotheses, dwell_velocity, hypothesis_centres
@@ -58,11 +59,13 @@ class Acquisition:
         options: the acquisition settings.
         wrap_rad: the reader's phase wrap.
         pattern: the measured density of the reads (for the coarse runs).
+        signal: the tag's RSSI, which ranks the hypotheses with their costs (a mirror image
+            of the pairs' hyperbolas fits a tag standing still as well); ``None``: costs only.
     """
 
     def __init__(self, epc: str, geometry: Geometry, calibration: PhaseOffsetCalibration, model: HyperbolaMap,
                  windows: Windows, clock: StateClock, plane: StatePlane, options: TrackerOptions, wrap_rad: float,
-                 pattern: ReadPattern | None = None):
+                 pattern: ReadPattern | None = None, signal: SignalStrength | None = None):
         self.epc = epc
         self.geometry = geometry
         self.calibration = calibration
@@ -73,6 +76,7 @@ class Acquisition:
         self.options = options
         self.wrap_rad = wrap_rad
         self.pattern = pattern
+        self.signal = signal
         #: The intervals gathered since the last track ended.
         self.buffer: list[Interval] = []
         self._last_attempt_ns: int | None = None
@@ -121,16 +125,38 @@ class Acquisition:
             positions = centre[None, :] + (state_t - t_mid)[:, None] * velocity[None, :]
             rough, _ = optimize(self.windows.batch(coarse, positions, np.broadcast_to(velocity, positions.shape)),
                                 COARSE_ITERATIONS)
-            solutions.append(self.windows.solve(fine, *coarse.states(rough), solved=solved))
+            solution = self.windows.solve(fine, *coarse.states(rough), solved=solved)
+            if self._inside(solution[1], solution[2]):
+                solutions.append(solution)
         if not solutions:
             return Decision(give_up=True) if decide else _WAIT
-        solutions.sort(key=lambda s: s[0])
+        solutions = sorted(((cost + self._signal_misfit(batch, x), batch, x) for cost, batch, x in solutions),
+                           key=lambda s: s[0])
         clear = len(solutions) == 1 or solutions[1][0] - solutions[0][0] >= o.decision_margin
         if not (clear or decide):
             return _WAIT
         _, batch, solution = solutions[0]
         intervals, self.buffer = self.buffer, []
         return Decision(start=Acquired(intervals, batch, solution))
+
+    def _inside(self, batch: Batch, x: NDArray[np.float64]) -> bool:
+        """Whether a solved window's track stays in the area (grown by ``area_margin_m``): the
+        people carrying the tags walk there, and a window solved away from it has fallen into
+        an alias of the wrapped phase."""
+        positions, _ = batch.window.states(x)
+        inside = self.geometry.area.contains(positions[:, 0], positions[:, 1], margin_m=self.options.area_margin_m)
+        return bool(np.all(inside))
+
+    def _signal_misfit(self, batch: Batch, x: NDArray[np.float64]) -> float:
+        """The RSSI misfit of a solved window's track (:meth:`~.mirrors.SignalStrength.misfit`)."""
+        if self.signal is None:
+            return 0.0
+        positions, _ = batch.window.states(x)
+        intervals = batch.window.intervals
+        times = np.array([self.clock.t(iv.k) for iv in intervals] + [self.clock.t(intervals[-1].k + 1)], dtype=float)
+        misfit = self.signal.misfit(int(times[0]), int(times[-1]), lambda t: np.column_stack(
+            [np.interp(t, times, positions[:, i]) for i in range(2)]), self.plane.plane_z)
+        return 0.0 if misfit is None else misfit
 
     def _hypotheses(self, t_mid_ns: int) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
         """The seeds ``(position at t_mid_ns, velocity)`` of the gathered intervals: from the

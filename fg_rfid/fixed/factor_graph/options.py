@@ -127,6 +127,9 @@ MISFIT_SIGMAS = 3.0
 MISFIT_MIN_READS = 4
 #: States withdrawn at least when a track is lost: a track runs off before its reads misfit.
 WITHDRAW_STATES = 5
+#: A track lost this soon after it started was acquired on a wrong hypothesis: all its states
+#: are withdrawn (it never fit the tag; the smoother keeps moving them after the loss).
+SHORT_TRACK_S = 3.0
 #: A track whose estimate leaves the area by more than this is lost.
 LOST_MARGIN_M = 1.0
 

@@ -23,11 +23,19 @@ from fg_rfid.fixed.factor_graph.options import (
     MISFIT_MIN_READS,
     MISFIT_SIGMAS,
     UPDATE_TIMES_KEPT,
+    SHORT_TRACK_S,
     WITHDRAW_STATES,
     TrackerOptions,
     tracker_options,
 )
-from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern
+from fg_rfid.fixed.factor_graph.mirrors import (
+    CHECK_EVERY_S,
+    MAX_MOVES,
+    MIRROR_MARGIN,
+    SignalStrength,
+    mirror_candidates,
+)
+from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern, coarse_intervals
 from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import (
@@ -90,9 +98,11 @@ class FactorGraphTracker:
         self.runs = ChannelRuns(self.geometry.pairs, self.calibration, o.run_gap_s, o.max_run_s, self.pattern)
         self.factors = TrackFactors(self.plane, self.clock, o, self.wrap_rad, self.pattern)
         self.windows = Windows(self.factors)
+        #: The tag's latest RSSI: tells the pairs' hyperbolas from their mirror images.
+        self.signal = SignalStrength(self.geometry)
         self.smoother = Smoother(self.clock, o.state_dim, o)
         self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
-                                       self.clock, self.plane, o, self.wrap_rad, self.pattern)
+                                       self.clock, self.plane, o, self.wrap_rad, self.pattern, self.signal)
         self.turns = TurnWatcher(self.clock, self.plane, self.smoother, self.windows, self.geometry.pairs,
                                  self.calibration, o.run_gap_s, self.pattern)
         self._ports = list(antennas)
@@ -103,14 +113,19 @@ class FactorGraphTracker:
         self._track = 0  # current track; 0 before the first
         self._tracking = False
         self._k: int | None = None  # newest state of the current track
+        #: the current track's first state, the newest of its acquisition window and the
+        #: acquired track's number (a re-seeded track continues its predecessor's)
+        self._acquired = (0, 0, 0)
         self._streak = 0  # consecutive intervals that misfit the track
         self._ahead: Interval | None = None  # the newest interval, held back one interval
+        self._mirror_checked_ns: int | None = None  # the latest mirror check of the track
         #: Wall time of the latest updates (one per state, and one per track start), seconds.
         self.update_times_s: deque[float] = deque(maxlen=UPDATE_TIMES_KEPT)
         #: Counters: intervals that misfit their track, tracks lost, re-seeds at sharp turns,
-        #: tracks started (all causes).
+        #: tracks started (all causes), tracks moved off a mirror image.
         self.misfits = 0
         self.reseeds = 0
+        self.mirrors = 0
         self.losses = 0
         self.tracks = 0
 
@@ -137,6 +152,7 @@ class FactorGraphTracker:
         target = reads.select(mine)
         if np.any(np.diff(target.t_ns) < 0):
             target = target.select(np.argsort(target.t_ns, kind="stable"))
+        self.signal.add(target)
         self.clock.start(int(target.t_ns[0]))
         step = self.clock.steps(target.t_ns)
         if step[0] < self._pending_k:
@@ -249,6 +265,7 @@ class FactorGraphTracker:
         if decision.start is None:
             return []
         acquired = decision.start
+        self._acquired = (acquired.intervals[0].k, acquired.intervals[-1].k + 1, self._track + 1)
         return self._start_track(self._track + 1, acquired.intervals, acquired.batch, acquired.solution)
 
     def _inside(self, k: int) -> bool:
@@ -258,10 +275,16 @@ class FactorGraphTracker:
     def _lose_track(self) -> None:
         """Ends a track whose reads stopped fitting it, or that left the area; the states since
         the misfit began (at least the last ``WITHDRAW_STATES``: a track runs off before its
-        reads misfit), and those outside the area, are withdrawn from the smoothed track, and
-        the next reads re-acquire."""
-        self.smoother.withdraw(self._track, self._k - max(self._streak, WITHDRAW_STATES), self.geometry.area,
-                               self.options.area_margin_m)
+        reads misfit), and those outside the area, are withdrawn from the smoothed track (all
+        its states, for a track lost within ``SHORT_TRACK_S`` of its acquisition), and the next reads
+        re-acquire."""
+        since, tracks = self._k - max(self._streak, WITHDRAW_STATES), [self._track]
+        first_k, acquired_k, acquired_track = self._acquired
+        if self.clock.t(self._k) - self.clock.t(acquired_k) < SHORT_TRACK_S * 1e9:
+            # the acquired track and the re-seeds that followed it
+            since, tracks = first_k - 1, list(range(acquired_track, self._track + 1))
+        for track in tracks:
+            self.smoother.withdraw(track, since, self.geometry.area, self.options.area_margin_m)
         self.losses += 1
         self._end_track()
 
@@ -302,6 +325,64 @@ class FactorGraphTracker:
         if reseed is None:
             return []
         return self._reseed(reseed.intervals, reseed.positions, reseed.velocities, reseed.start)
+
+    def _check_mirror(self) -> list[TrackPoint]:
+        """Every ``CHECK_EVERY_S`` of a track: whether it follows a mirror image of the pairs'
+        hyperbolas (:mod:`.mirrors`); if so, the track is re-seeded on the true side.
+
+        The recent window's track is moved rigidly onto each place with the same distance
+        differences as its newest state; the ``MAX_MOVES`` best of those whose RSSI misfit is
+        ``MIRROR_MARGIN`` below the track's are solved as batch windows, as is the track as it
+        is, and the best is taken if its cost plus its RSSI misfit leads by ``MIRROR_MARGIN`` (a mirror
+        fits the phase of a tag standing still as well: the signal strength decides; a track
+        that walks away from the truth fits the phase worse too).
+        """
+        t_now = self.clock.t(self._k)
+        if self._mirror_checked_ns is not None and t_now - self._mirror_checked_ns < CHECK_EVERY_S * 1e9:
+            return []
+        self._mirror_checked_ns = t_now
+        window = self.turns.recent
+        if len(window) < 2:
+            return []
+        track, smoother, plane_z = self._track, self.smoother, self.plane.plane_z
+        ks = [iv.k for iv in window] + [window[-1].k + 1]
+        positions = np.array([smoother.position(position_key(track, k)) for k in ks])
+        velocities = np.array([smoother.velocity(velocity_key(track, k)) for k in ks])
+        times = np.array([self.clock.t(k) for k in ks], dtype=float)
+
+        def along(shift: NDArray) -> Any:
+            return lambda t: np.column_stack([np.interp(t, times, positions[:, i]) + shift[i] for i in range(2)])
+
+        now = self.signal.misfit(int(times[0]), int(times[-1]), along(np.zeros(2)), plane_z)
+        if now is None or now < MIRROR_MARGIN:
+            return []
+        moves = []
+        for place in mirror_candidates(self.geometry, positions[-1, :2]):
+            shift = place - positions[-1, :2]
+            there = self.signal.misfit(int(times[0]), int(times[-1]), along(shift), plane_z)
+            if there is not None and now - there >= MIRROR_MARGIN:
+                moves.append((there, shift))
+        if not moves:
+            return []
+        trial = self.windows.window(track, coarse_intervals(window, self.geometry.pairs, self.calibration,
+                                                            self.options.run_gap_s, self.pattern))
+        stay, _, _ = self.windows.solve(trial, positions, velocities)
+        # several places near each other fit the signal strength alike: the phase picks one
+        best = None
+        for there, shift in sorted(moves, key=lambda m: m[0])[:MAX_MOVES]:
+            moved_here = positions.copy()
+            moved_here[:, :2] += shift
+            move, _, _ = self.windows.solve(trial, moved_here, velocities)
+            if best is None or move + there < best[0]:
+                best = (move + there, moved_here)
+        total, moved = best
+        if total > stay + now - MIRROR_MARGIN:
+            return []
+        self.mirrors += 1
+        # the new track's first state as sure as the old one's, where the mirror puts it
+        start = (moved[0], smoother.marginal(position_key(track, ks[0])), velocities[0],
+                 smoother.marginal(velocity_key(track, ks[0])))
+        return self._reseed(window, moved, velocities, start)
 
     def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start: StartPrior
                 ) -> list[TrackPoint]:
@@ -407,4 +488,5 @@ class FactorGraphTracker:
             self._lose_track()
             return [point]
         turn_ns = self.turns.watch(track, self._k)
-        return [point] + ([] if turn_ns is None else self._check_turn(turn_ns))
+        out = [point] + ([] if turn_ns is None else self._check_turn(turn_ns))
+        return out + (self._check_mirror() if self._tracking else [])

@@ -80,6 +80,11 @@ class TurnWatcher:
         while self._recent and t(newest_k) - t(self._recent[0].k) > RECENT_S * 1e9:
             self._recent.popleft()
 
+    @property
+    def recent(self) -> list[Interval]:
+        """The current track's latest intervals (about ``RECENT_S``), oldest first."""
+        return list(self._recent)
+
     def pending(self) -> int | None:
         """Takes the time of a turn waiting to be checked, if any (the stream ended)."""
         turn_ns, self._turn_ns = self._turn_ns, None

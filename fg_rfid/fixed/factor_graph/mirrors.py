@@ -1,0 +1,142 @@
+"""Mirror images of the pairs' hyperbolas, told apart by the reads' signal strength.
+
+Each pair's phase difference puts the tag on a hyperbola ([P2] eq. 9-10); two pairs' hyperbolas
+cross at the tag and, in general, once more elsewhere in the area (a mirror image), where a
+tag standing still fits the phase differences as well as at its true place. While the tag
+walks, the motion model separates the two (the mirror's track is not a walk); while it stands,
+nothing in the phase does where the offsets are unknown, and where they are known the range
+they give (modulo half a wavelength) is lost in the centimetres a standing visitor sways.
+
+The reads' RSSI does tell them apart: the backscattered power falls as ``d^-4`` (the radar
+equation: one way to the tag and back), so the RSSI difference of two antennas is
+``-40 log10(d_a / d_b)`` plus what their gains towards the tag add. A mirror image sits at other
+distances (one near a pair's wall, say, when the tag stands in the room's middle): tens of
+decibels apart in the stations' difference, where the gains and the shadowing of the reads
+make a few. Each antenna's mean over the recent reads is compared: the tag's own gain (its
+orientation, the body carrying it) cancels in the differences.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fg_rfid.geometry import Geometry
+from fg_rfid.recording.types import TagReads
+
+#: Standard deviation of an antenna's mean RSSI (dB) about ``C - 40 log10 d``: its gain towards
+#: the tag (a patch antenna loses 10 dB or more off boresight), the shadowing the reads average.
+ANTENNA_SIGMA_DB = 5.0
+#: The reads' RSSI kept, and the span a misfit looks at (seconds).
+KEPT_S = 3.0
+#: Fewest reads, and antennas, a misfit needs.
+MIN_READS = 8
+MIN_ANTENNAS = 3
+#: Mirror candidates: points of a grid of this spacing whose distance differences to every pair
+#: lie within ``MATCH_M`` of the track's, farther from it than ``MIRROR_DISTANCE_M``.
+GRID_M = 0.05
+MATCH_M = 0.02
+MIRROR_DISTANCE_M = 0.5
+#: Gauss-Newton steps from the grid onto the hyperbolas' crossings (each at most ``GRID_M``).
+SOLVE_STEPS = 8
+#: RSSI misfit lead (0.5 chi^2 units) a mirror needs over the track to re-seed it there.
+MIRROR_MARGIN = 6.0
+#: Places a mirror check solves (best RSSI misfits first).
+MAX_MOVES = 4
+#: How often a running track is checked (seconds).
+CHECK_EVERY_S = 1.0
+
+PositionAt = Callable[[NDArray[np.int64]], NDArray[np.float64]]
+
+
+class SignalStrength:
+    """The tracked tag's latest reads' RSSI, and the misfit of a track to it.
+
+    Args:
+        geometry: the installation.
+    """
+
+    def __init__(self, geometry: Geometry):
+        self.geometry = geometry
+        self._antennas = {p: np.asarray(geometry.antenna_position(p), dtype=float) for p in geometry.antennas}
+        self._reads: deque[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]] = deque()
+
+    def add(self, reads: TagReads) -> None:
+        """The tag's reads, in time order (those without RSSI are left out)."""
+        known = np.isfinite(reads.rssi_dbm)
+        if not np.any(known):
+            return
+        self._reads.append((reads.t_ns[known], reads.antenna[known], reads.rssi_dbm[known]))
+        newest = int(reads.t_ns[known][-1])
+        while self._reads and newest - int(self._reads[0][0][-1]) > KEPT_S * 1e9:
+            self._reads.popleft()
+
+    def misfit(self, t0_ns: int, t1_ns: int, position_at: PositionAt, plane_z: float) -> float | None:
+        """``0.5 sum_a (m_a - mean m)^2 / ANTENNA_SIGMA_DB^2`` over the antennas read in
+        ``[t0_ns, t1_ns]``, ``m_a`` an antenna's mean of ``rssi + 40 log10 d_a`` along the track
+        ``position_at`` (the tag's unknown gain is the mean); ``None`` with too few reads."""
+        if not self._reads:
+            return None
+        t = np.concatenate([r[0] for r in self._reads])
+        port = np.concatenate([r[1] for r in self._reads])
+        rssi = np.concatenate([r[2] for r in self._reads])
+        inside = (t >= t0_ns) & (t <= t1_ns) & np.isin(port, list(self._antennas))
+        if np.count_nonzero(inside) < MIN_READS:
+            return None
+        t, port, rssi = t[inside], port[inside], rssi[inside]
+        xy = position_at(t)
+        xyz = np.column_stack([xy[:, 0], xy[:, 1], np.full(t.size, plane_z)])
+        antenna = np.array([self._antennas[int(p)] for p in port])
+        level = rssi + 40.0 * np.log10(np.maximum(np.linalg.norm(xyz - antenna, axis=1), 0.05))
+        ports, inverse = np.unique(port, return_inverse=True)
+        if ports.size < MIN_ANTENNAS:
+            return None
+        means = np.bincount(inverse, level) / np.bincount(inverse)
+        return float(0.5 * np.sum((means - means.mean()) ** 2) / ANTENNA_SIGMA_DB**2)
+
+
+def mirror_candidates(geometry: Geometry, xy: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The places in the area whose distance differences to every pair are ``xy``'s (within
+    ``MATCH_M``: the grid's points, moved onto the hyperbolas' crossings), farther than
+    ``MIRROR_DISTANCE_M`` from it and from each other, best first."""
+    area = geometry.area
+    axes = [np.arange(lo, hi + 1e-9, GRID_M) for lo, hi in ((area.x_min, area.x_max), (area.y_min, area.y_max))]
+    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+    target = geometry.distance_differences(np.array([xy[0]]), np.array([xy[1]]))[0]
+    gap = np.abs(geometry.distance_differences(grid[:, 0], grid[:, 1]) - target[None, :]).max(axis=1)
+    far = np.hypot(grid[:, 0] - xy[0], grid[:, 1] - xy[1]) > MIRROR_DISTANCE_M
+    near = far & (gap < MATCH_M)
+    starts = grid[near][np.argsort(gap[near], kind="stable")]
+    places, misses = _solve(geometry, starts, target)
+    out: list[NDArray[np.float64]] = []
+    for i in np.argsort(misses, kind="stable").tolist():
+        place = places[i]
+        if misses[i] < MATCH_M and np.hypot(*(place - xy)) > MIRROR_DISTANCE_M and all(
+                np.hypot(*(place - p)) > MIRROR_DISTANCE_M for p in out):
+            out.append(place)
+    return out
+
+
+def _solve(geometry: Geometry, starts: NDArray[np.float64], target: NDArray[np.float64]
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Newton from each start on ``dd(x, y) = target`` ([P2] eq. 9-10), held in the area:
+    the crossings of the hyperbolas near the starts (a pair's hyperbolas bend sharply by its
+    wall, where a grid point is centimetres of distance difference off), and each one's
+    largest miss."""
+    area, h = geometry.area, 1e-5
+    q = starts.copy()
+    for _ in range(SOLVE_STEPS):
+        r = geometry.distance_differences(q[:, 0], q[:, 1]) - target[None, :]
+        jx = (geometry.distance_differences(q[:, 0] + h, q[:, 1]) - r - target[None, :]) / h
+        jy = (geometry.distance_differences(q[:, 0], q[:, 1] + h) - r - target[None, :]) / h
+        a, b, c = (jx * jx).sum(1), (jx * jy).sum(1), (jy * jy).sum(1)
+        gx, gy = (jx * r).sum(1), (jy * r).sum(1)
+        mu = 1e-6 * (a + c) + 1e-12  # damped where the two hyperbolas run nearly parallel
+        det = (a + mu) * (c + mu) - b * b
+        step = np.column_stack([(c + mu) * gx - b * gy, (a + mu) * gy - b * gx]) / det[:, None]
+        q = np.clip(q - np.clip(step, -GRID_M, GRID_M), [area.x_min, area.y_min], [area.x_max, area.y_max])
+    miss = np.abs(geometry.distance_differences(q[:, 0], q[:, 1]) - target[None, :]).max(axis=1)
+    return q, miss
