@@ -326,6 +326,14 @@ class FactorGraphTracker:
             return []
         return self._reseed(reseed.intervals, reseed.positions, reseed.velocities, reseed.start)
 
+    def _withdraw_strays(self) -> None:
+        """Withdraws the states that have left the area from the tracks since the acquisition:
+        a re-seed leaves the old track's earlier states tied to its tail only, which the reads
+        no longer hold, and iSAM2 can carry them far off before they leave the window."""
+        _, _, acquired_track = self._acquired
+        for track in range(acquired_track, self._track):
+            self.smoother.withdraw(track, self._k, self.geometry.area, self.options.area_margin_m)
+
     def _check_mirror(self) -> list[TrackPoint]:
         """Every ``CHECK_EVERY_S`` of a track: whether it follows a mirror image of the pairs'
         hyperbolas (:mod:`.mirrors`); if so, the track is re-seeded on the true side.
@@ -341,6 +349,7 @@ class FactorGraphTracker:
         if self._mirror_checked_ns is not None and t_now - self._mirror_checked_ns < CHECK_EVERY_S * 1e9:
             return []
         self._mirror_checked_ns = t_now
+        self._withdraw_strays()
         window = self.turns.recent
         if len(window) < 2:
             return []
