@@ -46,7 +46,9 @@ def arc_phase(
     c_heading = c_wobble + n_wobble
     ca, sa = math.cos(pose_a[2]), math.sin(pose_a[2])
     cb, sb = (math.cos(pose_b[2]), math.sin(pose_b[2])) if moving else (0.0, 0.0)
-    height = target[2] if tdim == 3 else 0.0
+    # A Point3 target's third coordinate is its squared height above the device's plane
+    # (fg_rfid.factors.arc_phase): the range is linear in it, also at zero height.
+    height2 = target[2] if tdim == 3 else 0.0
     for i in range(n):
         psi = pose_a[2] + rot[i]
         for j in range(n_heading):
@@ -59,7 +61,7 @@ def arc_phase(
             f = fraction[i]
             dx -= f * (pose_b[0] - pose_a[0])
             dy -= f * (pose_b[1] - pose_a[1])
-        d = math.sqrt(dx * dx + dy * dy + height * height)
+        d = math.sqrt(max(dx * dx + dy * dy + height2, 1e-12))
         k = wavenumber[i]
         r = phase[i] - k * d - offsets[run[i]]
         for j in range(n_wobble):
@@ -90,7 +92,7 @@ def arc_phase(
         jac[i, c_target] = -gx * s
         jac[i, c_target + 1] = -gy * s
         if tdim == 3:
-            jac[i, c_target + 2] = -scale * height * s
+            jac[i, c_target + 2] = -0.5 * scale * s
         jac[i, c_radius] = (gx * cp + gy * sp) * s
         h_heading = radius * (gy * cp - gx * sp) * s
         # Local tangent space: d c / d (dx, dy) = R(theta), so d r / d (dx, dy) = g' R(theta).

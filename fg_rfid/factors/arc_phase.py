@@ -24,13 +24,22 @@ is the contract's phase model,
 
     r_i = phi_i - k_i (|T - P_i| + B(t_i) w) - o_run(i),   k_i = 4 pi / lambda_i,
 
-with |T - P_i| in 3-D for a Point3 target (its height relative to the device's plane), o the
+with |T - P_i| in 3-D for a Point3 target, o the
 offset of the read's unwrapped run (one channel, no gap that unwrapping cannot bridge) and
 B(t_i) w a smooth perturbation of the range (the hand's wobble, a walk that is not the assumed
 smooth start and stop), a spline under a zero-mean prior. Unlike ``make_phase_factor``'s block
 reweighting, these factors apply the robust loss to every read (:func:`robust_whiten` of
 :mod:`fg_rfid.factors.robust`): one factor holds a whole SCAN, whose reads must be accepted or
 rejected one by one.
+
+A Point3 target is ``(x, y, u)`` with ``u = z^2`` the squared height of the tag above (or below)
+the device's plane: ``|T - P_i|^2 = (x - P_x)^2 + (y - P_y)^2 + u``. The range is linear in
+``u`` and its derivative is ``k / (2 |T - P_i|)`` at any height, where in ``z`` it is flat at
+``z = 0`` (the sign of ``z`` is not observable, only its square): a prior centred on the
+device's own height is then a proper prior, and Gauss-Newton steps in ``u`` are not stalled
+at zero. The graph keeps ``u`` at zero or above with soft bounds (a negative ``u`` near the
+tag, at the end of an approach, would cancel the horizontal range); the residual itself is
+smooth through zero, so a tag at the device's height is not stuck at the bound.
 """
 
 from __future__ import annotations
@@ -130,7 +139,8 @@ def arc_phase_residual(pose_a: np.ndarray, radius_m: float, target: np.ndarray, 
     Args:
         pose_a: ``(x, y, theta)`` of the pose the reads are anchored to.
         radius_m: the arc radius ``a``.
-        target: ``(x, y)`` or ``(x, y, z)``, z the tag's height above the device's plane.
+        target: ``(x, y)`` or ``(x, y, u)``, ``u = z^2`` the squared height of the tag above
+            the device's plane (see the module's docstring).
         offsets: the offsets of the factor's runs (m,).
         reads: the reads.
         pose_b: for a MOVE, ``(x, y, theta)`` of the pose at the end of the step.

@@ -52,18 +52,31 @@ def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> t
 
 
 class Bounds:
-    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius): :func:`bounds_residual`
-    as a :class:`fg_rfid.dense_lm.NativeFactor`."""
+    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius), or on one coordinate of
+    a Point2 or Point3 (``point_dim``, ``index``; e.g. a target's squared height):
+    :func:`bounds_residual` as a :class:`fg_rfid.dense_lm.NativeFactor`."""
 
     residual_dim = 1
 
-    def __init__(self, key: int, lower: float, upper: float, sigma: float):
-        self.keys, self.dims = [key], [1]
+    def __init__(self, key: int, lower: float, upper: float, sigma: float, point_dim: int | None = None,
+                 index: int = 0):
+        self.keys, self.dims = [key], [1 if point_dim is None else point_dim]
         self.lower, self.upper, self.sigma = lower, upper, sigma
+        self.point_dim, self.index = point_dim, index
 
     def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
-        return r, jac if jacobian else None
+        if self.point_dim is None:
+            value = float(values.vector(self.keys[0])[0])
+        else:
+            value = float(values.point(self.keys[0], self.point_dim)[self.index])
+        r, jac = bounds_residual(value, self.lower, self.upper, self.sigma)
+        if not jacobian:
+            return r, None
+        if self.point_dim is not None:
+            full = np.zeros((1, self.point_dim))
+            full[0, self.index] = jac[0, 0]
+            jac = full
+        return r, jac
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
@@ -75,28 +88,31 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     """RSSI of a SCAN against the radar equation: ``(L - P0 + 40 log10(range)) / sigma``.
 
     ``L`` is the SCAN's RSSI with the device pointing at the tag, where it is
-    ``range = sqrt((|T - c| - a)^2 + z^2)`` from it (``z`` the height of a Point3 target); ``P0``
+    ``range = sqrt((|T - c| - a)^2 + u)`` from it (``u = z^2`` the squared height of a Point3
+    target, ``fg_rfid.factors.arc_phase``); ``P0``
     the unknown level at 1 m (tag, reader, cable). Jacobians are with respect to the pose (local
     tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
     at ``closest_m`` or more (a tag inside the arc would be touched).
     """
     # Scalar arithmetic: this runs for every SCAN at every linearisation.
     dx, dy = float(target[0]) - float(pose[0]), float(target[1]) - float(pose[1])
-    height = float(target[2]) if target.size == 3 else 0.0
+    height2 = float(target[2]) if target.size == 3 else 0.0
     centre_range = max(math.hypot(dx, dy), 1e-9)
     ux, uy = dx / centre_range, dy / centre_range
     ahead = centre_range - radius_m
     active = ahead > closest_m
     ahead = max(ahead, closest_m)
-    rng = math.hypot(ahead, height)
+    rng = math.sqrt(max(ahead * ahead + height2, closest_m * closest_m))
+    active_height = ahead * ahead + height2 > closest_m * closest_m
+    active = active and active_height
     r = np.array([(rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * math.log10(rng)) / sigma_db])
-    # d r / d range, and d range / d ahead = ahead / range, d range / d z = z / range.
+    # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
     slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
     along = slope * ahead / rng if active else 0.0
     c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
     h_pose = np.array([[-along * (ux * c + uy * s), -along * (uy * c - ux * s), 0.0]])
     h_radius = np.array([[-along]])
-    h_target = np.array([[along * ux, along * uy] + ([slope * height / rng] if target.size == 3 else [])])
+    h_target = np.array([[along * ux, along * uy] + ([0.5 * slope / rng if active_height else 0.0] if target.size == 3 else [])])
     h_reference = np.array([[-1.0 / sigma_db]])
     return r, [h_pose, h_radius, h_target, h_reference]
 

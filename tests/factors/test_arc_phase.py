@@ -42,7 +42,8 @@ def test_arc_phase_residual_jacobians(moving: bool, dim: int, seed: int) -> None
     pose_a = np.array([*rng.normal(0, 2, 2), rng.uniform(-3, 3)])
     pose_b = np.array([*rng.normal(0, 2, 2), rng.uniform(-3, 3)]) if moving else None
     radius = rng.uniform(0.3, 0.6)
-    target = rng.normal(0, 3, dim)
+    # A Point3 target's third coordinate is the squared height (fg_rfid.factors.arc_phase).
+    target = np.append(rng.normal(0, 3, 2), rng.uniform(0.0, 0.3, dim - 2))
     offsets = rng.normal(0, 3, runs)
     wobble = rng.normal(0, 0.02, 5)
     heading = rng.normal(0, 0.03, 3)

@@ -32,7 +32,7 @@ def test_log_range_rssi_and_bounds_jacobians(seed: int) -> None:
     def rssi(p=pose, a=radius, t=target, p0=level):
         return rssi_range_residual(p, a, t, p0, -62.0, 2.0)[0]
 
-    for tag in (target, np.append(target, rng.uniform(-1.0, 1.0))):
+    for tag in (target, np.append(target, rng.uniform(0.0, 1.0))):
         _, blocks = rssi_range_residual(pose, radius, tag, level, -62.0, 2.0)
         np.testing.assert_allclose(blocks[0], numeric_pose(lambda p: rssi(p=p, t=tag), pose), atol=1e-6)
         np.testing.assert_allclose(blocks[1], numeric_vector(lambda x: rssi(a=x[0], t=tag), np.array([radius])), atol=1e-6)

@@ -119,7 +119,7 @@ class HypothesisBank:
         for d in p.range_hypotheses_m:
             values = gtsam.Values(self.pending)
             xy = centre_xy + to_world @ np.array([-d * math.sin(bearing), d * math.cos(bearing)])
-            values.insert(TARGET, xy if self.target_dim == 2 else np.array([xy[0], xy[1], p.height_prior_m[0]]))
+            values.insert(TARGET, xy if self.target_dim == 2 else np.array([xy[0], xy[1], p.height_squared_prior_m2[0]]))
             # Each hypothesis is a proper prior on the target's position: log-normal in range and
             # uniform in bearing, p(T) = N(log r; log d, s) / (2 pi r^2). Its -log is
             # 0.5 ((log r - log d + 2 s^2) / s)^2 + 2 log d + const: a log-normal factor centred

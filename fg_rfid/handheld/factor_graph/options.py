@@ -71,10 +71,14 @@ class HandheldGraphOptions:
             converged together; the less likely one is dropped.
         report: ``mean`` reports the mixture's mean, ``mode`` the most likely hypothesis.
         min_run_reads: runs with fewer reads carry nothing but their own offset; skipped.
-        estimate_height: estimate the tag's height above the device plane (Point3 target; the
-            sign of the height is not observable, its size is, so it is taken positive).
-        height_prior_m: mean and sigma of that height's prior (the range depends on the height
-            squared, flat at zero, so a prior at zero would pin it there).
+        estimate_height: estimate the tag's height relative to the device's plane (a Point3
+            target whose third coordinate is the squared height, ``fg_rfid.factors.arc_phase``:
+            only the height's size is observable, and the range is linear in its square). The
+            reported distance stays the horizontal one. A tag on a shelf or the floor is often
+            0.2-0.5 m off the device's height; a plane model reads the extra range as distance.
+        height_squared_prior_m2: mean and sigma of the squared height's prior: centred on the
+            device's own height, one sigma a height of half a metre either way. Over several
+            SCANs the arcs' curvature and the steps between them measure it.
         max_iterations: Levenberg-Marquardt iterations per solve.
         relative_tolerance: Levenberg-Marquardt stops after a step whose predicted decrease is
             below this fraction of the cost (5e-3 of a cost of a few tens: about a tenth, a few
@@ -120,8 +124,8 @@ class HandheldGraphOptions:
     merge_mahalanobis: float = 0.5
     report: str = "mean"
     min_run_reads: int = 3
-    estimate_height: bool = False
-    height_prior_m: tuple[float, float] = (0.5, 0.5)
+    estimate_height: bool = True
+    height_squared_prior_m2: tuple[float, float] = (0.0, 0.25)
     max_iterations: int = 30
     relative_tolerance: float = 5e-3
     window_scans: int | None = 2

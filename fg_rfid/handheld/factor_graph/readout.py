@@ -98,14 +98,26 @@ class Readout:
         w = np.array([h.weight for h in self.bank])
         targets = np.array([self.bank.target(h) for h in self.bank])
         mean = w @ targets
-        covs = [gtsam.Marginals(h.graph, h.values).marginalCovariance(TARGET) for h in self.bank]
+        covs = [self._target_covariance(h) for h in self.bank]
         cov = sum(wi * (c + np.outer(x - mean, x - mean)) for wi, x, c in zip(w, targets, covs))
         tangential = np.array([-mean[1], mean[0]])
         cov[:2, :2] += first_pose.yaw_sigma_rad**2 * np.outer(tangential, tangential)
         return TargetEstimate(
-            x=float(mean[0]), y=float(mean[1]), z=float(mean[2]) if mean.size == 3 else None,
+            # The third coordinate is the squared height: z is its size (the sign is not observed).
+            x=float(mean[0]), y=float(mean[1]), z=math.sqrt(max(float(mean[2]), 0.0)) if mean.size == 3 else None,
             sigma_x=math.sqrt(cov[0, 0]), sigma_y=math.sqrt(cov[1, 1]), frame="first_scan", covariance=cov[:2, :2],
         )
+
+    def _target_covariance(self, h: Hypothesis) -> NDArray[np.float64]:
+        """The target's marginal covariance on the hypothesis's smoothed graph; where GTSAM
+        finds that system indeterminate (seen on simulated approach walks that end next to the
+        tag, where the smoothed solution of an unlikely hypothesis degenerates), the marginal of the last windowed solve, which the
+        per-SCAN estimates report."""
+        try:
+            return gtsam.Marginals(h.graph, h.values).marginalCovariance(TARGET)
+        except RuntimeError:
+            n = self.bank.target_dim
+            return np.array(h.covariance[:n, :n], dtype=float)
 
     def _hypothesis_estimate(self, h: Hypothesis, record: ScanRecord
                              ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

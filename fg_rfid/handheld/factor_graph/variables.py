@@ -2,7 +2,7 @@
 their values between ``gtsam.Values``.
 
 Keys: ``t0`` the target (Point2 in the frame of the user at the first SCAN; Point3 with
-``estimate_height``); ``x*`` a Pose2 of the user (position = arc centre, theta = facing) at
+``estimate_height``, its third coordinate the squared height); ``x*`` a Pose2 of the user (position = arc centre, theta = facing) at
 every SCAN's start and at the end of every TURN and MOVE; ``a*`` the arc radius of every SCAN
 (Vector1); ``n*`` one nuisance vector per phase factor (the runs' offsets, the wobble's and
 the heading error's spline coefficients); ``p0`` the RSSI level at 1 m.
