@@ -37,9 +37,10 @@ the device's plane: ``|T - P_i|^2 = (x - P_x)^2 + (y - P_y)^2 + u``. The range i
 ``u`` and its derivative is ``k / (2 |T - P_i|)`` at any height, where in ``z`` it is flat at
 ``z = 0`` (the sign of ``z`` is not observable, only its square): a prior centred on the
 device's own height is then a proper prior, and Gauss-Newton steps in ``u`` are not stalled
-at zero. The graph keeps ``u`` at zero or above with soft bounds (a negative ``u`` near the
-tag, at the end of an approach, would cancel the horizontal range); the residual itself is
-smooth through zero, so a tag at the device's height is not stuck at the bound.
+at zero. ``u`` is not bounded at zero: for a tag at the device's height the noise puts it
+either side, and a bound there (measured: soft bounds of 0.01 m^2) pulled the height cells'
+estimates back towards the plane model's, 0.09 -> 0.13 m median error with the tag 0.4 m below
+(stress cells, seeds 1-20). The range is floored just above zero.
 """
 
 from __future__ import annotations

@@ -52,31 +52,18 @@ def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> t
 
 
 class Bounds:
-    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius), or on one coordinate of
-    a Point2 or Point3 (``point_dim``, ``index``; e.g. a target's squared height):
-    :func:`bounds_residual` as a :class:`fg_rfid.dense_lm.NativeFactor`."""
+    """Soft bounds on a Vector1 variable (e.g. an arm's sweep radius): :func:`bounds_residual`
+    as a :class:`fg_rfid.dense_lm.NativeFactor`."""
 
     residual_dim = 1
 
-    def __init__(self, key: int, lower: float, upper: float, sigma: float, point_dim: int | None = None,
-                 index: int = 0):
-        self.keys, self.dims = [key], [1 if point_dim is None else point_dim]
+    def __init__(self, key: int, lower: float, upper: float, sigma: float):
+        self.keys, self.dims = [key], [1]
         self.lower, self.upper, self.sigma = lower, upper, sigma
-        self.point_dim, self.index = point_dim, index
 
     def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        if self.point_dim is None:
-            value = float(values.vector(self.keys[0])[0])
-        else:
-            value = float(values.point(self.keys[0], self.point_dim)[self.index])
-        r, jac = bounds_residual(value, self.lower, self.upper, self.sigma)
-        if not jacobian:
-            return r, None
-        if self.point_dim is not None:
-            full = np.zeros((1, self.point_dim))
-            full[0, self.index] = jac[0, 0]
-            jac = full
-        return r, jac
+        r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
+        return r, jac if jacobian else None
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.

@@ -49,9 +49,6 @@ from fg_rfid.signal import circular_mean, wrap_to_pi
 
 #: Prior sigma of a phase offset: free (any offset is possible), yet keeps the prior proper.
 _FREE_SIGMA = 1e4
-#: Sigma of the soft bound keeping the target's squared height at zero or above: a hundredth
-#: of a square metre, small against any height the phase can measure (0.1 m is 0.01 m^2).
-_HEIGHT_SQUARED_BOUND_M2 = 0.01
 
 
 class SessionGraph:
@@ -97,12 +94,11 @@ class SessionGraph:
         if self.target_dim == 2:
             self.add(gtsam.PriorFactorPoint2(TARGET, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, p.target_range_m)))
         else:
-            # The third coordinate is the squared height (fg_rfid.factors.arc_phase): a prior
-            # about the device's own height, and soft bounds at zero (no height is imaginary).
+            # The third coordinate is the squared height (fg_rfid.factors.arc_phase), its prior
+            # about the device's own height.
             mean, sigma = p.height_squared_prior_m2
             self.add(gtsam.PriorFactorPoint3(TARGET, np.array([0.0, 0.0, mean]), gtsam.noiseModel.Diagonal.Sigmas(
                 np.array([p.target_range_m, p.target_range_m, sigma]))))
-            self.add(Bounds(TARGET, 0.0, math.inf, sigma=_HEIGHT_SQUARED_BOUND_M2, point_dim=3, index=2))
 
     def add_radius(self, radius_key: int, previous_key: int | None) -> None:
         """A SCAN's radius: its prior, the arm's soft bounds, and the random walk from the

@@ -120,3 +120,17 @@ def test_no_scan_is_a_clear_error_and_an_empty_scan_has_no_estimate() -> None:
         HandheldGraph().add_turn(session.turns[0], session.yaw)
     with pytest.raises(EstimationError, match="unknown factor-graph option"):
         locate_factor_graph(session, no_such_option=1)
+
+
+def test_a_tag_below_the_device_gives_its_horizontal_distance() -> None:
+    """Issue 13: with the tag 0.4 m below the antenna, the default graph (the height estimated,
+    as its square) reports the horizontal distance; a plane model reads the extra range as
+    distance and ends too far."""
+    sim = simulate_handheld("exp2c", 20, channel_plan="etsi", scatterers=6, tag_height_offset_m=-0.4)
+    session = session_from_messages(sim.messages, sim.setup.phase_wrap_rad, sim.setup.target_epc)
+    truth = sim.truth.scans[-1].distance_m
+    with_height = locate_factor_graph(session)
+    assert abs(with_height.estimates[-1].distance_m - truth) < 0.1
+    assert with_height.target.z is not None and 0.0 <= with_height.target.z < 0.8
+    plane = locate_factor_graph(session, estimate_height=False)
+    assert plane.estimates[-1].distance_m - truth > 0.3
