@@ -77,8 +77,11 @@ class HandheldGraphOptions:
             reported distance stays the horizontal one. A tag on a shelf or the floor is often
             0.2-0.5 m off the device's height; a plane model reads the extra range as distance.
         height_squared_prior_m2: mean and sigma of the squared height's prior: centred on the
-            device's own height, one sigma a height of half a metre either way. Over several
-            SCANs the arcs' curvature and the steps between them measure it.
+            device's own height, one sigma 0.1 m^2 (a height of about 0.3 m either way). Over
+            several SCANs the arcs' curvature and the steps between them measure it. Measured
+            on the stress cells (``comparisons.stress``, seeds 1-20, exp2a/exp2c): 0.25 m^2 cost
+            the base cell 0.046 m median against the plane model's 0.033 m; 0.1 m^2 gives
+            0.028 m there and 0.09 m with the tag 0.4 m above or below (plane model: 0.20 m).
         max_iterations: Levenberg-Marquardt iterations per solve.
         relative_tolerance: Levenberg-Marquardt stops after a step whose predicted decrease is
             below this fraction of the cost (5e-3 of a cost of a few tens: about a tenth, a few
@@ -125,7 +128,7 @@ class HandheldGraphOptions:
     report: str = "mean"
     min_run_reads: int = 3
     estimate_height: bool = True
-    height_squared_prior_m2: tuple[float, float] = (0.0, 0.25)
+    height_squared_prior_m2: tuple[float, float] = (0.0, 0.1)
     max_iterations: int = 30
     relative_tolerance: float = 5e-3
     window_scans: int | None = 2
