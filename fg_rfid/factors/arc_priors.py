@@ -75,28 +75,31 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     """RSSI of a SCAN against the radar equation: ``(L - P0 + 40 log10(range)) / sigma``.
 
     ``L`` is the SCAN's RSSI with the device pointing at the tag, where it is
-    ``range = sqrt((|T - c| - a)^2 + z^2)`` from it (``z`` the height of a Point3 target); ``P0``
+    ``range = sqrt((|T - c| - a)^2 + u)`` from it (``u = z^2`` the squared height of a Point3
+    target, ``fg_rfid.factors.arc_phase``); ``P0``
     the unknown level at 1 m (tag, reader, cable). Jacobians are with respect to the pose (local
     tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
     at ``closest_m`` or more (a tag inside the arc would be touched).
     """
     # Scalar arithmetic: this runs for every SCAN at every linearisation.
     dx, dy = float(target[0]) - float(pose[0]), float(target[1]) - float(pose[1])
-    height = float(target[2]) if target.size == 3 else 0.0
+    height2 = float(target[2]) if target.size == 3 else 0.0
     centre_range = max(math.hypot(dx, dy), 1e-9)
     ux, uy = dx / centre_range, dy / centre_range
     ahead = centre_range - radius_m
     active = ahead > closest_m
     ahead = max(ahead, closest_m)
-    rng = math.hypot(ahead, height)
+    rng = math.sqrt(max(ahead * ahead + height2, closest_m * closest_m))
+    active_height = ahead * ahead + height2 > closest_m * closest_m
+    active = active and active_height
     r = np.array([(rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * math.log10(rng)) / sigma_db])
-    # d r / d range, and d range / d ahead = ahead / range, d range / d z = z / range.
+    # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
     slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
     along = slope * ahead / rng if active else 0.0
     c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
     h_pose = np.array([[-along * (ux * c + uy * s), -along * (uy * c - ux * s), 0.0]])
     h_radius = np.array([[-along]])
-    h_target = np.array([[along * ux, along * uy] + ([slope * height / rng] if target.size == 3 else [])])
+    h_target = np.array([[along * ux, along * uy] + ([0.5 * slope / rng if active_height else 0.0] if target.size == 3 else [])])
     h_reference = np.array([[-1.0 / sigma_db]])
     return r, [h_pose, h_radius, h_target, h_reference]
 

@@ -94,9 +94,9 @@ class SessionGraph:
         if self.target_dim == 2:
             self.add(gtsam.PriorFactorPoint2(TARGET, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, p.target_range_m)))
         else:
-            # Only the height's size is observable (the range depends on its square), so the
-            # height is taken positive, about a shelf's from a hand's.
-            mean, sigma = p.height_prior_m
+            # The third coordinate is the squared height (fg_rfid.factors.arc_phase), its prior
+            # about the device's own height.
+            mean, sigma = p.height_squared_prior_m2
             self.add(gtsam.PriorFactorPoint3(TARGET, np.array([0.0, 0.0, mean]), gtsam.noiseModel.Diagonal.Sigmas(
                 np.array([p.target_range_m, p.target_range_m, sigma]))))
 
