@@ -625,3 +625,122 @@ def couple_costs(
                 total += 1.0 - math.cos(harmonic * (measured[c] - kappa[c] * dd))
             cost[g, v] = total
     return cost
+
+
+@njit(cache=True)
+def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band: int, first: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Cholesky factorisation of a symmetric matrix ``hessian = fixed + rows`` (read where the
+    factorisation needs it, never summed whole) whose first ``n_band`` variables (in
+    ``order``) form a band and whose others (the border) couple with anything: a track's
+    states in time order and its runs' offsets (``fg_rfid.fixed.factor_graph.sliding``).
+
+    With ``P = hessian[order][:, order] = [[S, C], [C', O]]``: ``S = L L'`` (within the
+    envelope ``first``: row ``i`` of ``S`` is zero left of column ``first[i]``), ``Y = L^-1 C``,
+    ``O - Y'Y = M M'``. Costs ``n b^2 + n b m + n m^2`` for a band of ``n`` variables and
+    bandwidth ``b`` and a border of ``m``, not ``n^3``.
+
+    Returns:
+        ``(L, first, Y, M, ok)``: ``L[i, i - k]`` stored as ``L[i, k]`` for ``k <= b`` (the
+        band only), ``first`` the envelope made monotone; ``ok`` is ``False`` when the matrix
+        is not positive definite.
+    """
+    n = order.size
+    m = n - n_band
+    first = first.copy()
+    # a row's envelope starts no later than the next row's: the fill stays inside it
+    for i in range(n_band - 2, -1, -1):
+        first[i] = min(first[i], first[i + 1])
+    width = 1
+    for i in range(n_band):
+        width = max(width, i - first[i] + 1)
+    lower = np.zeros((n_band, width))  # lower[i, i - j] = L[i, j]
+    ok = True
+    for j in range(n_band):
+        for i in range(j, n_band):
+            if first[i] > j:
+                break
+            s = fixed[order[i], order[j]] + rows[order[i], order[j]]
+            for k in range(max(first[i], first[j]), j):
+                s -= lower[i, i - k] * lower[j, j - k]
+            if i == j:
+                if s <= 0.0:
+                    return lower, first, np.zeros((n_band, m)), np.zeros((m, m)), False
+                lower[j, 0] = math.sqrt(s)
+            else:
+                lower[i, i - j] = s / lower[j, 0]
+    y = np.zeros((n_band, m))
+    for c in range(m):
+        col = order[n_band + c]
+        for i in range(n_band):
+            s = fixed[order[i], col] + rows[order[i], col]
+            for k in range(first[i], i):
+                s -= lower[i, i - k] * y[k, c]
+            y[i, c] = s / lower[i, 0]
+    border = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            s = fixed[order[n_band + a], order[n_band + b]] + rows[order[n_band + a], order[n_band + b]]
+            for i in range(n_band):
+                s -= y[i, a] * y[i, b]
+            border[a, b] = s
+    tail = np.zeros((m, m))
+    for j in range(m):
+        d = border[j, j]
+        for k in range(j):
+            d -= tail[j, k] * tail[j, k]
+        if d <= 0.0:
+            return lower, first, y, tail, False
+        tail[j, j] = math.sqrt(d)
+        for i in range(j + 1, m):
+            s = border[i, j]
+            for k in range(j):
+                s -= tail[i, k] * tail[j, k]
+            tail[i, j] = s / tail[j, j]
+    return lower, first, y, tail, ok
+
+
+@njit(cache=True)
+def arrow_solve(lower: np.ndarray, first: np.ndarray, y: np.ndarray, tail: np.ndarray, order: np.ndarray,
+                rhs: np.ndarray) -> np.ndarray:
+    """``hessian^-1 rhs`` (rhs: (n, k)) from :func:`arrow_factor`'s factors, in the original order."""
+    n_band, m, k = lower.shape[0], tail.shape[0], rhs.shape[1]
+    n = n_band + m
+    z = np.empty((n, k))
+    for c in range(k):
+        # forward: L z_s = r_s, then M z_o = r_o - Y' z_s
+        for i in range(n_band):
+            s = rhs[order[i], c]
+            for q in range(first[i], i):
+                s -= lower[i, i - q] * z[q, c]
+            z[i, c] = s / lower[i, 0]
+        for a in range(m):
+            s = rhs[order[n_band + a], c]
+            for i in range(n_band):
+                s -= y[i, a] * z[i, c]
+            for q in range(a):
+                s -= tail[a, q] * z[n_band + q, c]
+            z[n_band + a, c] = s / tail[a, a]
+        # backward: M' x_o = z_o, then L' x_s = z_s - Y x_o
+        for a in range(m - 1, -1, -1):
+            s = z[n_band + a, c]
+            for q in range(a + 1, m):
+                s -= tail[q, a] * z[n_band + q, c]
+            z[n_band + a, c] = s / tail[a, a]
+        for i in range(n_band):
+            s = 0.0
+            for a in range(m):
+                s += y[i, a] * z[n_band + a, c]
+            z[i, c] -= s
+        for i in range(n_band - 1, -1, -1):
+            s = z[i, c]
+            # column i of L below the diagonal: the rows whose envelope reaches i
+            for q in range(i + 1, n_band):
+                if first[q] > i:
+                    break
+                s -= lower[q, q - i] * z[q, c]
+            z[i, c] = s / lower[i, 0]
+    out = np.empty((n, k))
+    for i in range(n):
+        out[order[i]] = z[i]
+    return out

@@ -77,10 +77,14 @@ Acquisition (a track's first ``acquisition_s``)
     lowest cost is taken once its lead is ``decision_margin`` or the window has reached
     ``max_acquisition_s``.
 Tracking
-    The window seeds GTSAM's ``IncrementalFixedLagSmoother`` (``lag_s``; ``lag_s=None``: a
-    plain ``ISAM2`` keeping everything). Each new state enters with one update, one interval
-    after its reads (a look-ahead of ``1 / state_rate_hz``), initialised by the constant-velocity
-    prediction corrected by the dwell velocities around it.
+    The window seeds the incremental solver: by default the native fixed-lag window of
+    :mod:`.sliding` (``backend="native"``: one Gauss-Newton step per update over the last
+    ``lag_s``, the compiled interval rows, no Python callbacks, the leaving states
+    marginalised), or GTSAM's ``IncrementalFixedLagSmoother`` over iSAM2
+    (``backend="isam2"``); ``lag_s=None``: a plain ``ISAM2`` keeping everything. Each new
+    state enters with one update, one interval after its reads (a look-ahead of
+    ``1 / state_rate_hz``), initialised by the constant-velocity prediction corrected by the
+    dwell velocities around it.
 Sharp turns
     When the velocity changes sharply, the window around the turn is solved again after
     ``TURN_SETTLE_S``, from the current estimate and from a turn model (the track before the
@@ -95,8 +99,8 @@ The collaborators, each in its module: :mod:`.options` (the options and the meth
 constants), :mod:`.intervals` (time base, intervals, dwells), :mod:`.runs` (channel runs and
 pair links), :mod:`.calibration` (reference-tag offsets), :mod:`.track_factors` (keys and
 factors), :mod:`.windows` (batch windows and their solver), :mod:`.seeding` (hyperbola and
-dwell seeds), :mod:`.acquisition`, :mod:`.turns`, :mod:`.smoother` (iSAM2 and its
-bookkeeping), :mod:`.tracker` (the streaming tracker) and :mod:`.offline` (a recording's
+dwell seeds), :mod:`.acquisition`, :mod:`.turns`, :mod:`.sliding` (the native fixed-lag
+window), :mod:`.smoother` (the solver and its bookkeeping), :mod:`.tracker` (the streaming tracker) and :mod:`.offline` (a recording's
 smoothed track). Where the
 time goes: ``comparisons/results/fixed_fg/README.md``.
 """

@@ -38,7 +38,12 @@ class TrackerOptions:
         decision_margin: cost lead (0.5 chi^2 units) the best acquisition hypothesis needs
             to be taken before ``max_acquisition_s``.
         area_margin_m: how far outside the setup's area a seed may lie.
-        lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2).
+        backend: the incremental solver: ``native`` (a dense fixed-lag window with the states
+            that leave it marginalised, :mod:`.sliding`) or ``isam2`` (GTSAM's
+            ``IncrementalFixedLagSmoother`` over iSAM2, with Python callbacks).
+        lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2, whatever
+            the backend). A shorter lag is cheaper but smooths less: at 3 s the mean error on
+            the tuning seeds grows by a fifth to a third where the track is good.
         relinearize_threshold: iSAM2 relinearises a position that moved by more than this (m);
             offsets and velocities, which enter linearly, only after ``LINEAR_THRESHOLD``.
         relinearize_skip: iSAM2 checks for relinearisation every this many updates.
@@ -69,6 +74,7 @@ class TrackerOptions:
     max_acquisition_s: float = 3.0
     decision_margin: float = 15.0
     area_margin_m: float = 0.3
+    backend: str = "native"
     lag_s: float | None = 10.0
     relinearize_threshold: float = 0.05
     relinearize_skip: int = 1
@@ -82,6 +88,8 @@ class TrackerOptions:
     def __post_init__(self) -> None:
         if self.robust not in ("huber", "cauchy", "gaussian"):
             raise EstimationError(f"robust must be huber, cauchy or gaussian, not {self.robust!r}")
+        if self.backend not in ("native", "isam2"):
+            raise EstimationError(f"backend must be native or isam2, not {self.backend!r}")
         if self.state_dim not in (2, 3):
             raise EstimationError(f"state_dim must be 2 or 3, not {self.state_dim!r}")
         positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "sparse_accel_psd",

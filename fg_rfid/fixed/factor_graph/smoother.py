@@ -1,12 +1,13 @@
-"""The incremental solver (iSAM2, or GTSAM's fixed-lag smoother over it) and its bookkeeping:
-the states it holds and which track reports each, the estimates of the states that left the
-window, the live runs' timestamps and the cached marginal covariances."""
+"""The incremental solver (the native fixed-lag window of :mod:`.sliding`, or iSAM2 and GTSAM's
+fixed-lag smoother over it) and its bookkeeping: the states it holds and which track reports
+each, the estimates of the states that left the window, the live runs' timestamps and the
+cached marginal covariances."""
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import gtsam
@@ -14,8 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fg_rfid.estimate import TrackPoint
+from fg_rfid.factors import IntervalFactor
 from fg_rfid.fixed.factor_graph.intervals import StateClock
 from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
+from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import position_key
 from fg_rfid.geometry import Area
 
@@ -26,7 +29,7 @@ class Smoother:
     Args:
         clock: the states' times.
         dim: the states' dimension (2 or 3).
-        options: ``lag_s``, the relinearisation, covariance and history settings.
+        options: ``backend``, ``lag_s``, the relinearisation, covariance and history settings.
     """
 
     def __init__(self, clock: StateClock, dim: int, options: TrackerOptions):
@@ -44,15 +47,25 @@ class Smoother:
         self.live_runs: dict[int, int] = {}
 
     @property
+    def native(self) -> bool:
+        """Whether the solver is the native fixed-lag window (else GTSAM's)."""
+        return self.options.backend == "native" and self.options.lag_s is not None
+
+    @property
     def num_variables(self) -> int:
         """Variables the solver currently holds."""
-        return 0 if self._solver is None else int(self._solver.calculateEstimate().size())
+        if self._solver is None:
+            return 0
+        return self._solver.size if self.native else int(self._solver.calculateEstimate().size())
 
     def start(self) -> None:
         """Makes the solver, at the first track."""
         if self._solver is not None:
             return
         o = self.options
+        if self.native:
+            self._solver = SlidingWindow(self.dim, o.lag_s)
+            return
         params = gtsam.ISAM2Params()
         # offsets and velocities enter the residuals linearly (up to the wrap): only the
         # positions need relinearising
@@ -66,20 +79,31 @@ class Smoother:
         params.findUnusedFactorSlots = True
         self._solver = gtsam.ISAM2(params) if o.lag_s is None else gtsam.IncrementalFixedLagSmoother(o.lag_s, params)
 
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> bool:
+    def update(self, factors: Sequence[gtsam.NonlinearFactor | IntervalFactor], values: gtsam.Values,
+               stamps: dict[int, float]) -> bool:
         """One incremental update with new factors and variables (``stamps``: their times, s).
 
-        Returns ``False`` when iSAM2 finds its linear system indeterminate: the incremental
-        elimination of a track whose reads barely constrain it (sparse reads, a lost track's
-        tail still in the window) can lose positive definiteness, and GTSAM then throws. The
-        solver is then dropped (the states it held keep their last estimates, as if they had
-        left the window) and the caller ends the track; the next reads start a new solver.
+        Returns ``False`` when the solver finds its linear system indeterminate: the
+        incremental elimination of a track whose reads barely constrain it (sparse reads, a
+        lost track's tail still in the window) can lose positive definiteness (GTSAM then
+        throws). The solver is then dropped (the states it held keep their last estimates, as
+        if they had left the window) and the caller ends the track; the next reads start a new
+        solver.
         """
         try:
+            if self.native:
+                self._solver.update(factors, values, stamps)
+                return True
+            graph = gtsam.NonlinearFactorGraph()
+            for factor in factors:
+                graph.add(factor.custom_factor() if isinstance(factor, IntervalFactor) else factor)
             if self.options.lag_s is None:
                 self._solver.update(graph, values)
             else:
                 self._solver.update(graph, values, stamps)
+        except IndeterminateSystem:
+            self._drop_solver()
+            return False
         except RuntimeError as exc:
             if "Indeterminate" not in str(exc):
                 raise
@@ -141,21 +165,30 @@ class Smoother:
 
     def position(self, key: int) -> NDArray:
         """The estimate of a position variable."""
+        if self.native:
+            return self._solver.value(key)
         if self.dim == 2:
             return self._solver.calculateEstimatePoint2(key)
         return self._solver.calculateEstimatePoint3(key)
 
     def velocity(self, key: int) -> NDArray:
         """The estimate of a velocity variable."""
+        if self.native:
+            return self._solver.value(key)
         return self._solver.calculateEstimateVector(key)
 
     def offset(self, key: int) -> float:
         """The estimate of a run's offset."""
+        if self.native:
+            return float(self._solver.value(key)[0])
         return self._solver.calculateEstimateDouble(key)
 
     def marginal(self, key: int) -> NDArray[np.float64]:
         """Marginal covariance of one variable, from the iSAM2 Bayes tree (the fixed-lag
-        smoother's own ``marginalCovariance`` is an order of magnitude slower)."""
+        smoother's own ``marginalCovariance`` is an order of magnitude slower), or from the
+        native window's normal equations."""
+        if self.native:
+            return self._solver.marginal(key)
         isam = self._solver if self.options.lag_s is None else self._solver.getISAM2()
         return np.asarray(isam.marginalCovariance(key))
 
@@ -192,7 +225,13 @@ class Smoother:
         iterations: those held as they are now, the others as they left the window."""
         if self._solver is not None:
             for _ in range(self.options.final_iterations):
-                self._solver.update()
+                if not self.native:
+                    self._solver.update()
+                    continue
+                try:
+                    self._solver.iterate()
+                except IndeterminateSystem:
+                    break
         points = dict(self._history)
         # with the full iSAM2 the marginals are the smoothed ones; within a lag, as stored
         fresh = True if self.options.lag_s is None and self.options.compute_covariance else None

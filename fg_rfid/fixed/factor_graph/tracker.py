@@ -339,7 +339,7 @@ class FactorGraphTracker:
             stamps[offset_key(run)] = stamp(t_ns)
         tic = time.perf_counter()
         smoother.retire(t(ks[-1]))
-        if not smoother.update(batch.factor_graph(), batch.window.values(solution), stamps):
+        if not smoother.update([*batch.priors, *batch.window.factors], batch.window.values(solution), stamps):
             self._end_track()
             return []
         self.update_times_s.append(time.perf_counter() - tic)
@@ -373,13 +373,12 @@ class FactorGraphTracker:
         values = gtsam.Values()
         values.insert(position_key(track, k + 1), p_next)
         values.insert(velocity_key(track, k + 1), v_next)
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(self.factors.motion_factor(track, k))
+        graph = [self.factors.motion_factor(track, k)]
         if self.plane.dim == 3:
-            graph.add(self.factors.height_prior(position_key(track, k + 1)))
+            graph.append(self.factors.height_prior(position_key(track, k + 1)))
         if factor is not None:
             self.factors.initial_offsets(interval, factor, p_k, p_next, values)
-            graph.add(factor.custom_factor())
+            graph.append(factor)
         t_new = self.clock.t(k + 1)
         stamps = {position_key(track, k + 1): stamp(t_new), velocity_key(track, k + 1): stamp(t_new)}
 

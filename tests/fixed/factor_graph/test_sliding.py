@@ -1,0 +1,100 @@
+"""SlidingWindow: the native fixed-lag smoother against GTSAM's batch solution."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from fg_rfid.errors import EstimationError
+from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph
+from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
+from fg_rfid.fixed.factor_graph.track_factors import offset_key, position_key, velocity_key
+from fg_rfid.fixed.inputs import open_fixed
+
+DT = 0.1
+
+
+def _chain(n, seed):
+    """A linear-Gaussian track of ``n`` states: a prior on the first, white-noise-acceleration
+    motion factors, noisy position priors on every state (what the reads would say) and, off the
+    motion model, a run offset with a prior of its own, stamped at state 3: factors by the
+    state they end at."""
+    rng = np.random.default_rng(seed)
+    q = np.full(2, 0.5)
+    steps = []
+    for k in range(n):
+        factors = []
+        if k == 0:
+            factors += [gtsam.PriorFactorPoint2(position_key(1, 0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, 1.0)),
+                        gtsam.PriorFactorVector(velocity_key(1, 0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, 1.0))]
+        else:
+            factors.append(gtsam.WnoaMotionFactorPoint2(
+                gtsam.StateData(position_key(1, k - 1), velocity_key(1, k - 1), (k - 1) * DT),
+                gtsam.StateData(position_key(1, k), velocity_key(1, k), k * DT), q))
+        factors.append(gtsam.PriorFactorPoint2(position_key(1, k), rng.normal(0.1 * k, 0.05, 2),
+                                               gtsam.noiseModel.Isotropic.Sigma(2, 0.05)))
+        if k == 3:
+            factors.append(gtsam.PriorFactorDouble(offset_key(7), 0.3, gtsam.noiseModel.Isotropic.Sigma(1, 0.2)))
+        steps.append(factors)
+    return steps
+
+
+def test_marginalisation_is_exact_on_a_linear_track():
+    """On a linear-Gaussian problem the Schur complement loses nothing: the states still in
+    the window, and their marginal covariances, are the batch solution's over every state."""
+    n = 60
+    steps = _chain(n, 3)
+    window = SlidingWindow(2, lag_s=1.0)
+    graph, initial = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k, factors in enumerate(steps):
+        values = gtsam.Values()
+        values.insert(position_key(1, k), np.zeros(2))
+        values.insert(velocity_key(1, k), np.zeros(2))
+        stamps = {position_key(1, k): k * DT, velocity_key(1, k): k * DT}
+        if k == 3:
+            values.insert(offset_key(7), 0.0)
+            stamps[offset_key(7)] = k * DT
+        window.update(factors, values, stamps)
+        for factor in factors:
+            graph.add(factor)
+        initial.insert(values)
+    batch = gtsam.GaussNewtonOptimizer(graph, initial).optimize()
+    marginals = gtsam.Marginals(graph, batch)
+    # the window keeps about a lag's states (plus the batch it marginalises at once) and lets
+    # the offset of state 3 go with it
+    assert 10 <= window.size / 2 <= 17
+    assert offset_key(7) not in window and position_key(1, 0) not in window
+    for k in range(n - 10, n):
+        np.testing.assert_allclose(window.value(position_key(1, k)), batch.atPoint2(position_key(1, k)), atol=1e-9)
+        np.testing.assert_allclose(window.value(velocity_key(1, k)), batch.atVector(velocity_key(1, k)), atol=1e-9)
+        np.testing.assert_allclose(window.marginal(position_key(1, k)),
+                                   marginals.marginalCovariance(position_key(1, k)), rtol=1e-6, atol=1e-12)
+
+
+def test_an_unconstrained_variable_is_an_indeterminate_system():
+    window = SlidingWindow(2, lag_s=1.0)
+    values = gtsam.Values()
+    values.insert(position_key(1, 0), np.zeros(2))
+    values.insert(velocity_key(1, 0), np.zeros(2))
+    prior = gtsam.PriorFactorPoint2(position_key(1, 0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, 1.0))
+    with pytest.raises(IndeterminateSystem):
+        window.update([prior], values, {position_key(1, 0): 0.0, velocity_key(1, 0): 0.0})
+
+
+def test_native_and_isam2_backends_track_alike(straight):
+    path, sim = straight
+    model = ExactHyperbolaSolver(sim.truth.geometry)
+    tracks = {}
+    for backend in ("native", "isam2"):
+        result = track_factor_graph(open_fixed(path, None, model), backend=backend)
+        t, xy = result.as_arrays()
+        tracks[backend] = (t, xy, np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1))
+    (t_n, xy_n, e_n), (t_i, xy_i, e_i) = tracks["native"], tracks["isam2"]
+    np.testing.assert_array_equal(t_n, t_i)
+    assert e_n.mean() < 0.03 and e_n.mean() < 1.2 * e_i.mean() + 0.002
+    assert np.abs(xy_n - xy_i).max() < 0.05
+
+
+def test_the_backend_is_checked(straight):
+    path, sim = straight
+    with pytest.raises(EstimationError, match="backend"):
+        track_factor_graph(open_fixed(path, None, ExactHyperbolaSolver(sim.truth.geometry)), backend="ceres")
