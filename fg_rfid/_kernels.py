@@ -631,7 +631,8 @@ def couple_costs(
 def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band: int, first: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """Cholesky factorisation of a symmetric matrix ``hessian = fixed + rows`` (read where the
-    factorisation needs it, never summed whole) whose first ``n_band`` variables (in
+    factorisation needs it, never summed whole; ``rows`` is zeroed where read, both halves, so
+    that a scratch matrix written only there comes back clean) whose first ``n_band`` variables (in
     ``order``) form a band and whose others (the border) couple with anything: a track's
     states in time order and its runs' offsets (``fg_rfid.fixed.factor_graph.sliding``).
 
@@ -661,6 +662,7 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
             if first[i] > j:
                 break
             s = fixed[order[i], order[j]] + rows[order[i], order[j]]
+            rows[order[i], order[j]] = rows[order[j], order[i]] = 0.0
             for k in range(max(first[i], first[j]), j):
                 s -= lower[i, i - k] * lower[j, j - k]
             if i == j:
@@ -674,6 +676,7 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
         col = order[n_band + c]
         for i in range(n_band):
             s = fixed[order[i], col] + rows[order[i], col]
+            rows[order[i], col] = rows[col, order[i]] = 0.0
             for k in range(first[i], i):
                 s -= lower[i, i - k] * y[k, c]
             y[i, c] = s / lower[i, 0]
@@ -681,6 +684,7 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
     for a in range(m):
         for b in range(m):
             s = fixed[order[n_band + a], order[n_band + b]] + rows[order[n_band + a], order[n_band + b]]
+            rows[order[n_band + a], order[n_band + b]] = 0.0
             for i in range(n_band):
                 s -= y[i, a] * y[i, b]
             border[a, b] = s

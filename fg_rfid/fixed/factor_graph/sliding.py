@@ -78,6 +78,8 @@ class SlidingWindow:
         self._newest = -np.inf
         # the quadratic 0.5 x'Hx - q'x of the linear factors and the marginalised past
         self._capacity = np.zeros((0, 0))  # the quadratic's storage, _h its top-left n x n
+        # the rows' J'J of a step, zero between steps (a fresh matrix a step costs its pages)
+        self._scratch = np.zeros((0, 0))
         self._h = self._capacity
         self._q = np.zeros(0)
         self._rank: dict[int, tuple[int, str]] = {}  # key -> (symbol index, kind): the time order
@@ -169,6 +171,7 @@ class SlidingWindow:
         order, n_band, first = self._ordering()
         *factors, ok = _kernels.arrow_factor(fixed, rows, order, n_band, first)
         if not ok:
+            self._scratch = np.zeros((0, 0))  # left half read
             raise IndeterminateSystem("the window's normal equations are not positive definite")
         return (*factors, order)
 
@@ -304,7 +307,10 @@ class SlidingWindow:
     def _normal_equations(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The quadratic's Hessian, the rows' ``J'J`` (apart: only the band and the border of
         either are ever read), and the gradient ``q - H x - J'r``."""
-        rows_hessian = np.zeros(self._h.shape)
+        n = self.x.size
+        if self._scratch.shape[0] < n:
+            self._scratch = np.zeros(self._capacity.shape)
+        rows_hessian = self._scratch[:n, :n]  # zero: the factorisation clears what it reads
         gradient = self._q - self._h @ self.x
         self._add_gradient(rows_hessian, gradient, self._rows, self._row_columns)
         return self._h, rows_hessian, gradient
