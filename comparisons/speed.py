@@ -54,6 +54,8 @@ HANDHELD_WALKS = (("exp2a", 1001), ("exp1a", 1002), ("exp1c", 1003), ("random", 
 #: The realistic recordings: the stress matrix's base with a pair dropping out now and then.
 REALISTIC = {**FIXED_BASE, "dropouts_per_min": 2.0, "dropout_scope": "pair", "dropout_length_s": (1.0, 3.0)}
 #: Issue 14's goals.
+#: The tracker's other solver, on the first recording: the native fixed-lag window.
+OTHER_SOLVER = {"backend": "native"}
 GOALS = {"tracker_real_time_factor": 300.0, "tracker_update_median_ms": 1.0, "handheld_scan_median_ms": 5.0,
          "info_s": 0.5, "command_overhead_s": 0.5, "training_s": 120.0, "training_error_m": 0.02}
 
@@ -100,15 +102,16 @@ def startup(repeats: int) -> dict[str, Any]:
     return out
 
 
-def _track_one(path: Path) -> dict[str, Any]:
-    """One ``track`` call, as the library's offline path does it, keeping the tracker's update times."""
+def _track_one(path: Path, **options: Any) -> dict[str, Any]:
+    """One ``track`` call, as the library's offline path does it (with the tracker's
+    ``options``, default: its defaults), keeping the tracker's update times."""
     from fg_rfid.fixed.factor_graph import tracker_over
     from fg_rfid.fixed.inputs import open_fixed
 
     tic = time.perf_counter()
     fixed = open_fixed(path, progress=False)
     rec = fixed.recording
-    tracker = tracker_over(fixed)
+    tracker = tracker_over(fixed, **options)
     positions = tracker.smoothed()
     wall = time.perf_counter() - tic
     truth = rec.truth_tag_positions()
@@ -117,7 +120,10 @@ def _track_one(path: Path) -> dict[str, Any]:
     true = np.stack([np.interp(t, truth.t_ns, truth.x), np.interp(t, truth.t_ns, truth.y)], axis=1)
     duration = (int(truth.t_ns[-1]) - int(truth.t_ns[0])) * 1e-9
     updates = np.asarray(tracker.update_times_s) * 1e3
-    return {"recording": path.name, "duration_s": duration, "reads": len(rec.reads()), "wall_s": wall,
+    o = tracker.options
+    solver = f"{o.backend if o.lag_s is not None else 'isam2'}, lag {o.lag_s:g} s" if o.lag_s else "isam2, no lag"
+    return {"recording": path.name, "solver": solver, "baseline": bool(options), "duration_s": duration,
+            "reads": len(rec.reads()), "wall_s": wall,
             "real_time_factor": duration / wall, "states": len(positions),
             "update_median_ms": float(np.median(updates)), "update_p90_ms": float(np.percentile(updates, 90)),
             "mean_error_m": float(np.mean(np.linalg.norm(xy - true, axis=1))), "updates_ms": updates.tolist()}
@@ -136,6 +142,11 @@ def tracker(duration_s: float, long_s: float, seeds: int) -> list[dict[str, Any]
             simulate_fixed("human", seed, path, duration_s=duration, keep_messages=False, **REALISTIC)
             runs.append(_track_one(path))
             print(f"  tracker {name}: {runs[-1]['real_time_factor']:.1f}x real time", file=sys.stderr, flush=True)
+            if seed == REPORT_SEED:
+                # the same recording with the other solver, side by side
+                runs.append(_track_one(path, **OTHER_SOLVER))
+                print(f"  tracker {name} (native): {runs[-1]['real_time_factor']:.1f}x real time", file=sys.stderr,
+                      flush=True)
     return runs
 
 
@@ -199,14 +210,15 @@ def new_installation(train: bool) -> dict[str, Any]:
 def _summary(doc: dict[str, Any]) -> list[list[Any]]:
     """The goals against what was measured: (figure, goal, measured, met)."""
     rows: list[list[Any]] = []
-    realistic = [r for r in doc["tracker"] if "long" not in r["recording"]]
-    long = [r for r in doc["tracker"] if "long" in r["recording"]]
+    default = [r for r in doc["tracker"] if not r.get("baseline")]
+    realistic = [r for r in default if "long" not in r["recording"]]
+    long = [r for r in default if "long" in r["recording"]]
     for label, runs in (("tracker, realistic 90 s recordings (worst)", realistic), ("tracker, 10 minutes", long)):
         if runs:
             rtf = min(r["real_time_factor"] for r in runs)
             rows.append([f"{label}: real-time factor", f">= {GOALS['tracker_real_time_factor']:g}x", f"{rtf:.1f}x",
                          rtf >= GOALS["tracker_real_time_factor"]])
-    updates = np.concatenate([r["updates_ms"] for r in doc["tracker"]])
+    updates = np.concatenate([r["updates_ms"] for r in default])
     med = float(np.median(updates))
     rows.append(["tracker: update per state, median", f"<= {GOALS['tracker_update_median_ms']:g} ms", f"{med:.2f} ms",
                  med <= GOALS["tracker_update_median_ms"]])
@@ -256,7 +268,8 @@ def _plot(doc: dict[str, Any], path: Path) -> None:
     axes[0].legend(fontsize=8)
     for r in doc["tracker"]:
         ms = np.sort(r["updates_ms"])
-        axes[1].plot(ms, np.linspace(0, 1, ms.size), label=f"{r['recording']} ({r['real_time_factor']:.0f}x real time)")
+        axes[1].plot(ms, np.linspace(0, 1, ms.size), ls=":" if r.get("baseline") else "-",
+                     label=f"{r['recording']}, {r.get('solver', '')} ({r['real_time_factor']:.0f}x real time)")
     axes[1].axvline(GOALS["tracker_update_median_ms"], color="k", ls="--", label="goal: 1 ms median")
     axes[1].set(xscale="log", xlabel="update per state (ms)", ylabel="fraction of updates", title="fixed-antenna tracker")
     axes[1].legend(fontsize=7)
@@ -269,8 +282,9 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
     """``README.md`` and ``speed.png`` of a results document."""
     m = doc["machine"]
     rows = _summary(doc)
-    tracker_rows = [[r["recording"], r["duration_s"], r["reads"], r["wall_s"], r["real_time_factor"], r["states"],
-                     r["update_median_ms"], r["update_p90_ms"], r["mean_error_m"]] for r in doc["tracker"]]
+    tracker_rows = [[r["recording"], r.get("solver", ""), r["duration_s"], r["reads"], r["wall_s"],
+                     r["real_time_factor"], r["states"], r["update_median_ms"], r["update_p90_ms"], r["mean_error_m"]]
+                    for r in doc["tracker"]]
     walk_rows = [[f"{r['scenario']} {r['seed']}", len(r["fg_ms"]), float(np.median(r["fg_ms"])), r["fg_ms"][0],
                   float(np.median(r["pf_ms"])), r["pf_ms"][0]] for r in doc["handheld"]]
     start = [[name, wall] for name, wall in doc["startup"]["commands"].items()]
@@ -287,7 +301,10 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "## Goals", "", markdown_table(["figure", "goal", "measured", "met"], rows), "",
         "![speed](speed.png)", "",
         "## Tracker (realistic: offsets, ETSI hopping, reference tag, scatterers, pair dropouts)", "",
-        markdown_table(["recording", "length (s)", "reads", "track (s)", "x real time", "states",
+        "The tracker's default solver is GTSAM's fixed-lag smoother over iSAM2 (`backend=\"isam2\"`); "
+        "the first recording is tracked again with the native fixed-lag window (`backend=\"native\"`, "
+        "`fg_rfid/fixed/factor_graph/sliding.py`) for comparison (not in the goals).", "",
+        markdown_table(["recording", "solver", "length (s)", "reads", "track (s)", "x real time", "states",
                         "update median (ms)", "update p90 (ms)", "mean error (m)"], tracker_rows), "",
         "## Handheld: update per SCAN (ms)", "",
         markdown_table(["walk", "SCANs", "fg median", "fg first SCAN", "pf median", "pf first SCAN"], walk_rows), "",

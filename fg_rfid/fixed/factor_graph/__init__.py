@@ -77,11 +77,11 @@ Acquisition (a track's first ``acquisition_s``)
     lowest cost is taken once its lead is ``decision_margin`` or the window has reached
     ``max_acquisition_s``.
 Tracking
-    The window seeds the incremental solver: by default the native fixed-lag window of
-    :mod:`.sliding` (``backend="native"``: one Gauss-Newton step per update over the last
-    ``lag_s``, the compiled interval rows, no Python callbacks, the leaving states
-    marginalised), or GTSAM's ``IncrementalFixedLagSmoother`` over iSAM2
-    (``backend="isam2"``); ``lag_s=None``: a plain ``ISAM2`` keeping everything. Each new
+    The window seeds the incremental solver: GTSAM's ``IncrementalFixedLagSmoother`` over
+    iSAM2 (``backend="isam2"``, the default; ``lag_s=None``: a plain ``ISAM2`` keeping
+    everything), or the native fixed-lag window of :mod:`.sliding` (``backend="native"``:
+    one Gauss-Newton step per update over the last ``lag_s``, the compiled interval rows, no
+    Python callbacks, the leaving states marginalised). Each new
     state enters with one update, one interval after its reads (a look-ahead of
     ``1 / state_rate_hz``), initialised by the constant-velocity prediction corrected by the
     dwell velocities around it.

@@ -38,9 +38,13 @@ class TrackerOptions:
         decision_margin: cost lead (0.5 chi^2 units) the best acquisition hypothesis needs
             to be taken before ``max_acquisition_s``.
         area_margin_m: how far outside the setup's area a seed may lie.
-        backend: the incremental solver: ``native`` (a dense fixed-lag window with the states
-            that leave it marginalised, :mod:`.sliding`) or ``isam2`` (GTSAM's
-            ``IncrementalFixedLagSmoother`` over iSAM2, with Python callbacks).
+        backend: the incremental solver: ``isam2`` (GTSAM's ``IncrementalFixedLagSmoother``
+            over iSAM2, the interval factors as Python callbacks) or ``native`` (a fixed-lag
+            window solved in compiled loops, the states that leave it marginalised,
+            :mod:`.sliding`): 1.4-1.8x faster on the realistic recordings
+            (``comparisons/results/speed``), its tracks as accurate on some recordings and less
+            on others (the 10-minute report recording: 0.85 m against 0.69 m), so not the
+            default yet.
         lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2, whatever
             the backend). A shorter lag is cheaper but smooths less: at 3 s the mean error on
             the tuning seeds grows by a fifth to a third where the track is good.
@@ -74,7 +78,7 @@ class TrackerOptions:
     max_acquisition_s: float = 3.0
     decision_margin: float = 15.0
     area_margin_m: float = 0.3
-    backend: str = "native"
+    backend: str = "isam2"
     lag_s: float | None = 10.0
     relinearize_threshold: float = 0.05
     relinearize_skip: int = 1
