@@ -38,7 +38,16 @@ class TrackerOptions:
         decision_margin: cost lead (0.5 chi^2 units) the best acquisition hypothesis needs
             to be taken before ``max_acquisition_s``.
         area_margin_m: how far outside the setup's area a seed may lie.
-        lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2).
+        backend: the incremental solver: ``isam2`` (GTSAM's ``IncrementalFixedLagSmoother``
+            over iSAM2, the interval factors as Python callbacks) or ``native`` (a fixed-lag
+            window solved in compiled loops, the states that leave it marginalised,
+            :mod:`.sliding`): 1.4-1.8x faster on the realistic recordings
+            (``comparisons/results/speed``), its tracks as accurate on some recordings and less
+            on others (the 10-minute report recording: 0.85 m against 0.69 m), so not the
+            default yet.
+        lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2, whatever
+            the backend). A shorter lag is cheaper but smooths less: at 3 s the mean error on
+            the tuning seeds grows by a fifth to a third where the track is good.
         relinearize_threshold: iSAM2 relinearises a position that moved by more than this (m);
             offsets and velocities, which enter linearly, only after ``LINEAR_THRESHOLD``.
         relinearize_skip: iSAM2 checks for relinearisation every this many updates.
@@ -69,6 +78,7 @@ class TrackerOptions:
     max_acquisition_s: float = 3.0
     decision_margin: float = 15.0
     area_margin_m: float = 0.3
+    backend: str = "isam2"
     lag_s: float | None = 10.0
     relinearize_threshold: float = 0.05
     relinearize_skip: int = 1
@@ -82,6 +92,8 @@ class TrackerOptions:
     def __post_init__(self) -> None:
         if self.robust not in ("huber", "cauchy", "gaussian"):
             raise EstimationError(f"robust must be huber, cauchy or gaussian, not {self.robust!r}")
+        if self.backend not in ("native", "isam2"):
+            raise EstimationError(f"backend must be native or isam2, not {self.backend!r}")
         if self.state_dim not in (2, 3):
             raise EstimationError(f"state_dim must be 2 or 3, not {self.state_dim!r}")
         positive = ("state_rate_hz", "phase_sigma_rad", "link_sigma_rad", "accel_psd", "sparse_accel_psd",
