@@ -114,7 +114,8 @@ class Batch:
     x0: NDArray[np.float64]
 
     def factor_graph(self) -> gtsam.NonlinearFactorGraph:
-        """All the factors as one GTSAM graph, in their order (for the incremental solver)."""
+        """All the factors as one GTSAM graph, in their order: for GTSAM's own optimizers, against which
+        the tests check the dense window solver."""
         graph = gtsam.NonlinearFactorGraph()
         for factor in [*self.priors, *self.window.factors]:
             graph.add(factor.custom_factor() if isinstance(factor, IntervalFactor) else factor)
