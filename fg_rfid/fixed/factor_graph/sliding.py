@@ -33,7 +33,7 @@ from collections.abc import Mapping, Sequence
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import LinAlgError
+from numpy.linalg import LinAlgError  # scipy.linalg's is this one (the LAPACK calls of dense_lm raise it)
 
 from fg_rfid import _kernels
 from fg_rfid.dense_lm import _cho_solve, _cholesky, single_threaded_blas
