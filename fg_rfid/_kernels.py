@@ -428,21 +428,34 @@ def reader_dwells(
 
 
 @njit(cache=True)
-def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """``matrix^-1 rhs`` for a small symmetric positive definite ``matrix``, by Cholesky (a few
-    loops: LAPACK's wrappers cost numba seconds of compilation for a 10 x 10 system)."""
-    n = rhs.size
-    lower = np.zeros((n, n))
+def _cholesky_into(matrix: np.ndarray, lower: np.ndarray) -> bool:
+    """Writes the lower Cholesky factor of the small symmetric ``matrix`` into ``lower`` (zeros
+    above the diagonal); ``False`` when ``matrix`` is not positive definite (a few loops:
+    LAPACK's wrappers cost numba seconds of compilation for a 10 x 10 system)."""
+    n = matrix.shape[0]
     for j in range(n):
         d = matrix[j, j]
         for k in range(j):
             d -= lower[j, k] * lower[j, k]
+        if d <= 0.0:
+            return False
         lower[j, j] = math.sqrt(d)
         for i in range(j + 1, n):
             s = matrix[i, j]
             for k in range(j):
                 s -= lower[i, k] * lower[j, k]
             lower[i, j] = s / lower[j, j]
+    return True
+
+
+@njit(cache=True)
+def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``matrix^-1 rhs`` for a small symmetric positive definite ``matrix``, by Cholesky (NaN
+    when it is not positive definite)."""
+    n = rhs.size
+    lower = np.zeros((n, n))
+    if not _cholesky_into(matrix, lower):
+        return np.full(n, np.nan)
     return _cholesky_solve(lower, rhs)
 
 
@@ -660,7 +673,6 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
     for i in range(n_band):
         width = max(width, i - first[i] + 1)
     lower = np.zeros((n_band, width))  # lower[i, i - j] = L[i, j]
-    ok = True
     for j in range(n_band):
         for i in range(j, n_band):
             if first[i] > j:
@@ -693,18 +705,7 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
                 s -= y[i, a] * y[i, b]
             border[a, b] = s
     tail = np.zeros((m, m))
-    for j in range(m):
-        d = border[j, j]
-        for k in range(j):
-            d -= tail[j, k] * tail[j, k]
-        if d <= 0.0:
-            return lower, first, y, tail, False
-        tail[j, j] = math.sqrt(d)
-        for i in range(j + 1, m):
-            s = border[i, j]
-            for k in range(j):
-                s -= tail[i, k] * tail[j, k]
-            tail[i, j] = s / tail[j, j]
+    ok = _cholesky_into(border, tail)
     return lower, first, y, tail, ok
 
 

@@ -116,16 +116,7 @@ def iter_items(f: BinaryIO, record_size_limit: int) -> Iterator[McapRecord | Mes
 def iter_records(f: BinaryIO, record_size_limit: int) -> Iterator[McapRecord]:
     """Yields the header, schema, channel, message, metadata and attachment records of the MCAP
     file ``f`` in file order, the messages of each chunk in place of the chunk, then the footer.
-
-    Args:
-        f: the file, open for reading in binary mode at its start.
-        record_size_limit: the longest record to read (a corrupt length must not allocate more).
-
-    Raises:
-        InvalidMagic: no MCAP magic at the start or after the footer.
-        RecordLengthLimitExceeded: a record longer than ``record_size_limit``.
-        EOFError: the file ends inside a record, or before its footer.
-        ValueError: a chunk's content is inconsistent (a corrupt length or compression).
+    Arguments and errors as :func:`iter_items`, whose batches it opens one message at a time.
     """
     for item in iter_items(f, record_size_limit):
         if isinstance(item, MessageBatch):
