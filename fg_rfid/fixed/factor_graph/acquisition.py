@@ -154,8 +154,7 @@ class Acquisition:
         positions, _ = batch.window.states(x)
         intervals = batch.window.intervals
         times = np.array([self.clock.t(iv.k) for iv in intervals] + [self.clock.t(intervals[-1].k + 1)], dtype=float)
-        misfit = self.signal.misfit(int(times[0]), int(times[-1]), lambda t: np.column_stack(
-            [np.interp(t, times, positions[:, i]) for i in range(2)]), self.plane.plane_z)
+        misfit = self.signal.misfit(times, positions, self.plane.plane_z)
         return 0.0 if misfit is None else misfit
 
     def _hypotheses(self, t_mid_ns: int) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:

@@ -19,7 +19,6 @@ orientation, the body carrying it) cancels in the differences.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +48,6 @@ MAX_MOVES = 4
 #: How often a running track is checked (seconds).
 CHECK_EVERY_S = 1.0
 
-PositionAt = Callable[[NDArray[np.int64]], NDArray[np.float64]]
 
 
 class SignalStrength:
@@ -74,20 +72,24 @@ class SignalStrength:
         while self._reads and newest - int(self._reads[0][0][-1]) > KEPT_S * 1e9:
             self._reads.popleft()
 
-    def misfit(self, t0_ns: int, t1_ns: int, position_at: PositionAt, plane_z: float) -> float | None:
-        """``0.5 sum_a (m_a - mean m)^2 / ANTENNA_SIGMA_DB^2`` over the antennas read in
-        ``[t0_ns, t1_ns]``, ``m_a`` an antenna's mean of ``rssi + 40 log10 d_a`` along the track
-        ``position_at`` (the tag's unknown gain is the mean); ``None`` with too few reads."""
+    def misfit(self, times_ns: NDArray, positions: NDArray, plane_z: float,
+               shift: NDArray | None = None) -> float | None:
+        """``0.5 sum_a (m_a - mean m)^2 / ANTENNA_SIGMA_DB^2`` over the antennas read from
+        ``times_ns[0]`` to ``times_ns[-1]``, ``m_a`` an antenna's mean of ``rssi + 40 log10 d_a``
+        along the track through ``positions`` (x, y) at ``times_ns``, linear between them and
+        moved by ``shift`` (the tag's unknown gain is the mean); ``None`` with too few reads."""
         if not self._reads:
             return None
         t = np.concatenate([r[0] for r in self._reads])
         port = np.concatenate([r[1] for r in self._reads])
         rssi = np.concatenate([r[2] for r in self._reads])
-        inside = (t >= t0_ns) & (t <= t1_ns) & np.isin(port, list(self._antennas))
+        times_ns = np.asarray(times_ns, dtype=float)
+        inside = (t >= int(times_ns[0])) & (t <= int(times_ns[-1])) & np.isin(port, list(self._antennas))
         if np.count_nonzero(inside) < MIN_READS:
             return None
         t, port, rssi = t[inside], port[inside], rssi[inside]
-        xy = position_at(t)
+        offset = np.zeros(2) if shift is None else shift
+        xy = np.column_stack([np.interp(t, times_ns, positions[:, i]) + offset[i] for i in range(2)])
         xyz = np.column_stack([xy[:, 0], xy[:, 1], np.full(t.size, plane_z)])
         antenna = np.array([self._antennas[int(p)] for p in port])
         level = rssi + 40.0 * np.log10(np.maximum(np.linalg.norm(xyz - antenna, axis=1), 0.05))

@@ -358,17 +358,13 @@ class FactorGraphTracker:
         positions = np.array([smoother.position(position_key(track, k)) for k in ks])
         velocities = np.array([smoother.velocity(velocity_key(track, k)) for k in ks])
         times = np.array([self.clock.t(k) for k in ks], dtype=float)
-
-        def along(shift: NDArray) -> Any:
-            return lambda t: np.column_stack([np.interp(t, times, positions[:, i]) + shift[i] for i in range(2)])
-
-        now = self.signal.misfit(int(times[0]), int(times[-1]), along(np.zeros(2)), plane_z)
+        now = self.signal.misfit(times, positions, plane_z)
         if now is None or now < MIRROR_MARGIN:
             return []
         moves = []
         for place in mirror_candidates(self.geometry, positions[-1, :2]):
             shift = place - positions[-1, :2]
-            there = self.signal.misfit(int(times[0]), int(times[-1]), along(shift), plane_z)
+            there = self.signal.misfit(times, positions, plane_z, shift)
             if there is not None and now - there >= MIRROR_MARGIN:
                 moves.append((there, shift))
         if not moves:

@@ -54,7 +54,7 @@ def test_the_signal_strength_tells_a_mirror_image_from_the_tag():
     signal.add(reads)
     span = (int(reads.t_ns[0]), int(reads.t_ns[-1]))
     mirror = min(mirrors, key=lambda m: np.hypot(*(m - np.array([2.1, 0.4]))))
-    at = [signal.misfit(*span, lambda t, p=p: np.tile(p, (t.size, 1)), 1.0) for p in (STAND, mirror)]
+    at = [signal.misfit(np.array(span), np.array([p, p]), 1.0) for p in (STAND, mirror)]
     # 0.55 m from the first pair and 3.9 m from the second, where the visitor stands 1.8 m
     # and 2.65 m away: the stations' RSSI difference is off by 27 dB there
     assert at[0] < 2.0 and at[1] > at[0] + MIRROR_MARGIN
