@@ -24,7 +24,9 @@ report seeds 1001 and up (``REPORT_SEEDS_FROM``). Outputs in ``out_dir``: ``READ
 and every run's record) and one heat map PNG per estimator.
 
 Usage: ``python -m comparisons.stress [--quick] [--out DIR] [--seeds 1001 1002 ...] [--workers 2]``
-(``--report-only`` rewrites the README and heat maps of ``--out`` from its ``results.json``).
+(``--report-only`` rewrites the README and heat maps of ``--out`` from its ``results.json``;
+``--mode fixed --methods fg --cells base dwell`` runs a part of the matrix, for work on one
+estimator: its README covers only that part).
 """
 
 from __future__ import annotations
@@ -179,11 +181,37 @@ class StressPlan:
     fixed_paths: tuple[str, ...]
     seeds: tuple[int, ...]
     fixed_duration_s: float
+    handheld_methods: tuple[str, ...] = HANDHELD_METHODS
+    fixed_methods: tuple[str, ...] = FIXED_METHODS
 
 
 def _cells(cells: tuple[Cell, ...], labels: Iterable[str]) -> tuple[Cell, ...]:
     wanted = set(labels)
     return tuple(c for c in cells if c.label in wanted)
+
+
+def filtered(plan: StressPlan, seeds: Iterable[int] | None = None, mode: str | None = None,
+             methods: Iterable[str] | None = None, cells: Iterable[str] | None = None) -> StressPlan:
+    """Part of ``plan``: other seeds, one mode, some methods, the cells whose label holds a text.
+
+    A part answers one question quickly (one estimator on the cells it is being worked on); the
+    README and the figures that count come from the whole plan.
+    """
+    texts = tuple(cells or ())
+
+    def keep(all_cells: tuple[Cell, ...], this_mode: str) -> tuple[Cell, ...]:
+        if mode is not None and mode != this_mode:
+            return ()
+        return tuple(c for c in all_cells if not texts or any(t in c.label for t in texts))
+
+    wanted = set(methods) if methods else None
+    handheld, fixed = keep(plan.handheld_cells, "handheld"), keep(plan.fixed_cells, "fixed")
+    return StressPlan(
+        handheld, plan.handheld_scenarios, fixed, plan.fixed_paths, tuple(seeds) if seeds else plan.seeds,
+        plan.fixed_duration_s,
+        tuple(m for m in plan.handheld_methods if handheld and (wanted is None or m in wanted)),
+        tuple(m for m in plan.fixed_methods if fixed and (wanted is None or m in wanted)),
+    )
 
 
 #: The documented run (about 20 minutes on two shared cores).
@@ -202,8 +230,8 @@ QUICK = StressPlan(
 # -- jobs --------------------------------------------------------------------------------
 
 
-def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every handheld method on one walk of a cell; one record per method.
+def handheld_job(job: tuple[int, str, int, dict[str, Any], tuple[str, ...]]) -> list[dict[str, Any]]:
+    """The plan's handheld methods on one walk of a cell; one record per method.
 
     A walk whose session cannot be built (a SCAN without enough reads) fails for every method
     alike: that is what a user of any of them would see.
@@ -213,7 +241,7 @@ def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, An
     from fg_rfid.recording import COMMAND, READS, YAW, Commands, TagReads, YawSamples
     from fg_rfid.sim.handheld import simulate_handheld
 
-    cell, scenario, seed, options = job
+    cell, scenario, seed, options, methods = job
     head = {"cell": cell, "scenario": scenario, "seed": seed}
     sim = simulate_handheld(scenario, seed, **options)
     try:
@@ -225,11 +253,11 @@ def handheld_job(job: tuple[int, str, int, dict[str, Any]]) -> list[dict[str, An
             epc=sim.truth.target_epc,
         )
     except Exception as exc:  # noqa: BLE001 - a walk no method can use is a result, not a crash
-        return [{**head, "method": m, "failed": f"{type(exc).__name__}: {exc}"} for m in HANDHELD_METHODS]
+        return [{**head, "method": m, "failed": f"{type(exc).__name__}: {exc}"} for m in methods]
     final_scan = len(sim.truth.scans) - 1
     bound = handheld_bound(sim.truth, final_scan, float(options.get("phase_sigma_rad", 0.1)))
     records = []
-    for method in HANDHELD_METHODS:
+    for method in methods:
         try:
             result = locate_session(session, method, **({"seed": seed} if method == "pf" else {}))
         except Exception as exc:  # noqa: BLE001 - a failing method is a result
@@ -287,8 +315,8 @@ def longest_stretch_s(t_s: np.ndarray, off: np.ndarray) -> float:
     return longest
 
 
-def fixed_job(job: tuple[int, str, int, dict[str, Any], str]) -> list[dict[str, Any]]:
-    """Both fixed-antenna methods on one recording of a cell; one record per method."""
+def fixed_job(job: tuple[int, str, int, dict[str, Any], str, tuple[str, ...]]) -> list[dict[str, Any]]:
+    """The plan's fixed-antenna methods on one recording of a cell; one record per method."""
     from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver
     from fg_rfid.fixed.inputs import recording_geometry
     from fg_rfid.fixed.track import track
@@ -296,7 +324,7 @@ def fixed_job(job: tuple[int, str, int, dict[str, Any], str]) -> list[dict[str, 
     from fg_rfid.sim.fixed import simulate_fixed
     from nn_init.cache import model_path
 
-    cell, path_name, seed, options, arrangement = job
+    cell, path_name, seed, options, arrangement, methods = job
     head = {"cell": cell, "path": path_name, "seed": seed}
     records = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -305,7 +333,7 @@ def fixed_job(job: tuple[int, str, int, dict[str, Any], str]) -> list[dict[str, 
         geometry = recording_geometry(open_recording(path))
         network = model_path(geometry)
         bound = fixed_bound(sim, options)
-        for method in FIXED_METHODS:
+        for method in methods:
             if method == "nn-kf" and network is None:
                 records.append({**head, "method": method, "skipped": "no trained network for this geometry"})
                 continue
@@ -494,11 +522,11 @@ def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = 
     for k, cell in enumerate(plan.handheld_cells):
         options = {**HANDHELD_BASE, **cell.options}
         for scenario in cell.scenarios or plan.handheld_scenarios:
-            jobs += [("handheld", (k, scenario, seed, options)) for seed in plan.seeds]
+            jobs += [("handheld", (k, scenario, seed, options, plan.handheld_methods)) for seed in plan.seeds]
     for k, cell in enumerate(plan.fixed_cells):
         options = {**FIXED_BASE, "duration_s": plan.fixed_duration_s, **cell.options}
         for path in plan.fixed_paths:
-            jobs += [("fixed", (k, path, seed, options, cell.arrangement)) for seed in plan.seeds]
+            jobs += [("fixed", (k, path, seed, options, cell.arrangement, plan.fixed_methods)) for seed in plan.seeds]
     results = _run_jobs(jobs, workers)
     handheld = [r for (kind, _), rs in zip(jobs, results) if kind == "handheld" for r in rs]
     fixed = [r for (kind, _), rs in zip(jobs, results) if kind == "fixed" for r in rs]
@@ -506,14 +534,14 @@ def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = 
     handheld_cells = []
     for k, cell in enumerate(plan.handheld_cells):
         rs = [r for r in handheld if r["cell"] == k]
-        summary = {m: summarize_handheld_cell(rs, m) for m in HANDHELD_METHODS}
+        summary = {m: summarize_handheld_cell(rs, m) for m in plan.handheld_methods}
         for s in summary.values():
             s["meets_targets"] = handheld_meets_targets(s)
         handheld_cells.append({**asdict(cell), "scenarios": list(cell.scenarios or plan.handheld_scenarios), "summary": summary})
     fixed_cells = []
     for k, cell in enumerate(plan.fixed_cells):
         rs = [r for r in fixed if r["cell"] == k]
-        summary = {m: summarize_fixed_cell(rs, m) for m in FIXED_METHODS}
+        summary = {m: summarize_fixed_cell(rs, m) for m in plan.fixed_methods}
         for s in summary.values():
             s["meets_targets"] = fixed_meets_targets(s, cell.axis)
         fixed_cells.append({**asdict(cell), "paths": list(plan.fixed_paths), "summary": summary})
@@ -525,6 +553,7 @@ def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = 
         "load_average": [load_at_start, os.getloadavg()[0]],
         "seeds": {"run": list(plan.seeds), "kind": seed_kind(plan.seeds), "tuning": list(TUNING_SEEDS),
                   "report_from": REPORT_SEEDS_FROM},
+        "methods": {"handheld": list(plan.handheld_methods), "fixed": list(plan.fixed_methods)},
         "base": {"handheld": HANDHELD_BASE, "handheld_scenarios": list(plan.handheld_scenarios),
                  "fixed": FIXED_BASE, "fixed_paths": list(plan.fixed_paths), "fixed_duration_s": plan.fixed_duration_s},
         "targets": {"handheld": HANDHELD_TARGETS, "fixed": FIXED_TARGETS, "lost_m": LOST_M, "lost_after_s": LOST_AFTER_S},
@@ -591,7 +620,8 @@ def _heat_map(cells: list[dict[str, Any]], method: str, columns: tuple[tuple[str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    base = cells[0]["summary"][method]
+    base_cell = _on_axis(cells, "base")
+    base = base_cell["summary"][method] if base_cell else {}
     colour = np.full((len(cells), len(columns)), np.nan)
     text = []
     for i, cell in enumerate(cells):
@@ -601,7 +631,7 @@ def _heat_map(cells: list[dict[str, Any]], method: str, columns: tuple[tuple[str
             continue
         row = []
         for j, (key, _, kind) in enumerate(columns):
-            colour[i, j] = _badness(s[key], kind, base[key], s[runs_key])
+            colour[i, j] = _badness(s[key], kind, base.get(key), s[runs_key])
             value = s[key]
             row.append("-" if value is None else (f"{value:.0f}" if kind == "count" else f"{value:.3g}"))
         text.append(row)
@@ -624,16 +654,30 @@ def _rounded(value: Any) -> Any:
     return round(value, 3) if isinstance(value, float) else value
 
 
+def _methods(doc: dict[str, Any], mode: str) -> tuple[str, ...]:
+    """The methods a run measured in ``mode`` (a run filtered by ``--methods`` has fewer)."""
+    default = HANDHELD_METHODS if mode == "handheld" else FIXED_METHODS
+    return tuple(doc.get("methods", {}).get(mode, default)) if doc[mode] else ()
+
+
+def _on_axis(cells: list[dict[str, Any]], axis: str) -> dict[str, Any] | None:
+    """The cell of a special row (``base``, ``all``), or ``None`` when the run filtered it out."""
+    return next((c for c in cells if c["axis"] == axis), None)
+
+
 def _headline(doc: dict[str, Any]) -> list[str]:
     """The paragraph and table for the top README's Results section."""
     rows = []
-    for mode, methods, key in (("handheld", HANDHELD_METHODS, "median_distance_m"), ("fixed", FIXED_METHODS, "mean_error_m")):
+    keys = (("handheld", "median_distance_m"), ("fixed", "mean_error_m"))
+    for mode, key in keys:
         cells = doc[mode]
-        for method in methods:
+        base_cell, all_cell = _on_axis(cells, "base"), _on_axis(cells, "all")
+        for method in _methods(doc, mode):
             ran = [c for c in cells if c["summary"][method].get(key) is not None]
             if not ran:
                 continue
-            base, everything = cells[0]["summary"][method], cells[-1]["summary"][method]
+            base = base_cell["summary"][method] if base_cell else {}
+            everything = all_cell["summary"][method] if all_cell else {}
             worst = max(ran, key=lambda c: c["summary"][method][key])
             met = sum(c["summary"][method]["meets_targets"] for c in ran)
             failures = sum(c["summary"][method]["failed"] + c["summary"][method].get("lost", 0) for c in ran)
@@ -643,7 +687,10 @@ def _headline(doc: dict[str, Any]) -> list[str]:
             ])
     seeds = doc["seeds"]
     lead = []
-    for mode, methods, key in (("handheld", HANDHELD_METHODS, "median_distance_m"), ("fixed", FIXED_METHODS, "mean_error_m")):
+    for mode, key in keys:
+        methods = _methods(doc, mode)
+        if "fg" not in methods or len(methods) < 2:
+            continue
         # Cells where every method ran, and how many of them the factor graph has the lowest error in.
         shared = [c for c in doc[mode] if all(c["summary"][m].get(key) is not None for m in methods)]
         best = sum(min(methods, key=lambda m: c["summary"][m][key]) == "fg" for c in shared)
@@ -652,8 +699,11 @@ def _headline(doc: dict[str, Any]) -> list[str]:
     for mode, key, bound_key in (("handheld", "median_distance_m", "median_bound_distance_m"),
                                  ("fixed", "mean_error_m", "median_bound_m")):
         cells = doc[mode]
-        base = cells[0]["summary"]["fg"][key]
-        hard = [c for c in cells[1:] if base and (c["summary"]["fg"][key] or 0.0) > 2.0 * base]
+        if "fg" not in _methods(doc, mode):
+            continue
+        base_cell = _on_axis(cells, "base")
+        base = base_cell["summary"]["fg"][key] if base_cell else None
+        hard = [c for c in cells if c is not base_cell and base and (c["summary"]["fg"][key] or 0.0) > 2.0 * base]
         failing = [c for c in cells if c["summary"]["fg"]["failed"] or c["summary"]["fg"].get("lost")]
         if hard:
             notes.append(f"{mode} fg, cells over twice the base's {base:.3f} m (bound in brackets): " + ", ".join(
@@ -675,8 +725,7 @@ def _headline(doc: dict[str, Any]) -> list[str]:
         "",
         markdown_table(["mode", "method", "base", "everything at once", "worst cell", "cells on target", "failures"], rows),
         "",
-        "; ".join(lead) + ".",
-        "",
+        *(["; ".join(lead) + ".", ""] if lead else []),
         *[f"- {note}." for note in notes],
         "",
     ]
@@ -722,10 +771,9 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         f"{doc['targets']['lost_after_s']} s or longer.",
         "",
     ]
-    for mode, methods, columns, runs_key in (("handheld", HANDHELD_METHODS, HANDHELD_COLUMNS, "walks"),
-                                             ("fixed", FIXED_METHODS, FIXED_COLUMNS, "tracks")):
+    for mode, columns, runs_key in (("handheld", HANDHELD_COLUMNS, "walks"), ("fixed", FIXED_COLUMNS, "tracks")):
         cells = doc[mode]
-        for method in methods:
+        for method in _methods(doc, mode):
             if all(c["summary"][method][runs_key] == 0 for c in cells):
                 md += [f"## {mode}: {method}", "", "Skipped in every cell (no trained network for the geometries).", ""]
                 continue
@@ -762,20 +810,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
                         help=f"seeds to run (default: report seeds from {REPORT_SEEDS_FROM})")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2: both cores)")
+    parser.add_argument("--mode", choices=("handheld", "fixed"), default=None, help="run only this mode's cells")
+    parser.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                        help=f"run only these methods (handheld {', '.join(HANDHELD_METHODS)}; fixed {', '.join(FIXED_METHODS)})")
+    parser.add_argument("--cells", nargs="+", default=None, metavar="TEXT",
+                        help="run only the cells whose label contains one of these texts (e.g. base 'pi reader')")
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite README.md and the heat maps from the output folder's results.json")
     args = parser.parse_args(argv)
     plan = QUICK if args.quick else FULL
-    if args.seeds:
-        plan = StressPlan(plan.handheld_cells, plan.handheld_scenarios, plan.fixed_cells, plan.fixed_paths,
-                          tuple(args.seeds), plan.fixed_duration_s)
+    if args.methods and not set(args.methods) <= set(HANDHELD_METHODS) | set(FIXED_METHODS):
+        parser.error(f"--methods: unknown {sorted(set(args.methods) - set(HANDHELD_METHODS) - set(FIXED_METHODS))}")
+    plan = filtered(plan, seeds=args.seeds, mode=args.mode, methods=args.methods, cells=args.cells)
+    if not plan.handheld_cells and not plan.fixed_cells:
+        parser.error("no cell of the plan matches --mode and --cells")
     out = args.out or str(RESULTS_DIR / ("stress-quick" if args.quick else "stress"))
     if args.report_only:
         write_report(json.loads((Path(out) / "results.json").read_text()), Path(out))
         print(f"stress: rewrote {out}/README.md", file=sys.stderr)
         return 0
     command = "python -m comparisons.stress" + (" --quick" if args.quick else "") + (
-        f" --seeds {' '.join(str(s) for s in args.seeds)}" if args.seeds else "")
+        f" --seeds {' '.join(str(s) for s in args.seeds)}" if args.seeds else "") + (
+        f" --mode {args.mode}" if args.mode else "") + (f" --methods {' '.join(args.methods)}" if args.methods else "") + (
+        " --cells " + " ".join(repr(c) if " " in c else c for c in args.cells) if args.cells else "")
     doc = run(plan, out, workers=args.workers, command=command)
     print(f"stress: wrote {out}/README.md and results.json in {doc['wall_time_s']:.0f} s", file=sys.stderr)
     return 0

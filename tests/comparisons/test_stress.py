@@ -121,3 +121,23 @@ def test_fg_rfid_bench_stress_runs_the_checkouts_stress_matrix(monkeypatch):
     args = cli.build_parser().parse_args(["bench", "--stress", "--quick", "--workers", "1"])
     assert args.func(args) == 0
     assert calls == [("comparisons.stress", ["--quick", "--workers", "1"])]
+
+
+def test_a_filtered_plan_keeps_one_mode_some_methods_and_the_matching_cells():
+    part = stress.filtered(stress.FULL, seeds=[3], mode="fixed", methods=["fg"], cells=["dwell", "base"])
+    assert part.handheld_cells == ()
+    assert [c.label for c in part.fixed_cells] == ["base", "dwell 5 ms", "dwell 50 ms"]
+    assert (part.seeds, part.fixed_methods, part.handheld_methods) == ((3,), ("fg",), ())
+    assert stress.filtered(stress.FULL) == stress.FULL
+
+
+def test_a_part_of_the_matrix_runs_and_reports_only_what_it_ran(tmp_path):
+    part = stress.filtered(SMALL, mode="handheld", methods=["scan"], cells=["everything"])
+    doc = stress.run(part, tmp_path, workers=1)
+    assert doc["methods"] == {"handheld": ["scan"], "fixed": []}
+    assert [c["label"] for c in doc["handheld"]] == ["everything at once"] and doc["fixed"] == []
+    assert set(doc["handheld"][0]["summary"]) == {"scan"}
+    readme = (tmp_path / "README.md").read_text()
+    assert "## handheld: scan" in readme and "## handheld: fg" not in readme and "## fixed" not in readme
+    with pytest.raises(SystemExit):
+        stress.main(["--cells", "no such cell", "--out", str(tmp_path)])
