@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import RESULTS_DIR, crb
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, crb
 from comparisons.machine import cpu_name
 from fg_rfid import progress
 from fg_rfid.signal import wrap_deg
@@ -56,14 +56,15 @@ class BenchPlan:
     fixed_human_options: dict[str, Any] = field(default_factory=dict)
 
 
-#: Runs in CI: one seed of a few scenarios, under two minutes on two cores.
+#: Runs in CI: one seed of a few scenarios, under two minutes on two cores. Both plans run on
+#: report seeds (from ``REPORT_SEEDS_FROM``): the estimators' settings were chosen on seeds 1-20.
 QUICK = BenchPlan(
     handheld_scenarios=("exp1c", "exp2a", "random"),
-    handheld_seeds=(1,),
+    handheld_seeds=(REPORT_SEEDS_FROM,),
     guide_scenarios=("exp2a",),
-    guide_seeds=(1,),
+    guide_seeds=(REPORT_SEEDS_FROM,),
     fixed_paths=("straight", "human"),
-    fixed_seeds=(1,),
+    fixed_seeds=(REPORT_SEEDS_FROM,),
     handheld_options={"scatterers": 6, "channel_plan": "etsi"},
     fixed_human_options={"scatterers": 6, "channel_plan": "etsi", "reference_tags": 1},
 )
@@ -71,11 +72,11 @@ QUICK = BenchPlan(
 #: The documented full run.
 FULL = BenchPlan(
     handheld_scenarios=("exp1a", "exp1b", "exp1c", "exp2a", "exp2c", "random"),
-    handheld_seeds=tuple(range(1, 31)),
+    handheld_seeds=tuple(range(REPORT_SEEDS_FROM, REPORT_SEEDS_FROM + 30)),
     guide_scenarios=("exp2a", "exp2c", "random"),
-    guide_seeds=tuple(range(1, 21)),
+    guide_seeds=tuple(range(REPORT_SEEDS_FROM, REPORT_SEEDS_FROM + 20)),
     fixed_paths=("straight", "triangle", "random", "human"),
-    fixed_seeds=tuple(range(1, 11)),
+    fixed_seeds=tuple(range(REPORT_SEEDS_FROM, REPORT_SEEDS_FROM + 10)),
     handheld_options={"scatterers": 6, "channel_plan": "etsi"},
     fixed_human_options={"scatterers": 6, "channel_plan": "etsi", "reference_tags": 1},
 )
@@ -216,12 +217,13 @@ def guide_job(job: tuple[str, int, str, dict[str, Any], str | None]) -> dict[str
 # -- fixed antennas -----------------------------------------------------------------------
 
 
-def fixed_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Both fixed-antenna methods on one simulated recording; one record per method."""
+def fixed_job(job: tuple[str, int, dict[str, Any], bool]) -> list[dict[str, Any]]:
+    """Both fixed-antenna methods on one simulated recording; one record per method (with the
+    track, to be drawn, when the job's last item says so)."""
     from fg_rfid.fixed.track import track
     from fg_rfid.sim.fixed import simulate_fixed
 
-    path_name, seed, options = job
+    path_name, seed, options, keep_track = job
     records = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "fixed.mcap"
@@ -253,7 +255,7 @@ def fixed_job(job: tuple[str, int, dict[str, Any]]) -> list[dict[str, Any]]:
                     "duration_s": duration_s,
                     "speed_factor": duration_s / result.runtime_s if result.runtime_s > 0 else None,
                     "track": {"t_s": ((t - t[0]) * 1e-9).tolist(), "x": xy[:, 0].tolist(), "y": xy[:, 1].tolist(),
-                              "true_x": true[:, 0].tolist(), "true_y": true[:, 1].tolist()} if seed == 1 else None,
+                              "true_x": true[:, 0].tolist(), "true_y": true[:, 1].tolist()} if keep_track else None,
                     "bound_m": fixed_bound(sim, options),
                 }
             )
@@ -331,7 +333,7 @@ def run(plan: BenchPlan, out_dir: str | Path, workers: int = 2) -> dict[str, Any
     guide_jobs = [(s, seed, m, {}, str(out / f"guide_{s}_seed{seed}_{m}.png") if seed == plan.guide_seeds[0] else None)
                   for s in plan.guide_scenarios for seed in plan.guide_seeds for m in GUIDE_METHODS]
     fx_jobs = [
-        (p, seed, dict(plan.fixed_human_options if p == "human" else plan.fixed_options))
+        (p, seed, dict(plan.fixed_human_options if p == "human" else plan.fixed_options), seed == plan.fixed_seeds[0])
         for p in plan.fixed_paths
         for seed in plan.fixed_seeds
     ]

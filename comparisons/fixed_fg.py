@@ -32,7 +32,10 @@ variables sampled every simulated minute.
 Writes ``README.md`` (tables, criteria, machine, wall time), ``results.json`` and ``tracks.png``,
 ``update_times.png``, ``memory.png`` to ``comparisons/results/fixed_fg/``.
 
-Usage: ``python -m comparisons.fixed_fg [--quick] [--seeds 5] [--workers 1]``
+Seeds: report seeds from 1001 (``--first-seed``; the tracker's settings were chosen on seeds
+1-20); the speed and memory runs use seeds 1011 and 1012.
+
+Usage: ``python -m comparisons.fixed_fg [--quick] [--seeds 5] [--first-seed 1001] [--workers 1]``
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import RESULTS_DIR
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, seeds_note
 
 OUT = RESULTS_DIR / "fixed_fg"
 TABLE_PATHS = ("straight", "triangle", "random")
@@ -94,12 +97,13 @@ fine solution. The kernels compile once (about 10 s, then cached in `__pycache__
 costs about 0.2 s per process."""
 
 
-def accuracy_job(task: tuple[str, str, dict[str, Any], int]) -> list[dict[str, Any]]:
-    """Both methods on one simulated recording; one record per method."""
+def accuracy_job(task: tuple[str, str, dict[str, Any], int, bool]) -> list[dict[str, Any]]:
+    """Both methods on one simulated recording; one record per method (with the track, to be
+    drawn, when ``keep_track``)."""
     from fg_rfid.fixed.track import track
     from fg_rfid.sim.fixed import simulate_fixed
 
-    label, path_name, options, seed = task
+    label, path_name, options, seed, keep_track = task
     records = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.mcap"
@@ -127,9 +131,9 @@ def accuracy_job(task: tuple[str, str, dict[str, Any], int]) -> list[dict[str, A
                 runtime_s=float(result.runtime_s),
                 speed_factor=float(duration / result.runtime_s) if result.runtime_s > 0 else None,
                 hyperbola_floor_m=floor,
-                result=result if seed == 1 else None,
+                result=result if keep_track else None,
                 truth=(sim.truth.tracks[sim.truth.target_epc]["t_ns"], np.stack(
-                    [sim.truth.tracks[sim.truth.target_epc][k] for k in ("x", "y")], axis=1)) if seed == 1 else None,
+                    [sim.truth.tracks[sim.truth.target_epc][k] for k in ("x", "y")], axis=1)) if keep_track else None,
             )
             records.append(record)
     return records
@@ -162,7 +166,7 @@ def speed_job(duration_s: float) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "long.mcap"
-        sim = simulate_fixed("human", 11, path, duration_s=duration_s, keep_messages=False)
+        sim = simulate_fixed("human", REPORT_SEEDS_FROM + 10, path, duration_s=duration_s, keep_messages=False)
         fixed = open_fixed(path)
         rec = fixed.recording
         rec.reads()  # decoded before the clock starts, as track_factor_graph does
@@ -199,7 +203,7 @@ def memory_job(duration_s: float) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "hour.mcap"
-        simulate_fixed("human", 12, path, duration_s=duration_s, keep_messages=False)
+        simulate_fixed("human", REPORT_SEEDS_FROM + 11, path, duration_s=duration_s, keep_messages=False)
         fixed = open_fixed(path)
         rec = fixed.recording
         tracker = FactorGraphTracker(rec.setup, fixed.epc, model=fixed.model, keep_history=False)
@@ -377,8 +381,11 @@ def _markdown(doc: dict[str, Any], figures: list[str]) -> str:
     lines = [
         "# Fixed-antenna factor graph (`--method fg`) against the published NN + Kalman pipeline",
         "",
-        f"Produced by `python -m comparisons.fixed_fg{' --quick' if doc['quick'] else ''}` "
+        f"Produced by `python -m comparisons.fixed_fg{' --quick' if doc['quick'] else ''}"
+        f"{'' if doc['seed_list'][0] == REPORT_SEEDS_FROM else ' --first-seed ' + str(doc['seed_list'][0])}` "
         f"({doc['seeds']} seed(s) per row, arrangement D, the cached hyperbola network).",
+        "",
+        seeds_note(doc["seed_list"]) + f" Speed and memory runs: seeds {REPORT_SEEDS_FROM + 10} and {REPORT_SEEDS_FROM + 11}.",
         "",
         "## Done criteria",
         "",
@@ -431,7 +438,7 @@ def _markdown(doc: dict[str, Any], figures: list[str]) -> str:
         "",
         "![memory](memory.png)",
         "",
-        "## Tracks (seed 1)",
+        f"## Tracks (seed {doc['seed_list'][0]})",
         "",
     ]
     lines += [f"![{name}]({name})" for name in figures]
@@ -449,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Fixed-antenna factor graph vs NN + Kalman; speed and memory.")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 2-minute speed run, 10-minute memory run")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per row (default 5, quick 2)")
+    parser.add_argument("--first-seed", type=int, default=REPORT_SEEDS_FROM,
+                        help=f"first seed (default {REPORT_SEEDS_FROM}, the report seeds; 1 reruns the tuning seeds)")
     parser.add_argument("--workers", type=int, default=1, help="processes for the accuracy runs")
     parser.add_argument("--out", default=str(OUT), help="output directory")
     args = parser.parse_args(argv)
@@ -456,7 +465,8 @@ def main(argv: list[str] | None = None) -> int:
 
     seeds = args.seeds or (2 if args.quick else 5)
     tic = time.perf_counter()
-    tasks = [(label, path, options, seed) for label, path, options in ROWS for seed in range(1, seeds + 1)]
+    seed_list = list(range(args.first_seed, args.first_seed + seeds))
+    tasks = [(label, path, options, seed, seed == seed_list[0]) for label, path, options in ROWS for seed in seed_list]
     if args.workers > 1:
         with Pool(args.workers) as pool:
             chunks = pool.map(accuracy_job, tasks)
@@ -472,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "quick": args.quick,
         "seeds": seeds,
+        "seed_list": seed_list,
         "workers": args.workers,
         "summary": summary,
         "criteria": criteria(summary, speed, memory),

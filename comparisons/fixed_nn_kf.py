@@ -36,7 +36,10 @@ Writes ``README.md`` (table, machine, wall time), ``results.json`` (every run) a
 ``tracks.png`` (tracks against the truth, like the paper's Fig. 16) to
 ``comparisons/results/fixed_nn_kf/``.
 
-Usage: ``python -m comparisons.fixed_nn_kf [--seeds 5] [--quick] [--workers 1]``
+Seeds: report seeds from 1001 by default (``--first-seed``); the pipeline's settings are the
+paper's, chosen on none of them.
+
+Usage: ``python -m comparisons.fixed_nn_kf [--seeds 5] [--first-seed 1001] [--quick] [--workers 1]``
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import RESULTS_DIR
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, seeds_note
 
 OUT = RESULTS_DIR / "fixed_nn_kf"
 PATHS = ("straight", "triangle", "random", "human")
@@ -153,7 +156,7 @@ def run_one(task: tuple[str, str, str, str | None, dict[str, Any], int]) -> dict
         "rts_mean_m": float(np.mean(rts_err)),
         "rts_std_m": float(np.std(rts_err)),
         "runtime_s": float(result.runtime_s),
-        "plot": plot if seed == 0 and label == path_name and smoothing is None else None,
+        "plot": plot if label == path_name and smoothing is None else None,
     }
 
 
@@ -278,6 +281,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "Neural Networks*, Table I (simulation, arrangement D). Produced by "
         f"`{doc['command']}`.",
         "",
+        seeds_note(doc["seed_list"]) + " The pipeline runs with the paper's settings, tuned on none of them.",
+        "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
     ]
@@ -323,6 +328,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m comparisons.fixed_nn_kf", description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=5, help="seeds per path (default 5)")
+    parser.add_argument("--first-seed", type=int, default=REPORT_SEEDS_FROM,
+                        help=f"first seed (default {REPORT_SEEDS_FROM}, the report seeds)")
     parser.add_argument("--quick", action="store_true", help="2 seeds per path")
     parser.add_argument("--geometry", choices=(*GEOMETRIES, "both"), default="both", help="geometries to run")
     parser.add_argument("--workers", type=int, default=1, choices=(1, 2), help="processes (at most 2)")
@@ -344,13 +351,17 @@ def main(argv: list[str] | None = None) -> int:
             if report is not None
             else ""
         )
-    tasks = [(name, *variant, seed) for name in names for variant in VARIANTS for seed in range(seeds)]
+    seed_list = list(range(args.first_seed, args.first_seed + seeds))
+    tasks = [(name, *variant, seed) for name in names for variant in VARIANTS for seed in seed_list]
     if args.workers > 1:
         with Pool(args.workers) as pool:
             rows = pool.map(run_one, tasks)
     else:
         rows = [run_one(t) for t in tasks]
     for r in rows:
+        # tracks.png draws the first seed's tracks; the others keep only their figures.
+        if r["seed"] != seed_list[0]:
+            r["plot"] = None
         print(
             f"{r['geometry']:>9} {r['label']:>14} seed {r['seed']} {r['smoothing']:>7}: "
             f"NN {r['nn_mean_m']:.3f} m, KF {r['kf_mean_m']:.3f} m",
@@ -359,6 +370,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "command": "python -m comparisons.fixed_nn_kf " + " ".join(argv if argv is not None else sys.argv[1:]),
         "seeds": seeds,
+        "seed_list": seed_list,
         "workers": args.workers,
         "models": models,
         "machine": _machine(),

@@ -15,7 +15,10 @@ update per SCAN. A few closed-loop runs (``fg_rfid.handheld.guide``) add the suc
 Writes ``README.md`` (tables, machine, wall time), ``results.json`` and PNGs (error per
 iteration, coverage) to ``comparisons/results/handheld_fg/``.
 
-Usage: ``python -m comparisons.handheld_fg [--seeds 50] [--quick] [--workers 2]``
+Seeds: report seeds from ``REPORT_SEEDS_FROM`` (1001) by default; the graph's settings were
+chosen on seeds 1-20 (``--first-seed 1`` reruns those, in-sample).
+
+Usage: ``python -m comparisons.handheld_fg [--seeds 50] [--first-seed 1001] [--quick] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import RESULTS_DIR
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, seeds_note
 
 OUT = RESULTS_DIR / "handheld_fg"
 SCENARIOS = ("exp2a", "exp2c", "random")
@@ -228,9 +231,11 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
     lines = [
         "# Handheld factor graph vs the published particle filter",
         "",
-        f"{doc['runs']} simulated sessions: scenarios {', '.join(doc['scenarios'])}, seeds 0-{doc['seeds'] - 1}, "
+        f"{doc['runs']} simulated sessions: scenarios {', '.join(doc['scenarios'])}, {doc['seeds']} seeds each, "
         f"channel plan `{doc['channel_plan']}`, {doc['scatterers']} scatterers (multipath) in every scenario. "
         "Both estimators see the same reads; the estimate after every SCAN is compared with the truth at that SCAN.",
+        "",
+        seeds_note(doc["seed_list"]) + f" Closed loop: seeds {doc['guide_seed_list'][0]}-{doc['guide_seed_list'][-1]}.",
         "",
         "| figure | factor graph | particle filter | criterion | met |",
         "| --- | --- | --- | --- | --- |",
@@ -272,7 +277,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
     lines += ["", f"Machine: {m['cpu']} ({m['cpu_count']} cores), {m['platform']}, Python {m['python']}, numpy {m['numpy']}, "
               f"gtsam {m['gtsam']}. Wall time {doc['wall_time_s']:.0f} s.", "",
               "Plots: " + ", ".join(f"`{f}`" for f in doc["plots"]), "",
-              f"Reproduce: `python -m comparisons.handheld_fg --seeds {doc['seeds']}"
+              f"Reproduce: `python -m comparisons.handheld_fg --seeds {doc['seeds']} --first-seed {doc['seed_list'][0]}"
               f" --channel-plan {doc['channel_plan']} --scatterers {doc['scatterers']}`", ""]
     (out / "README.md").write_text("\n".join(lines))
 
@@ -280,6 +285,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m comparisons.handheld_fg", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50, help="seeds per scenario (default 50)")
+    parser.add_argument("--first-seed", type=int, default=REPORT_SEEDS_FROM,
+                        help=f"first seed (default {REPORT_SEEDS_FROM}, the report seeds; 1 reruns the tuning seeds)")
     parser.add_argument("--quick", action="store_true", help="8 seeds per scenario, 4 guide runs")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--channel-plan", default="fcc", choices=("fixed", "etsi", "fcc"))
@@ -293,15 +300,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     guide_seeds = 4 if args.quick else args.guide_seeds
     args.out.mkdir(parents=True, exist_ok=True)
     wall = time.perf_counter()
-    tasks = [(s, k, args.channel_plan, args.scatterers) for s in SCENARIOS for k in range(seeds)]
-    guide_tasks = [("random", k, method, args.channel_plan, args.scatterers) for method in ("fg", "pf") for k in range(guide_seeds)]
+    seed_list = list(range(args.first_seed, args.first_seed + seeds))
+    guide_seed_list = list(range(args.first_seed, args.first_seed + guide_seeds))
+    tasks = [(s, k, args.channel_plan, args.scatterers) for s in SCENARIOS for k in seed_list]
+    guide_tasks = [("random", k, method, args.channel_plan, args.scatterers) for method in ("fg", "pf") for k in guide_seed_list]
     with Pool(args.workers) as pool:
         all_runs = pool.map(run_one, tasks, chunksize=1)
         guides = pool.map(run_guide, guide_tasks, chunksize=1)
     runs = [r for r in all_runs if "session_failure" not in r]
     # The update time again, one session after another in this process: the pool's two workers
     # compete for the cores with each other (and with anything else running).
-    sequential = [run_one((s, k, args.channel_plan, args.scatterers)) for s in SCENARIOS for k in range(args.timing_seeds)]
+    sequential = [run_one((s, k, args.channel_plan, args.scatterers)) for s in SCENARIOS for k in seed_list[:args.timing_seeds]]
     # Every SCAN's update counts, the first (which builds the hypothesis bank) included.
     sequential_updates = np.array([t for run in sequential for t in run["update_s"]]) * 1e3
     updates = np.array([t for run in runs for t in run["update_s"]]) * 1e3
@@ -319,7 +328,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         summary["median_iterations"] = float(np.median([g["iterations"] for g in guides if g["method"] == method]))
         guide_doc[method] = summary
     doc: dict[str, Any] = {
-        "scenarios": list(SCENARIOS), "seeds": seeds, "runs": len(runs), "channel_plan": args.channel_plan,
+        "scenarios": list(SCENARIOS), "seeds": seeds, "seed_list": seed_list, "guide_seed_list": guide_seed_list,
+        "runs": len(runs), "channel_plan": args.channel_plan,
         "scatterers": args.scatterers,
         "metrics": {"fg": _metrics(runs, "fg"), "pf": _metrics(runs, "pf")},
         "per_iteration": {"fg": _per_iteration(runs, "fg"), "pf": _per_iteration(runs, "pf")},

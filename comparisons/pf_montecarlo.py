@@ -13,7 +13,10 @@ of the distance estimate the prior decides.
 Writes a Markdown report (tables per scenario and iteration), a CSV of every estimate and PNG
 plots like the paper's Figs. 16-18 to ``comparisons/results/pf/``.
 
-Usage: ``python -m comparisons.pf_montecarlo [--seeds 30] [--workers 2]``
+Seeds: report seeds from 1001 by default (``--first-seed``); the PF's parameters are the
+paper's, chosen on none of them.
+
+Usage: ``python -m comparisons.pf_montecarlo [--seeds 30] [--first-seed 1001] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from comparisons import RESULTS_DIR
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, seeds_note
 
 OUT = RESULTS_DIR / "pf"
 SCENARIOS = ("exp1a", "exp1b", "exp1c", "exp2a", "exp2c")
@@ -180,7 +183,7 @@ def _machine() -> str:
             f"Python {platform.python_version()}, numpy {np.__version__}")
 
 
-def _report(rows: list[dict], seeds: int, workers: int, wall_s: float) -> None:
+def _report(rows: list[dict], seeds: list[int], workers: int, wall_s: float) -> None:
     base = [r for r in rows if r["prior"] == "box"]
     facing = [r for r in base if abs(r["true_bearing_deg"]) <= FACING_DEG]
     close = [r for r in base if r["scenario"] in APPROACHING and r["true_distance_m"] <= 1.7]
@@ -189,11 +192,14 @@ def _report(rows: list[dict], seeds: int, workers: int, wall_s: float) -> None:
     lines = [
         "# The published particle filter on the simulated experiments",
         "",
-        f"Scenarios {', '.join(SCENARIOS)} of `fg_rfid.sim.handheld` (default options), seeds 0-{seeds - 1}; "
+        f"Scenarios {', '.join(SCENARIOS)} of `fg_rfid.sim.handheld` (default options), {len(seeds)} seeds each; "
         "the PF with the paper's parameters (M = 1000, N = 20, s_xy = 0.05 m, s_theta = 3 deg, s_a = 0.05 m), "
         "PF seed = scenario seed. Errors are estimate minus truth at each SCAN; bearings CCW-positive.",
         "",
-        f"Reproduce: `python -m comparisons.pf_montecarlo --seeds {seeds}` ({workers} worker processes).",
+        seeds_note(seeds) + " The PF runs with the paper's parameters, tuned on none of them.",
+        "",
+        f"Reproduce: `python -m comparisons.pf_montecarlo --seeds {len(seeds)} --first-seed {seeds[0]}` "
+        f"({workers} worker processes).",
         f"Machine: {_machine()}. Wall time {wall_s:.0f} s; PF time per SCAN (one iteration) "
         f"median {1e3 * np.median(_col(base, 'runtime_per_scan_s')):.1f} ms.",
         "",
@@ -241,10 +247,13 @@ def _report(rows: list[dict], seeds: int, workers: int, wall_s: float) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=30, help="seeds per scenario (default 30)")
+    parser.add_argument("--first-seed", type=int, default=REPORT_SEEDS_FROM,
+                        help=f"first seed (default {REPORT_SEEDS_FROM}, the report seeds)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes, at most 2 (default 2)")
     args = parser.parse_args(argv)
     workers = max(1, min(2, args.workers))
-    tasks = [(sc, seed, prior) for prior in PRIORS for sc in SCENARIOS for seed in range(args.seeds)]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    tasks = [(sc, seed, prior) for prior in PRIORS for sc in SCENARIOS for seed in seeds]
     start = time.perf_counter()
     with Pool(workers) as pool:
         rows = [row for part in pool.imap(run_one, tasks, chunksize=4) for row in part]
@@ -255,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
         writer.writeheader()
         writer.writerows(rows)
     _plots(rows)
-    _report(rows, args.seeds, workers, wall)
+    _report(rows, seeds, workers, wall)
     print(f"wrote {OUT} ({len(rows)} estimates, {wall:.0f} s)")
 
 

@@ -11,6 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from comparisons import seeds_note  # noqa: E402
+
 COLOURS = {"scan": "tab:gray", "pf": "tab:orange", "fg": "tab:blue", "nn-kf": "tab:orange"}
 
 
@@ -41,6 +43,9 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         + f". Wall time {doc['wall_time_s']:.0f} s.",
         "",
         "Plan: " + ", ".join(f"{k}={v}" for k, v in doc["plan"].items()),
+        "",
+        "Seeds: handheld " + seeds_note(doc["plan"]["handheld_seeds"]) + " Closed loop: "
+        + seeds_note(doc["plan"]["guide_seeds"]) + " Fixed antennas: " + seeds_note(doc["plan"]["fixed_seeds"]),
         "",
         "## Handheld: final SCAN of each walk, and every SCAN",
         "",

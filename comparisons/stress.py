@@ -45,16 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from comparisons import RESULTS_DIR
+from comparisons import REPORT_SEEDS_FROM, RESULTS_DIR, TUNING_SEEDS, seed_kind
 from comparisons.bench import fixed_bound, handheld_bound, json_default, machine_info
 from comparisons.report import markdown_table
 from fg_rfid.signal import wrap_deg
 
 HANDHELD_METHODS = ("scan", "pf", "fg")
 FIXED_METHODS = ("fg", "nn-kf")
-#: Seeds the estimators' settings were chosen on, and the first seed of the report seeds.
-TUNING_SEEDS = (1, 20)
-REPORT_SEEDS_FROM = 1001
 #: A track is lost when it is farther than ``LOST_M`` from the truth for ``LOST_AFTER_S`` or longer
 #: (issue 13 asks for re-acquisition within 3 s).
 LOST_M = 1.0
@@ -496,16 +493,6 @@ def _run_jobs(jobs: list[tuple[str, Any]], workers: int) -> list[list[dict[str, 
 def _dispatch(item: tuple[str, Any]) -> list[dict[str, Any]]:
     kind, job = item
     return handheld_job(job) if kind == "handheld" else fixed_job(job)
-
-
-def seed_kind(seeds: Iterable[int]) -> str:
-    """Which seeds these are: report seeds, tuning seeds, or a mix."""
-    seeds = list(seeds)
-    if all(s >= REPORT_SEEDS_FROM for s in seeds):
-        return "report"
-    if all(TUNING_SEEDS[0] <= s <= TUNING_SEEDS[1] for s in seeds):
-        return "tuning"
-    return "mixed"
 
 
 def run(plan: StressPlan, out_dir: str | Path, workers: int = 2, command: str = "python -m comparisons.stress") -> dict[str, Any]:

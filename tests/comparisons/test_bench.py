@@ -46,5 +46,5 @@ def test_bench_jobs_are_deterministic_for_their_seeds():
     assert _without_timing(bench.handheld_job(job)) == _without_timing(bench.handheld_job(job))
     walk = ("random", 2, "fg", {}, None)
     assert _without_timing([bench.guide_job(walk)]) == _without_timing([bench.guide_job(walk)])
-    fixed = ("straight", 2, {})
+    fixed = ("straight", 2, {}, True)
     assert _without_timing(bench.fixed_job(fixed)) == _without_timing(bench.fixed_job(fixed))
