@@ -235,6 +235,10 @@ def markdown(
         "Reproduce: `python -m comparisons.known_trajectory_adarf`. One set of parameters for every file",
         "(`KnownTrajectoryOptions()` defaults).",
         "",
+        "Tuning: the defaults were developed on these six recordings, so the first tables are in-sample; "
+        "the section *Leave one experiment out* chooses every setting without the held-out recording and "
+        "gives the held-out figures.",
+        "",
         "- **factor graph**: `fg_rfid.known_trajectory.locate_known_trajectory`: wrapped phase",
         "  residuals of every read, one offset per channel, a Gauss-Markov multipath process along the",
         "  rail shared by the channels, Huber looks, noise estimated from the data, GTSAM LM.",

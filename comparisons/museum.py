@@ -441,7 +441,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         + ", ".join(f"{k} {v}" for k, v in m["versions"].items()) + f", ray {doc['ray_version']}.",
         f"Load average before the run {doc['load_before']}, after {doc['load_after']} (other jobs on the cores "
         "slow every figure here).", "",
-        "Recordings: `fg-rfid simulate museum`, report seeds 1001 and up; ideal: `" + " ".join(CONDITIONS["ideal"])
+        "Recordings: `fg-rfid simulate museum`, report seeds 1001 and up (the tracker's settings were tuned on "
+        "single-tag seeds 1-20 and museum seeds 1-2, none of these); ideal: `" + " ".join(CONDITIONS["ideal"])
         + "`, realistic: `" + " ".join(CONDITIONS["realistic"]) + "`; tracked by `track --all-tags` (fg).", "",
     ]
     scored = doc["twelve"] + [doc["fifty"]["local"]] + doc["visitors"] + doc["readers"]

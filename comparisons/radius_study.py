@@ -163,6 +163,9 @@ def write_outputs(res: dict[str, np.ndarray], trials: int, wall_s: float) -> Non
         "Ideal: noiseless, unbounded search. Noisy: phase N(0, 0.1 rad), rotation N(0, 1 deg), "
         "the paper's 20 m x 20 m search box in front of the user.",
         "",
+        "Nothing here is tuned: the paper's single-SCAN cost on random targets, no estimator setting chosen "
+        "on these draws (the simulated walks' tuning seeds 1-20 do not enter).",
+        "",
         "Reproduce: `python -m comparisons.radius_study" + (" --quick`" if trials < 10 else "`"),
         f"({platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
         f"{platform.processor() or platform.platform()}; wall time {wall_s:.0f} s).",
