@@ -171,6 +171,7 @@ def _machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "scipy": scipy.__version__,
+        "load_average": os.getloadavg()[0],
     }
 
 
@@ -315,7 +316,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         f"Machine: {m['cpu']} ({m['cpu_count']} cores), {m['platform']}, Python {m['python']}, "
         f"numpy {m['numpy']}, scipy {m['scipy']}. Wall time {doc['wall_time_s']:.0f} s "
         f"({doc['workers']} worker(s)), simulation included; runtime per run is `track`'s own "
-        "`runtime_s`.",
+        f"`runtime_s`; 1-minute load average {m.get('load_average', float('nan')):.1f} at the end (other jobs on "
+        "the cores lengthen the runtimes).",
         "",
         "![tracks](tracks.png)",
         "",

@@ -180,7 +180,8 @@ def _machine() -> str:
     from comparisons.machine import cpu_name
 
     return (f"{platform.system()} {platform.machine()}, {cpu_name()}, {os.cpu_count()} cores; "
-            f"Python {platform.python_version()}, numpy {np.__version__}")
+            f"Python {platform.python_version()}, numpy {np.__version__}; 1-minute load average "
+            f"{os.getloadavg()[0]:.1f} (other jobs on the cores lengthen the times)")
 
 
 def _report(rows: list[dict], seeds: list[int], workers: int, wall_s: float) -> None:
