@@ -116,6 +116,157 @@ def arc_phase(
     return out
 
 
+
+# -- Arc phase factors, batched (fg_rfid.factors.arc_phase.ArcPhaseBatch) -----------------------
+
+
+@njit(cache=True)
+def arc_phase_batch(
+    x: np.ndarray, key_start: np.ndarray, moving: np.ndarray, target_dim: np.ndarray,
+    read_start: np.ndarray, phase: np.ndarray, wavenumber: np.ndarray, rot: np.ndarray, run: np.ndarray,
+    fraction: np.ndarray, sigma: np.ndarray, n_runs: np.ndarray,
+    basis: np.ndarray, basis_start: np.ndarray, n_wobble: np.ndarray,
+    heading_basis: np.ndarray, heading_start: np.ndarray, n_heading: np.ndarray,
+    wrap: np.ndarray, loss: np.ndarray, threshold: np.ndarray,
+    columns: np.ndarray, column_start: np.ndarray, hessian: np.ndarray, gradient: np.ndarray,
+) -> float:
+    """Every arc phase factor of a dense problem in one call: the factors' error at the flat
+    state ``x``, and, unless ``hessian`` is empty, each factor's ``J'J`` and ``-J'r`` added at
+    its ``columns``. Factor ``f`` reads its variables at ``key_start[f]`` (pose a, pose b or -1,
+    radius, target, nuisance), its reads at ``read_start[f]:read_start[f + 1]`` and its spline
+    bases, flattened row by row, from ``basis_start[f]`` and ``heading_start[f]``; the residual
+    and Jacobian are :func:`arc_phase`'s."""
+    total = 0.0
+    want = hessian.shape[0] > 0
+    no_pose = np.zeros(3)
+    for f in range(key_start.shape[0]):
+        lo, hi = read_start[f], read_start[f + 1]
+        n = hi - lo
+        sa, sb, sr, st, sn = key_start[f, 0], key_start[f, 1], key_start[f, 2], key_start[f, 3], key_start[f, 4]
+        m, k, h = n_runs[f], n_wobble[f], n_heading[f]
+        pose_b = x[sb:sb + 3] if moving[f] else no_pose
+        nuisance = x[sn:sn + m + k + h]
+        c0, c1 = column_start[f], column_start[f + 1]
+        jac = np.zeros((n, c1 - c0)) if want else np.zeros((0, 0))
+        r = arc_phase(
+            x[sa:sa + 3], pose_b, moving[f], x[sr], x[st:st + target_dim[f]], nuisance[:m], nuisance[m:m + k],
+            nuisance[m + k:], phase[lo:hi], wavenumber[lo:hi], rot[lo:hi], run[lo:hi],
+            fraction[lo:hi] if moving[f] else fraction[:0],
+            basis[basis_start[f]:basis_start[f] + n * k].reshape((n, k)),
+            heading_basis[heading_start[f]:heading_start[f] + n * h].reshape((n, h)),
+            sigma[lo:hi], wrap[f], loss[f], threshold[f], jac,
+        )
+        total += 0.5 * np.dot(r, r)
+        if not want:
+            continue
+        information = jac.T @ jac
+        descent = jac.T @ r
+        cols = columns[c0:c1]
+        for a in range(cols.size):
+            # A JacobianFactor (A, b) of a whitened residual r has A = J, b = -r.
+            gradient[cols[a]] -= descent[a]
+            for b in range(cols.size):
+                hessian[cols[a], cols[b]] += information[a, b]
+    return total
+
+
+# -- GTSAM's Pose2 priors and between factors (fg_rfid.dense_lm) -----------------------------
+
+
+@njit(cache=True)
+def _pose2_logmap(x: float, y: float, c: float, s: float) -> tuple[float, float, float]:
+    """``Pose2::Logmap`` of the pose ``(x, y)``, rotation ``(cos, sin)``, as GTSAM computes it."""
+    w = math.atan2(s, c)
+    if abs(w) < 1e-10:
+        return x, y, w
+    c_1 = c - 1.0
+    det = c_1 * c_1 + s * s
+    # R_PI_2 (R' t - t)
+    ux, uy = c * x + s * y - x, -s * x + c * y - y
+    return (w / det) * -uy, (w / det) * ux, w
+
+
+@njit(cache=True)
+def _pose2_logmap_derivative(v0: float, v1: float, alpha: float, out: np.ndarray) -> None:
+    """``Pose2::LogmapDerivative`` at the log ``(v0, v1, alpha)``, GTSAM's formula (and its
+    rounding: the same Jacobian gives the same Levenberg-Marquardt path)."""
+    out[:] = 0.0
+    out[0, 0] = out[1, 1] = out[2, 2] = 1.0
+    if abs(alpha) > 1e-5:
+        inverse = 1.0 / alpha
+        half_cot = 0.5 * math.sin(alpha) / (1.0 - math.cos(alpha))
+        out[0, 0] = out[1, 1] = alpha * half_cot
+        out[0, 1], out[1, 0] = -0.5 * alpha, 0.5 * alpha
+        out[0, 2] = v0 * inverse - v0 * half_cot + 0.5 * v1
+        out[1, 2] = v1 * inverse - 0.5 * v0 - v1 * half_cot
+    else:
+        out[0, 2], out[1, 2] = 0.5 * v1, -0.5 * v0
+
+
+@njit(cache=True)
+def pose2_factors(x: np.ndarray, start_a: np.ndarray, start_b: np.ndarray, measured: np.ndarray,
+                  inv_sigma: np.ndarray, columns: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+    """GTSAM's ``PriorFactorPose2`` (``start_a`` -1: the prior is on the pose at ``start_b``) and
+    ``BetweenFactorPose2`` (a to b) with diagonal noise, at the flat coordinates ``x``
+    (``fg_rfid.dense_lm.FlatValues``): their error, and, unless ``hessian`` is empty, ``J'J``
+    and ``-J'r`` added at ``columns`` (a's three then b's, a's -1 for a prior). The residual is
+    ``Logmap(measured^-1 h)``, ``h = a^-1 b`` (the pose itself for a prior), with GTSAM's
+    Jacobians: ``LogmapDerivative`` times ``-Ad(h^-1)`` for a and the identity for b."""
+    total = 0.0
+    want = hessian.shape[0] > 0
+    local = np.empty((3, 3))
+    jac = np.zeros((3, 6))
+    for f in range(start_b.size):
+        b = start_b[f]
+        bx, by, bt = x[b], x[b + 1], x[b + 2]
+        cb, sb = math.cos(bt), math.sin(bt)
+        if start_a[f] >= 0:
+            a = start_a[f]
+            ca, sa = math.cos(x[a + 2]), math.sin(x[a + 2])
+            dx, dy = bx - x[a], by - x[a + 1]
+            hx, hy = ca * dx + sa * dy, -sa * dx + ca * dy
+            hc, hs = ca * cb + sa * sb, ca * sb - sa * cb
+        else:
+            hx, hy, hc, hs = bx, by, cb, sb
+        mc, ms = math.cos(measured[f, 2]), math.sin(measured[f, 2])
+        dx, dy = hx - measured[f, 0], hy - measured[f, 1]
+        v0, v1, v2 = _pose2_logmap(mc * dx + ms * dy, -ms * dx + mc * dy, mc * hc + ms * hs, mc * hs - ms * hc)
+        r0, r1, r2 = v0 * inv_sigma[f, 0], v1 * inv_sigma[f, 1], v2 * inv_sigma[f, 2]
+        total += 0.5 * (r0 * r0 + r1 * r1 + r2 * r2)
+        if not want:
+            continue
+        _pose2_logmap_derivative(v0, v1, v2, local)
+        jac[:, :] = 0.0
+        for i in range(3):
+            for j in range(3):
+                jac[i, 3 + j] = local[i, j] * inv_sigma[f, i]
+        n = 3
+        if start_a[f] >= 0:
+            n = 6
+            # Ad(h^-1) of h^-1 = (-R' t, -theta): [[c, s, y'], [-s, c, -x'], [0, 0, 1]].
+            ix, iy = -(hc * hx + hs * hy), -(-hs * hx + hc * hy)
+            ad = np.array([[hc, hs, iy], [-hs, hc, -ix], [0.0, 0.0, 1.0]])
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc -= local[i, k] * ad[k, j]
+                    jac[i, j] = acc * inv_sigma[f, i]
+        r = (r0, r1, r2)
+        first = 0 if n == 6 else 3
+        for p in range(first, 6):
+            cp = columns[f, p]
+            gp = 0.0
+            for i in range(3):
+                gp += jac[i, p] * r[i]
+            gradient[cp] -= gp
+            for q in range(first, 6):
+                hq = 0.0
+                for i in range(3):
+                    hq += jac[i, p] * jac[i, q]
+                hessian[cp, columns[f, q]] += hq
+    return total
+
 @njit(cache=True)
 def track_unwrap(t_s: np.ndarray, wrapped: np.ndarray, wrap_rad: float, model_aided: bool, phase_sigma_rad: float,
                  split_score: float) -> tuple[np.ndarray, np.ndarray, float]:

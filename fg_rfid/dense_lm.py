@@ -23,7 +23,7 @@ covariance is in each variable's local tangent space, as ``gtsam.Marginals`` giv
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
@@ -35,6 +35,7 @@ from numpy.linalg import LinAlgError  # scipy.linalg's is this one
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
 
+from fg_rfid import _kernels
 from fg_rfid import levenberg_marquardt as lm
 
 #: Marquardt's damping: tenfold up after a refused step, down after a taken one, never below the floor.
@@ -184,59 +185,241 @@ class DenseSolution:
         return _cho_solve(self._factor, unit)[cols]
 
 
-def _index(values: gtsam.Values) -> tuple[dict[int, tuple[int, int]], int]:
-    zero = values.zeroVectors()
-    index, at = {}, 0
-    for key in sorted(values.keys()):
-        dim = int(zero.at(key).size)
-        index[key] = (at, dim)
-        at += dim
-    return index, at
+#: GTSAM's factors whose whitened residual is linear in their variables' coordinates (when no
+#: key is a Pose2 and the noise model is not robust): their error is a fixed quadratic.
+_LINEAR_BUILTINS = (gtsam.PriorFactorVector, gtsam.PriorFactorPoint2, gtsam.PriorFactorPoint3,
+                    gtsam.BetweenFactorVector, gtsam.LinearContainerFactor)
+
+
+class FlatValues:
+    """The variables of a dense problem as one flat vector of coordinates: a Pose2 as ``(x, y,
+    theta)``, a Point2, Point3 or Vector as itself, each key at its columns of the dense system
+    (tangent and coordinate columns coincide). Reads like :class:`ValueReader` (views, no copy).
+
+    Args:
+        x: the coordinates.
+        index: each key's first column and dimension.
+    """
+
+    def __init__(self, x: NDArray[np.float64], index: dict[int, tuple[int, int]]):
+        self.x, self.index = x, index
+
+    def pose2(self, key: int) -> NDArray[np.float64]:
+        start = self.index[key][0]
+        return self.x[start : start + 3]
+
+    def vector(self, key: int) -> NDArray[np.float64]:
+        start, dim = self.index[key]
+        return self.x[start : start + dim]
+
+    def point(self, key: int, dim: int) -> NDArray[np.float64]:
+        start = self.index[key][0]
+        return self.x[start : start + dim]
+
+
+class NativeBatch(Protocol):
+    """All the native factors of one kind in a dense problem, evaluated together (one compiled
+    call instead of one Python call per factor)."""
+
+    def normal_equations(self, x: NDArray[np.float64], hessian: NDArray[np.float64],
+                         gradient: NDArray[np.float64]) -> float:
+        """Adds every factor's ``J'J`` to ``hessian`` and ``-J'r`` to ``gradient`` at the flat
+        coordinates ``x`` (:class:`FlatValues`); returns their error."""
+        ...
+
+    def error(self, x: NDArray[np.float64]) -> float:
+        """Their error at ``x``."""
+        ...
+
+
+class _Layout:
+    """Each variable's columns in the dense system, which are Pose2s, and the move between
+    ``gtsam.Values`` and flat coordinates (:class:`FlatValues`)."""
+
+    def __init__(self, values: gtsam.Values, pose_keys: Collection[int] | None):
+        self.keys = sorted(values.keys())
+        self.index: dict[int, tuple[int, int]] = {}
+        self.is_pose: dict[int, bool] = {}
+        parts, at = [], 0
+        for key in self.keys:
+            pose = key in pose_keys if pose_keys is not None else _holds_pose(values, key)
+            part = _pose_vector(values.atPose2(key)) if pose else np.asarray(values.atVector(key), dtype=float)
+            self.index[key], self.is_pose[key] = (at, part.size), pose
+            parts.append(part)
+            at += part.size
+        self.size = at
+        self.x0 = np.concatenate(parts) if parts else np.zeros(0)
+        starts = np.array([self.index[k][0] for k in self.keys if self.is_pose[k]], dtype=np.int64)
+        self.pose_columns = starts[:, None] + np.arange(3)
+
+    def columns(self, keys: Sequence[int]) -> NDArray[np.int64]:
+        """The columns of ``keys``, stacked in their order."""
+        if not keys:
+            return np.zeros(0, dtype=np.int64)
+        return np.concatenate([np.arange(self.index[k][0], self.index[k][0] + self.index[k][1]) for k in keys])
+
+    def values(self, x: NDArray[np.float64], keys: Sequence[int] | None = None) -> gtsam.Values:
+        """``gtsam.Values`` of ``keys`` (default: all) at coordinates ``x``."""
+        out = gtsam.Values()
+        for key in self.keys if keys is None else keys:
+            start, dim = self.index[key]
+            if self.is_pose[key]:
+                out.insert(key, gtsam.Pose2(x[start], x[start + 1], x[start + 2]))
+            else:
+                out.insert(key, x[start : start + dim].copy())
+        return out
+
+    def retract(self, x: NDArray[np.float64], step: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``x (+) step``, as ``gtsam.Values.retract``: vectors add; a Pose2 composes with the
+        step's exponential, ``X * Expmap(xi)`` (fg_rfid.factors' convention)."""
+        out = x + step
+        if not self.pose_columns.size:
+            return out
+        pose, xi = x[self.pose_columns], step[self.pose_columns]
+        w = xi[:, 2]
+        small = np.abs(w) < 1e-10
+        safe_w = np.where(small, 1.0, w)
+        cw, sw = np.cos(w), np.sin(w)
+        # Pose2::Expmap: t = (v_perp - R(w) v_perp) / w, v_perp = (-v_y, v_x); t = v for w ~ 0.
+        px, py = -xi[:, 1], xi[:, 0]
+        tx = np.where(small, xi[:, 0], (px - (cw * px - sw * py)) / safe_w)
+        ty = np.where(small, xi[:, 1], (py - (sw * px + cw * py)) / safe_w)
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        out[self.pose_columns[:, 0]] = pose[:, 0] + c * tx - s * ty
+        out[self.pose_columns[:, 1]] = pose[:, 1] + s * tx + c * ty
+        out[self.pose_columns[:, 2]] = np.arctan2(s * cw + c * sw, c * cw - s * sw)
+        return out
+
+
+def _is_pose2_factor(factor: gtsam.NonlinearFactor) -> bool:
+    """A ``PriorFactorPose2`` or ``BetweenFactorPose2`` with a diagonal, not robust, noise model."""
+    if not isinstance(factor, (gtsam.PriorFactorPose2, gtsam.BetweenFactorPose2)):
+        return False
+    model = factor.noiseModel()
+    return isinstance(model, gtsam.noiseModel.Diagonal) and not isinstance(model, gtsam.noiseModel.Constrained)
+
+
+class _Pose2Factors:
+    """GTSAM's Pose2 priors and between factors of a problem, evaluated in one compiled call
+    (``fg_rfid._kernels.pose2_factors``, GTSAM's residual and Jacobians) instead of through a
+    ``gtsam.Values`` built at every step: a :class:`NativeBatch`."""
+
+    def __init__(self, factors: list[gtsam.NoiseModelFactor], index: dict[int, tuple[int, int]]):
+        starts = []
+        for f in factors:
+            keys = list(f.keys())
+            starts.append([-1, index[keys[0]][0]] if len(keys) == 1 else [index[keys[0]][0], index[keys[1]][0]])
+        start = np.array(starts, dtype=np.int64)
+        self.start_a, self.start_b = np.ascontiguousarray(start[:, 0]), np.ascontiguousarray(start[:, 1])
+        self.measured = np.array([_pose_vector(f.measured() if isinstance(f, gtsam.BetweenFactorPose2) else f.prior())
+                                  for f in factors])
+        self.inv_sigma = np.array([1.0 / np.asarray(f.noiseModel().sigmas(), dtype=float) for f in factors])
+        self.columns = np.concatenate([start[:, :1] + np.arange(3), start[:, 1:] + np.arange(3)], axis=1)
+
+    def normal_equations(self, x: NDArray[np.float64], hessian: NDArray[np.float64],
+                         gradient: NDArray[np.float64]) -> float:
+        return float(_kernels.pose2_factors(x, self.start_a, self.start_b, self.measured, self.inv_sigma,
+                                            self.columns, hessian, gradient))
+
+    def error(self, x: NDArray[np.float64]) -> float:
+        return float(_kernels.pose2_factors(x, self.start_a, self.start_b, self.measured, self.inv_sigma,
+                                            self.columns, _NO_MATRIX, _NO_VECTOR))
+
+
+_NO_MATRIX, _NO_VECTOR = np.zeros((0, 0)), np.zeros(0)
+
+
+def _holds_pose(values: gtsam.Values, key: int) -> bool:
+    """The variable is a Pose2 (a vector or point otherwise)."""
+    try:
+        values.atVector(key)
+    except RuntimeError:
+        values.atPose2(key)  # neither: GTSAM's type error says which type it is
+        return True
+    return False
+
+
+def _pose_vector(pose: gtsam.Pose2) -> NDArray[np.float64]:
+    return np.array([pose.x(), pose.y(), pose.theta()])
 
 
 class _Problem:
-    """The graph split into GTSAM's built-in factors (linearised together, in C++) and the
-    native ones (evaluated here), with every native's columns in the dense system."""
+    """The graph split by how each factor is evaluated: GTSAM's linear ones once, as a fixed
+    quadratic; its other built-in ones linearised together in C++ at every step, on the values
+    of their own variables; the natives, a batch per kind (:class:`NativeBatch`) where the kind
+    has one, one by one otherwise; every part with its columns in the dense system."""
 
     def __init__(self, graph: gtsam.NonlinearFactorGraph, natives: Sequence[NativeFactor | None] | None,
-                 index: dict[int, tuple[int, int]], size: int):
-        self.size = size
-        self.builtin = gtsam.NonlinearFactorGraph()
-        self.natives: list[NativeFactor] = []
+                 layout: _Layout, initial: gtsam.Values):
+        self.layout = layout
+        self.size = size = layout.size
+        linear, self.builtin = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+        single: list[NativeFactor] = []
+        kinds: dict[type, list[NativeFactor]] = {}
+        pose_factors: list[gtsam.NoiseModelFactor] = []
         for i in range(graph.size()):
             native = natives[i] if natives is not None else None
-            if native is None:
-                self.builtin.add(graph.at(i))
+            if native is not None:
+                if hasattr(type(native), "batch"):
+                    kinds.setdefault(type(native), []).append(native)
+                else:
+                    single.append(native)
+                continue
+            factor = graph.at(i)
+            if _is_pose2_factor(factor):
+                pose_factors.append(factor)
+            elif isinstance(factor, _LINEAR_BUILTINS) and not any(layout.is_pose[k] for k in factor.keys()) and not (
+                    isinstance(factor, gtsam.NoiseModelFactor) and isinstance(factor.noiseModel(), gtsam.noiseModel.Robust)):
+                linear.add(factor)
             else:
-                self.natives.append(native)
-        self.columns = [np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys])
-                        for f in self.natives]
-        self.flat = [(c[:, None] * size + c[None, :]).ravel() for c in self.columns]
-        builtin_keys = self.builtin.keys()  # held: iterating the temporary KeySet crashes
-        keys = sorted(list(builtin_keys))
-        self.ordering = gtsam.Ordering()
-        for key in keys:
-            self.ordering.push_back(key)
-        self.builtin_columns = np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in keys]) \
-            if keys else np.zeros(0, dtype=int)
-        self.everywhere = len(self.builtin_columns) == size
+                self.builtin.add(factor)
+        self.batches: list[NativeBatch] = [kind.batch(factors, layout.index) for kind, factors in kinds.items()]
+        if pose_factors:
+            self.batches.append(_Pose2Factors(pose_factors, layout.index))
+        self.single = single
+        self.single_columns = [layout.columns(f.keys) for f in single]
+        self.single_flat = [(c[:, None] * size + c[None, :]).ravel() for c in self.single_columns]
+        self.builtin_keys, self.ordering, self.builtin_columns = self._keys(self.builtin)
+        # The linear factors' error is exactly e0 - g'd + 0.5 d'H d, d = x - x0, with H and g
+        # those at x0 (in the whole system's columns: each linearisation starts from H).
+        self.linear_hessian, self.linear_gradient = np.zeros((size, size)), np.zeros(size)
+        self.linear_error = 0.0
+        if linear.size():
+            _, ordering, cols = self._keys(linear)
+            h, g = linear.linearize(initial).hessian(ordering)
+            self.linear_hessian[np.ix_(cols, cols)] = h
+            self.linear_gradient[cols] = np.ravel(g)
+            self.linear_error = float(linear.error(initial))
 
-    def normal_equations(self, values: gtsam.Values) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(A'A, A'b)`` of the graph linearised at ``values``."""
-        hessian = np.zeros((self.size, self.size))
-        gradient = np.zeros(self.size)
+    def _keys(self, graph: gtsam.NonlinearFactorGraph) -> tuple[list[int], gtsam.Ordering, NDArray[np.int64]]:
+        held = graph.keys()  # held: iterating the temporary KeySet crashes
+        keys = sorted(list(held))
+        ordering = gtsam.Ordering()
+        for key in keys:
+            ordering.push_back(key)
+        return keys, ordering, self.layout.columns(keys)
+
+    def _linear(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        """The linear factors' ``A'b`` and error at ``x``. (A pose's coordinates differ from
+        x0 too, by a retraction, but no linear factor has a pose: its rows and columns are 0.)"""
+        delta = x - self.layout.x0
+        h_delta = self.linear_hessian @ delta
+        return self.linear_gradient - h_delta, self.linear_error - self.linear_gradient @ delta + 0.5 * delta @ h_delta
+
+    def normal_equations(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(A'A, A'b)`` of the graph linearised at the coordinates ``x``."""
+        hessian = self.linear_hessian.copy()
+        gradient = self._linear(x)[0]
         if self.builtin.size():
-            h, g = self.builtin.linearize(values).hessian(self.ordering)
-            if self.everywhere:
-                hessian += h
-                gradient += np.ravel(g)
-            else:
-                cols = self.builtin_columns
-                hessian[np.ix_(cols, cols)] += h
-                gradient[cols] += np.ravel(g)
+            h, g = self.builtin.linearize(self.layout.values(x, self.builtin_keys)).hessian(self.ordering)
+            cols = self.builtin_columns
+            hessian[np.ix_(cols, cols)] += h
+            gradient[cols] += np.ravel(g)
+        for batch in self.batches:
+            batch.normal_equations(x, hessian, gradient)
         flat_hessian = hessian.reshape(-1)
-        reader = ValueReader(values)
-        for native, cols, flat in zip(self.natives, self.columns, self.flat):
+        reader = FlatValues(x, self.layout.index)
+        for native, cols, flat in zip(self.single, self.single_columns, self.single_flat):
             r, jac = native.evaluate(reader, True)
             assert jac is not None
             flat_hessian[flat] += (jac.T @ jac).ravel()
@@ -244,10 +427,14 @@ class _Problem:
             gradient[cols] -= jac.T @ r
         return hessian, gradient
 
-    def error(self, values: gtsam.Values) -> float:
-        reader = ValueReader(values)
-        total = float(self.builtin.error(values)) if self.builtin.size() else 0.0
-        for native in self.natives:
+    def error(self, x: NDArray[np.float64]) -> float:
+        total = self._linear(x)[1]
+        if self.builtin.size():
+            total += float(self.builtin.error(self.layout.values(x, self.builtin_keys)))
+        for batch in self.batches:
+            total += batch.error(x)
+        reader = FlatValues(x, self.layout.index)
+        for native in self.single:
             r, _ = native.evaluate(reader, False)
             total += 0.5 * float(r @ r)
         return total
@@ -256,7 +443,8 @@ class _Problem:
 def solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 30,
           relative_tolerance: float = 1e-3, absolute_tolerance: float = 1e-3,
           lambda_initial: float = 1e-5, lambda_max: float = 1e8,
-          natives: Sequence[NativeFactor | None] | None = None) -> DenseSolution:
+          natives: Sequence[NativeFactor | None] | None = None,
+          pose_keys: Collection[int] | None = None) -> DenseSolution:
     """Levenberg-Marquardt from ``initial`` on every factor of ``graph``.
 
     Each iteration linearises the graph at the current values and tries damped steps,
@@ -275,6 +463,8 @@ def solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iteratio
         lambda_initial, lambda_max: Marquardt damping, relative to the diagonal.
         natives: for each factor of ``graph``, the :class:`NativeFactor` it wraps (evaluated
             directly instead of through its callback), or ``None``.
+        pose_keys: the keys of the Pose2 variables (the others are vectors or points), when
+            the caller knows them; found by asking ``initial`` otherwise (slower).
 
     Raises:
         RuntimeError: a non-finite error at the start.
@@ -282,26 +472,25 @@ def solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iteratio
     """
     with single_threaded_blas():
         return _solve(graph, initial, max_iterations, relative_tolerance, absolute_tolerance, lambda_initial,
-                      lambda_max, natives)
+                      lambda_max, natives, pose_keys)
 
 
 def _solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int, relative_tolerance: float,
            absolute_tolerance: float, lambda_initial: float, lambda_max: float,
-           natives: Sequence[NativeFactor | None] | None) -> DenseSolution:
+           natives: Sequence[NativeFactor | None] | None, pose_keys: Collection[int] | None) -> DenseSolution:
     graph_keys = graph.keys()  # held: iterating the temporary KeySet crashes
     if set(initial.keys()) != set(list(graph_keys)):
         raise ValueError("initial must hold exactly the graph's variables")
     if natives is not None and len(natives) != graph.size():
         raise ValueError("natives must have one entry per factor of the graph")
-    values = initial
-    index, size = _index(values)
-    keys = sorted(index)
-    problem = _Problem(graph, natives, index, size)
-    error = problem.error(values)
+    layout = _Layout(initial, pose_keys)
+    problem = _Problem(graph, natives, layout, initial)
+    x = layout.x0
+    error = problem.error(x)
     if not np.isfinite(error):
         raise RuntimeError("the graph's error is not finite at the initial values")
     lam = lambda_initial
-    hessian, gradient = problem.normal_equations(values)
+    hessian, gradient = problem.normal_equations(x)
     iterations = 1
     while True:
         before, predicted, accepted = error, 0.0, False
@@ -315,21 +504,17 @@ def _solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterati
             predicted = float(gradient @ step - 0.5 * step @ hessian @ step)
             if lm.screen(lm.MARQUARDT, predicted, absolute_tolerance) == lm.STOP:
                 break
-            delta = gtsam.VectorValues()
-            for key in keys:
-                start, dim = index[key]
-                delta.insert(key, step[start : start + dim])
-            trial = values.retract(delta)
+            trial = layout.retract(x, step)
             trial_error = problem.error(trial)
             verdict = lm.judge(lm.MARQUARDT, error, trial_error, predicted, error, relative_tolerance, 0.0)
             lam = lm.next_damping(lam, verdict, LAMBDA_FACTOR, LAMBDA_MIN)
             if verdict == lm.ACCEPT:
-                values, error, accepted = trial, trial_error, True
+                x, error, accepted = trial, trial_error, True
                 break
         # The information matrix is the one linearised just before the last (small) step.
         if lm.converged(lm.MARQUARDT, before, error, predicted, accepted, iterations, max_iterations,
                         relative_tolerance, absolute_tolerance):
             break
-        hessian, gradient = problem.normal_equations(values)
+        hessian, gradient = problem.normal_equations(x)
         iterations += 1
-    return DenseSolution(values, error, iterations, hessian, index)
+    return DenseSolution(layout.values(x), error, iterations, hessian, layout.index)

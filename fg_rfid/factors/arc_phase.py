@@ -289,6 +289,67 @@ class ArcPhase:
                          self.layout, jac, sigma=self.reads.sigma_rad, loss=self.loss, threshold=self.threshold)
         return out, jac
 
+    @classmethod
+    def batch(cls, factors: list[ArcPhase], index: dict[int, tuple[int, int]]) -> ArcPhaseBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return ArcPhaseBatch(factors, index)
+
+
+class ArcPhaseBatch:
+    """Every :class:`ArcPhase` of a dense problem (``fg_rfid.dense_lm``) as one compiled call,
+    ``fg_rfid._kernels.arc_phase_batch``: a window holds a dozen phase factors, evaluated ten
+    times per solve, and one Python call per factor cost more than its arithmetic.
+
+    Args:
+        factors: the phase factors.
+        index: each key's first column and dimension in the dense system.
+    """
+
+    def __init__(self, factors: list[ArcPhase], index: dict[int, tuple[int, int]]):
+        def concatenated(parts: list[np.ndarray], dtype: type = float) -> np.ndarray:
+            return np.ascontiguousarray(np.concatenate(parts), dtype=dtype) if parts else np.zeros(0, dtype=dtype)
+
+        self.key_start = np.array([[index[f.keys[0]][0], index[f.keys[1]][0] if f.moving else -1]
+                                   + [index[key][0] for key in f.keys[-3:]] for f in factors], dtype=np.int64)
+        self.moving = np.array([f.moving for f in factors])
+        self.target_dim = np.array([f.target_dim for f in factors], dtype=np.int64)
+        reads = [f.reads for f in factors]
+        self.read_start = np.concatenate([[0], np.cumsum([len(r) for r in reads])]).astype(np.int64)
+        self.phase = concatenated([r.phase_rad for r in reads])
+        self.wavenumber = concatenated([r.wavenumber for r in reads])
+        self.rot = concatenated([r.rot_rad for r in reads])
+        self.run = concatenated([r.run for r in reads], np.int64)
+        self.fraction = concatenated([r.fraction if f.moving else np.zeros(len(r)) for f, r in zip(factors, reads)])
+        self.sigma = concatenated([r.sigma_rad for r in reads])
+        self.n_runs = np.array([f.m for f in factors], dtype=np.int64)
+        wobble = [f.layout.basis if f.wobbly else f.layout.no_basis for f in factors]
+        heading = [f.layout.heading_basis if f.turning else f.layout.no_basis for f in factors]
+        self.n_wobble = np.array([b.shape[1] for b in wobble], dtype=np.int64)
+        self.n_heading = np.array([b.shape[1] for b in heading], dtype=np.int64)
+        self.basis = concatenated([b.ravel() for b in wobble])
+        self.heading_basis = concatenated([b.ravel() for b in heading])
+        self.basis_start = np.concatenate([[0], np.cumsum([b.size for b in wobble])[:-1]]).astype(np.int64)
+        self.heading_start = np.concatenate([[0], np.cumsum([b.size for b in heading])[:-1]]).astype(np.int64)
+        self.wrap = np.array([-1.0 if f.wrap_rad is None else float(f.wrap_rad) for f in factors])
+        self.loss = np.array([LOSS_CODES[f.loss] for f in factors], dtype=np.int64)
+        self.threshold = np.array([float(f.threshold) for f in factors])
+        columns = [np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys]) for f in factors]
+        self.columns = concatenated(columns, np.int64)
+        self.column_start = np.concatenate([[0], np.cumsum([c.size for c in columns])]).astype(np.int64)
+
+    def _call(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        return float(_kernels.arc_phase_batch(
+            x, self.key_start, self.moving, self.target_dim, self.read_start, self.phase, self.wavenumber, self.rot,
+            self.run, self.fraction, self.sigma, self.n_runs, self.basis, self.basis_start, self.n_wobble,
+            self.heading_basis, self.heading_start, self.n_heading, self.wrap, self.loss, self.threshold,
+            self.columns, self.column_start, hessian, gradient))
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        return self._call(x, hessian, gradient)
+
+    def error(self, x: np.ndarray) -> float:
+        return self._call(x, _NO_JACOBIAN, _EMPTY)
+
 
 def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,
                      pose_b_key: int | None = None, target_dim: int = 2, loss: str = "huber",

@@ -20,7 +20,7 @@ from fg_rfid import dense_lm
 from fg_rfid.handheld.factor_graph.graph import SessionGraph
 from fg_rfid.handheld.factor_graph.hypotheses import Hypothesis
 from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions
-from fg_rfid.handheld.factor_graph.variables import copy_value, graph_keys
+from fg_rfid.handheld.factor_graph.variables import copy_value, graph_keys, is_pose
 
 
 class HypothesisSmoother:
@@ -45,8 +45,9 @@ class HypothesisSmoother:
             h.graph.add(shared.factors.at(i))
             h.natives.append(shared.natives[i])
         h.n_factors = shared.size()
-        solution = dense_lm.solve(h.graph, self._active_values(h), self.options.max_iterations,
-                                  self.options.relative_tolerance, natives=h.natives)
+        values, poses = self._active_values(h)
+        solution = dense_lm.solve(h.graph, values, self.options.max_iterations, self.options.relative_tolerance,
+                                  natives=h.natives, pose_keys=poses)
         h.error = solution.error
         h.values.update(solution.values)
         return solution
@@ -104,9 +105,11 @@ class HypothesisSmoother:
         lm.setRelativeErrorTol(self.options.relative_tolerance)
         return lm
 
-    def _active_values(self, h: Hypothesis) -> gtsam.Values:
-        """The hypothesis's values of the variables its active graph holds."""
+    def _active_values(self, h: Hypothesis) -> tuple[gtsam.Values, set[int]]:
+        """The hypothesis's values of the variables its active graph holds, and which of them
+        are poses."""
         out = gtsam.Values()
-        for key in graph_keys(h.graph):
+        keys = graph_keys(h.graph)
+        for key in keys:
             copy_value(h.values, out, key)
-        return out
+        return out, {key for key in keys if is_pose(key)}

@@ -59,6 +59,11 @@ def graph_keys(graph: gtsam.NonlinearFactorGraph) -> list[int]:
     return list(keys)
 
 
+def is_pose(key: int) -> bool:
+    """The key is a user pose's (a Pose2; see the module docstring)."""
+    return chr(gtsam.Symbol(key).chr()) == "x"
+
+
 def copy_value(src: gtsam.Values, dst: gtsam.Values, key: int) -> None:
     """Copies one variable; its type follows from the key's symbol (see the module docstring)."""
     kind = chr(gtsam.Symbol(key).chr())
