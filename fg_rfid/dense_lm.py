@@ -74,9 +74,21 @@ def _cho_solve(factor: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray
 def single_threaded_blas() -> Iterator[None]:
     """BLAS on one thread while inside: a multithreaded factorisation of a 100-300 dimensional
     matrix is several times slower than a single-threaded one when the cores are busy (with
-    two processes on two cores, three times: measured), and never much faster."""
-    with _blas().limit(limits=1):
+    two processes on two cores, three times: measured), and never much faster.
+
+    The libraries' own setters are called directly: threadpoolctl's ``limit`` costs some
+    60 us per entry, which a handheld update (a few solves, each with its covariance) felt."""
+    libraries = _blas().lib_controllers
+    before = [library.get_num_threads() for library in libraries]
+    for library, threads in zip(libraries, before):
+        if threads != 1:
+            library.set_num_threads(1)
+    try:
         yield
+    finally:
+        for library, threads in zip(libraries, before):
+            if threads != 1:
+                library.set_num_threads(threads)
 
 
 class ValueReader:
@@ -183,6 +195,16 @@ class DenseSolution:
         unit = np.zeros((self.information.shape[0], cols.size))
         unit[cols, np.arange(cols.size)] = 1.0
         return _cho_solve(self._factor, unit)[cols]
+
+
+def add_rows(hessian: np.ndarray, gradient: np.ndarray, r: np.ndarray, jac: np.ndarray, columns: np.ndarray) -> None:
+    """Adds ``J'J`` and ``-J'r`` of one-row factors (row f: residual ``r[f]``, Jacobian
+    ``jac[f]`` at ``columns[f]``, distinct within a row) to a dense system."""
+    rows = np.zeros((r.size, gradient.size))
+    rows[np.arange(r.size)[:, None], columns] = jac
+    hessian += rows.T @ rows
+    # A JacobianFactor (A, b) of a whitened residual r has A = J, b = -r.
+    gradient -= rows.T @ r
 
 
 #: GTSAM's factors whose whitened residual is linear in their variables' coordinates (when no

@@ -46,7 +46,7 @@ estimates back towards the plane model's, 0.09 -> 0.13 m median error with the t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import gtsam
@@ -306,11 +306,35 @@ class ArcPhaseBatch:
     """
 
     def __init__(self, factors: list[ArcPhase], index: dict[int, tuple[int, int]]):
+        self.reads = _packed_reads(tuple(factors))
+        self.key_start = np.array([[index[f.keys[0]][0], index[f.keys[1]][0] if f.moving else -1]
+                                   + [index[key][0] for key in f.keys[-3:]] for f in factors], dtype=np.int64)
+        columns = [np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys]) for f in factors]
+        self.columns = np.concatenate(columns).astype(np.int64)
+        self.column_start = np.concatenate([[0], np.cumsum([c.size for c in columns])]).astype(np.int64)
+
+    def _call(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        p = self.reads
+        return float(_kernels.arc_phase_batch(
+            x, self.key_start, p.moving, p.target_dim, p.read_start, p.phase, p.wavenumber, p.rot, p.run, p.fraction,
+            p.sigma, p.n_runs, p.basis, p.basis_start, p.n_wobble, p.heading_basis, p.heading_start, p.n_heading,
+            p.wrap, p.loss, p.threshold, self.columns, self.column_start, hessian, gradient))
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        return self._call(x, hessian, gradient)
+
+    def error(self, x: np.ndarray) -> float:
+        return self._call(x, _NO_JACOBIAN, _EMPTY)
+
+
+class _PackedReads:
+    """The reads and settings of several :class:`ArcPhase`, concatenated for
+    ``fg_rfid._kernels.arc_phase_batch`` (the spline bases flattened row by row)."""
+
+    def __init__(self, factors: tuple[ArcPhase, ...]):
         def concatenated(parts: list[np.ndarray], dtype: type = float) -> np.ndarray:
             return np.ascontiguousarray(np.concatenate(parts), dtype=dtype) if parts else np.zeros(0, dtype=dtype)
 
-        self.key_start = np.array([[index[f.keys[0]][0], index[f.keys[1]][0] if f.moving else -1]
-                                   + [index[key][0] for key in f.keys[-3:]] for f in factors], dtype=np.int64)
         self.moving = np.array([f.moving for f in factors])
         self.target_dim = np.array([f.target_dim for f in factors], dtype=np.int64)
         reads = [f.reads for f in factors]
@@ -333,22 +357,12 @@ class ArcPhaseBatch:
         self.wrap = np.array([-1.0 if f.wrap_rad is None else float(f.wrap_rad) for f in factors])
         self.loss = np.array([LOSS_CODES[f.loss] for f in factors], dtype=np.int64)
         self.threshold = np.array([float(f.threshold) for f in factors])
-        columns = [np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys]) for f in factors]
-        self.columns = concatenated(columns, np.int64)
-        self.column_start = np.concatenate([[0], np.cumsum([c.size for c in columns])]).astype(np.int64)
 
-    def _call(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
-        return float(_kernels.arc_phase_batch(
-            x, self.key_start, self.moving, self.target_dim, self.read_start, self.phase, self.wavenumber, self.rot,
-            self.run, self.fraction, self.sigma, self.n_runs, self.basis, self.basis_start, self.n_wobble,
-            self.heading_basis, self.heading_start, self.n_heading, self.wrap, self.loss, self.threshold,
-            self.columns, self.column_start, hessian, gradient))
 
-    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
-        return self._call(x, hessian, gradient)
-
-    def error(self, x: np.ndarray) -> float:
-        return self._call(x, _NO_JACOBIAN, _EMPTY)
+@lru_cache(maxsize=16)
+def _packed_reads(factors: tuple[ArcPhase, ...]) -> _PackedReads:
+    """Packed once per window: every hypothesis solves the same factors."""
+    return _PackedReads(factors)
 
 
 def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,

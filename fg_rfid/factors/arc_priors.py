@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from fg_rfid.dense_lm import add_rows
+
 
 def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
                        sigma_log: float) -> tuple[np.ndarray, np.ndarray]:
@@ -44,11 +46,16 @@ class LogRangePrior:
 
 def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """One-sided soft bounds: 0 inside ``[lower, upper]``, ``distance outside / sigma`` beyond."""
-    if value < lower:
-        return np.array([(lower - value) / sigma]), np.array([[-1.0 / sigma]])
-    if value > upper:
-        return np.array([(value - upper) / sigma]), np.array([[1.0 / sigma]])
-    return np.zeros(1), np.zeros((1, 1))
+    r, slope = _bounds_rows(np.array([value]), np.array([lower]), np.array([upper]), np.array([sigma]))
+    return r, slope[:, None]
+
+
+def _bounds_rows(value: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bounds_residual` of several bounded values at once: residuals and slopes (F,)."""
+    below, above = value < lower, value > upper
+    r = np.where(below, (lower - value) / sigma, np.where(above, (value - upper) / sigma, 0.0))
+    return r, np.where(below, -1.0 / sigma, np.where(above, 1.0 / sigma, 0.0))
 
 
 class Bounds:
@@ -64,6 +71,30 @@ class Bounds:
     def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
         return r, jac if jacobian else None
+
+    @classmethod
+    def batch(cls, factors: list[Bounds], index: dict[int, tuple[int, int]]) -> BoundsBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return BoundsBatch(factors, index)
+
+
+class BoundsBatch:
+    """Every :class:`Bounds` of a dense problem, vectorised: a ``fg_rfid.dense_lm.NativeBatch``."""
+
+    def __init__(self, factors: list[Bounds], index: dict[int, tuple[int, int]]):
+        self.columns = np.array([[index[f.keys[0]][0]] for f in factors], dtype=np.int64)
+        self.lower = np.array([f.lower for f in factors])
+        self.upper = np.array([f.upper for f in factors])
+        self.sigma = np.array([f.sigma for f in factors])
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        r, slope = _bounds_rows(x[self.columns[:, 0]], self.lower, self.upper, self.sigma)
+        add_rows(hessian, gradient, r, slope[:, None], self.columns)
+        return 0.5 * float(r @ r)
+
+    def error(self, x: np.ndarray) -> float:
+        r, _ = _bounds_rows(x[self.columns[:, 0]], self.lower, self.upper, self.sigma)
+        return 0.5 * float(r @ r)
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
@@ -81,27 +112,44 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
     at ``closest_m`` or more (a tag inside the arc would be touched).
     """
-    # Scalar arithmetic: this runs for every SCAN at every linearisation.
-    dx, dy = float(target[0]) - float(pose[0]), float(target[1]) - float(pose[1])
-    height2 = float(target[2]) if target.size == 3 else 0.0
-    centre_range = max(math.hypot(dx, dy), 1e-9)
+    target = np.asarray(target, dtype=float)
+    r, jac = _rssi_rows(np.asarray(pose, dtype=float)[None, :], np.array([float(radius_m)]), target[None, :],
+                        np.array([float(reference_dbm)]), np.array([float(rssi_dbm)]), np.array([float(sigma_db)]),
+                        closest_m)
+    tdim = target.size
+    return r, [jac[:, :3], jac[:, 3:4], jac[:, 4 : 4 + tdim], jac[:, 4 + tdim :]]
+
+
+def _rssi_rows(pose: np.ndarray, radius_m: np.ndarray, target: np.ndarray, reference_dbm: np.ndarray,
+               rssi_dbm: np.ndarray, sigma_db: np.ndarray, closest_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rssi_range_residual` of several SCANs at once (pose (F, 3), target (F, dim), the
+    rest (F,)): residuals (F,) and Jacobians (F, 3 + 1 + dim + 1), columns pose, radius,
+    target, ``P0``."""
+    dx, dy = target[:, 0] - pose[:, 0], target[:, 1] - pose[:, 1]
+    tdim = target.shape[1]
+    height2 = target[:, 2] if tdim == 3 else np.zeros(len(pose))
+    centre_range = np.maximum(np.hypot(dx, dy), 1e-9)
     ux, uy = dx / centre_range, dy / centre_range
     ahead = centre_range - radius_m
-    active = ahead > closest_m
-    ahead = max(ahead, closest_m)
-    rng = math.sqrt(max(ahead * ahead + height2, closest_m * closest_m))
-    active_height = ahead * ahead + height2 > closest_m * closest_m
-    active = active and active_height
-    r = np.array([(rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * math.log10(rng)) / sigma_db])
+    active_height = np.maximum(ahead, closest_m) ** 2 + height2 > closest_m * closest_m
+    active = (ahead > closest_m) & active_height
+    ahead = np.maximum(ahead, closest_m)
+    rng = np.sqrt(np.maximum(ahead * ahead + height2, closest_m * closest_m))
+    r = (rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * np.log10(rng)) / sigma_db
     # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
     slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
-    along = slope * ahead / rng if active else 0.0
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    h_pose = np.array([[-along * (ux * c + uy * s), -along * (uy * c - ux * s), 0.0]])
-    h_radius = np.array([[-along]])
-    h_target = np.array([[along * ux, along * uy] + ([0.5 * slope / rng if active_height else 0.0] if target.size == 3 else [])])
-    h_reference = np.array([[-1.0 / sigma_db]])
-    return r, [h_pose, h_radius, h_target, h_reference]
+    along = np.where(active, slope * ahead / rng, 0.0)
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    jac = np.zeros((len(pose), 5 + tdim))
+    jac[:, 0] = -along * (ux * c + uy * s)
+    jac[:, 1] = -along * (uy * c - ux * s)
+    jac[:, 3] = -along
+    jac[:, 4] = along * ux
+    jac[:, 5] = along * uy
+    if tdim == 3:
+        jac[:, 6] = np.where(active_height, 0.5 * slope / rng, 0.0)
+    jac[:, 4 + tdim] = -1.0 / sigma_db
+    return r, jac
 
 
 class RssiRange:
@@ -122,4 +170,38 @@ class RssiRange:
                                      values.point(target_key, self.target_dim), float(values.vector(reference_key)[0]),
                                      self.rssi_dbm, self.sigma_db)
         return r, np.hstack(jac) if jacobian else None
+
+    @classmethod
+    def batch(cls, factors: list[RssiRange], index: dict[int, tuple[int, int]]) -> RssiRangeBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return RssiRangeBatch(factors, index)
+
+
+class RssiRangeBatch:
+    """Every :class:`RssiRange` of a dense problem (one per SCAN of the window), vectorised: a
+    ``fg_rfid.dense_lm.NativeBatch``."""
+
+    def __init__(self, factors: list[RssiRange], index: dict[int, tuple[int, int]]):
+        dims = {f.target_dim for f in factors}
+        if len(dims) != 1:
+            raise ValueError("the RSSI factors of one problem must share their target's dimension")
+        self.target_dim = dims.pop()
+        self.columns = np.array([np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys])
+                                 for f in factors], dtype=np.int64)
+        self.rssi = np.array([f.rssi_dbm for f in factors])
+        self.sigma = np.array([f.sigma_db for f in factors])
+
+    def _rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        at = x[self.columns]
+        t = 4 + self.target_dim
+        return _rssi_rows(at[:, :3], at[:, 3], at[:, 4:t], at[:, t], self.rssi, self.sigma, 0.1)
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        r, jac = self._rows(x)
+        add_rows(hessian, gradient, r, jac, self.columns)
+        return 0.5 * float(r @ r)
+
+    def error(self, x: np.ndarray) -> float:
+        r, _ = self._rows(x)
+        return 0.5 * float(r @ r)
 
