@@ -174,7 +174,7 @@ def arc_phase_batch(
 
 
 @njit(cache=True)
-def _pose2_logmap(x: float, y: float, c: float, s: float) -> tuple[float, float, float]:
+def pose2_logmap(x: float, y: float, c: float, s: float) -> tuple[float, float, float]:
     """``Pose2::Logmap`` of the pose ``(x, y)``, rotation ``(cos, sin)``, as GTSAM computes it."""
     w = math.atan2(s, c)
     if abs(w) < 1e-10:
@@ -230,7 +230,7 @@ def pose2_factors(x: np.ndarray, start_a: np.ndarray, start_b: np.ndarray, measu
             hx, hy, hc, hs = bx, by, cb, sb
         mc, ms = math.cos(measured[f, 2]), math.sin(measured[f, 2])
         dx, dy = hx - measured[f, 0], hy - measured[f, 1]
-        v0, v1, v2 = _pose2_logmap(mc * dx + ms * dy, -ms * dx + mc * dy, mc * hc + ms * hs, mc * hs - ms * hc)
+        v0, v1, v2 = pose2_logmap(mc * dx + ms * dy, -ms * dx + mc * dy, mc * hc + ms * hs, mc * hs - ms * hc)
         r0, r1, r2 = v0 * inv_sigma[f, 0], v1 * inv_sigma[f, 1], v2 * inv_sigma[f, 2]
         total += 0.5 * (r0 * r0 + r1 * r1 + r2 * r2)
         if not want:

@@ -24,6 +24,7 @@ covariance is in each variable's local tangent space, as ``gtsam.Marginals`` giv
 from __future__ import annotations
 
 from collections.abc import Collection, Iterator, Sequence
+import math
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
@@ -540,3 +541,82 @@ def _solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterati
         hessian, gradient = problem.normal_equations(x)
         iterations += 1
     return DenseSolution(layout.values(x), error, iterations, hessian, layout.index)
+
+
+class LinearSummary:
+    """The Gaussian marginal of factors that were summarised (:func:`marginalize`): a
+    :class:`NativeFactor` on the variables they shared with the rest of the graph.
+
+    Its residual is ``r = R d - R^-T eta`` with ``R'R = Lambda``, the marginal's information,
+    ``eta`` its ``A'b`` at the linearisation point and ``d`` each variable's local coordinates
+    there (a vector's difference, a Pose2's ``Logmap(lin^-1 x)``), so that its error is
+    ``0.5 d'Lambda d - eta'd`` plus a constant; the Jacobian stays the one at the linearisation
+    point, as GTSAM's ``LinearContainerFactor`` keeps it.
+    """
+
+    def __init__(self, keys: list[int], dims: list[int], is_pose: list[bool], linearization: NDArray[np.float64],
+                 information: NDArray[np.float64], gradient: NDArray[np.float64]):
+        self.keys, self.dims, self.is_pose = keys, dims, is_pose
+        self.linearization = linearization
+        starts = np.concatenate([[0], np.cumsum(dims)[:-1]]).astype(int)
+        self._pose_starts = [int(s) for s, pose in zip(starts, is_pose) if pose]
+        # R'R = Lambda on its range: a direction the summarised factors did not see adds nothing.
+        scale, vectors = np.linalg.eigh(0.5 * (information + information.T))
+        kept = scale > 1e-12 * max(float(scale[-1]), 1e-300)
+        root = np.sqrt(scale[kept])
+        self.sqrt_information = root[:, None] * vectors[:, kept].T
+        self.offset = (vectors[:, kept].T @ gradient) / root
+        self.residual_dim = int(kept.sum())
+
+    def local(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The local coordinates ``d`` of the stacked coordinates ``x`` of the keys."""
+        delta = x - self.linearization
+        for s in self._pose_starts:
+            a, b = self.linearization[s : s + 3], x[s : s + 3]
+            c, sn = math.cos(a[2]), math.sin(a[2])
+            dx, dy = b[0] - a[0], b[1] - a[1]
+            delta[s : s + 3] = _kernels.pose2_logmap(c * dx + sn * dy, -sn * dx + c * dy,
+                                                     math.cos(b[2] - a[2]), math.sin(b[2] - a[2]))
+        return delta
+
+    def evaluate(self, values: ValueReader | FlatValues, jacobian: bool) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        x = np.concatenate([values.pose2(k) if pose else values.vector(k) for k, pose in zip(self.keys, self.is_pose)])
+        r = self.sqrt_information @ self.local(x) - self.offset
+        return r, self.sqrt_information if jacobian else None
+
+
+def marginalize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keep: list[int],
+                natives: Sequence[NativeFactor | None] | None = None,
+                pose_keys: Collection[int] | None = None) -> tuple[LinearSummary, float]:
+    """The graph linearised at ``values`` and marginalised onto ``keep`` (the Schur complement
+    of the other variables), with the graph's error at ``values``.
+
+    Args:
+        graph, natives, pose_keys: as for :func:`solve`; ``values`` holds exactly the graph's
+            variables.
+        keep: the variables the summary is on (the others are eliminated).
+
+    Raises:
+        RuntimeError: the eliminated variables are not determined by the graph (as GTSAM's
+            elimination raises for an indeterminate system).
+    """
+    with single_threaded_blas():
+        layout = _Layout(values, pose_keys)
+        problem = _Problem(graph, natives, layout, values)
+        hessian, gradient = problem.normal_equations(layout.x0)
+        kept = layout.columns(keep)
+        gone = np.setdiff1d(np.arange(layout.size), kept)
+        information, kept_gradient = hessian[np.ix_(kept, kept)], gradient[kept]
+        if gone.size:
+            try:
+                factor = _cholesky(hessian[np.ix_(gone, gone)])
+            except LinAlgError as exc:
+                raise RuntimeError(f"indeterminate system: {exc}") from None
+            # Lambda = H_kk - H_km H_mm^-1 H_mk,  eta = g_k - H_km H_mm^-1 g_m
+            coupled = hessian[np.ix_(gone, kept)]
+            solved = _cho_solve(factor, np.column_stack([coupled, gradient[gone]]))
+            information = information - coupled.T @ solved[:, :-1]
+            kept_gradient = kept_gradient - coupled.T @ solved[:, -1]
+        summary = LinearSummary(list(keep), [layout.index[k][1] for k in keep], [layout.is_pose[k] for k in keep],
+                                layout.x0[kept], information, kept_gradient)
+        return summary, problem.error(layout.x0)

@@ -14,7 +14,10 @@ errors several times LM's), so it is not used.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gtsam
+import numpy as np
 
 from fg_rfid import dense_lm
 from fg_rfid.handheld.factor_graph.graph import SessionGraph
@@ -54,39 +57,42 @@ class HypothesisSmoother:
 
     def marginalize(self, h: Hypothesis, boundary: int) -> None:
         """Replaces the hypothesis's factors older than ``boundary`` (an index into the shared
-        graph) by their marginal on the variables the newer factors share with them."""
+        graph) by their marginal on the variables the newer factors share with them
+        (:func:`fg_rfid.dense_lm.marginalize`, on the dense system the solver builds)."""
         if boundary <= h.window_start:
             return
         shared = self.graph
         old = gtsam.NonlinearFactorGraph()
-        for factor in h.summary:
-            old.add(factor)
+        old_natives: list[Any] = []
+        for summary in h.summary:
+            old.add(dense_lm.custom_factor(summary))
+            old_natives.append(summary)
         for i in range(h.window_start, boundary):
             old.add(shared.factors.at(i))
+            old_natives.append(shared.natives[i])
         recent = gtsam.NonlinearFactorGraph()
         recent.add(dense_lm.custom_factor(h.anchor))
         for i in range(boundary, shared.size()):
             recent.add(shared.factors.at(i))
         recent_keys = set(graph_keys(recent))
         old_keys = graph_keys(old)
-        keep = [key for key in old_keys if key in recent_keys]
+        keep = sorted(key for key in old_keys if key in recent_keys)
         linearization = gtsam.Values()
         for key in old_keys:
             copy_value(h.values, linearization, key)
-        at_keep = gtsam.Values()
-        for key in keep:
-            copy_value(h.values, at_keep, key)
-        marginal = old.linearize(linearization).marginal(keep)
-        summary = [gtsam.LinearContainerFactor(marginal.at(i), at_keep) for i in range(marginal.size())]
+        summary, old_error = dense_lm.marginalize(old, linearization, keep, old_natives,
+                                                  pose_keys={key for key in old_keys if is_pose(key)})
         # The summary keeps the old factors' shape, not their level: carry the level so that
         # hypotheses stay comparable.
-        h.summary_error += float(old.error(linearization)) - sum(float(f.error(at_keep)) for f in summary)
-        h.summary = summary
+        at_keep = dense_lm.FlatValues(summary.linearization, {k: (int(s), d) for k, s, d in zip(
+            summary.keys, np.concatenate([[0], np.cumsum(summary.dims)[:-1]]), summary.dims)})
+        r, _ = summary.evaluate(at_keep, False)
+        h.summary_error += old_error - 0.5 * float(r @ r)
+        h.summary = [summary]
         h.window_start = boundary
         h.graph = gtsam.NonlinearFactorGraph(recent)
-        for factor in h.summary:
-            h.graph.add(factor)
-        h.natives = [h.anchor] + shared.natives[boundary:] + [None] * len(h.summary)
+        h.graph.add(dense_lm.custom_factor(summary))
+        h.natives = [h.anchor] + shared.natives[boundary:] + [summary]
 
     def smooth(self, h: Hypothesis) -> None:
         """Re-solves the hypothesis on the whole graph (every read of the session), from its
