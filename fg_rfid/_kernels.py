@@ -267,6 +267,35 @@ def pose2_factors(x: np.ndarray, start_a: np.ndarray, start_b: np.ndarray, measu
                 hessian[cp, columns[f, q]] += hq
     return total
 
+
+# -- Single-scan least squares (fg_rfid.handheld.scan_ls) -----------------------------------
+
+
+@njit(cache=True)
+def scan_grid_cost(x: np.ndarray, y: np.ndarray, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray,
+                   py: np.ndarray, run: np.ndarray, n_runs: int) -> np.ndarray:
+    """``scan_ls.pairwise_cost`` of the residuals ``phase - k |T - P|`` at every candidate
+    target ``(x[c], y[c])``, reads in runs ``0 .. n_runs - 1``, without the (cells, reads)
+    arrays: per run ``N sum (e - mean e)^2``."""
+    n = phase.size
+    counts = np.zeros(n_runs)
+    for i in range(n):
+        counts[run[i]] += 1.0
+    out = np.empty(x.size)
+    e = np.empty(n)
+    sums = np.empty(n_runs)
+    for c in range(x.size):
+        sums[:] = 0.0
+        for i in range(n):
+            e[i] = phase[i] - wavenumber[i] * math.sqrt((x[c] - px[i]) ** 2 + (y[c] - py[i]) ** 2)
+            sums[run[i]] += e[i]
+        total = 0.0
+        for i in range(n):
+            centred = e[i] - sums[run[i]] / counts[run[i]]
+            total += centred * centred * counts[run[i]]
+        out[c] = total
+    return out
+
 @njit(cache=True)
 def track_unwrap(t_s: np.ndarray, wrapped: np.ndarray, wrap_rad: float, model_aided: bool, phase_sigma_rad: float,
                  split_score: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fg_rfid import _kernels
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.session import MIN_FIT_READS, Scan, Session
@@ -192,7 +193,11 @@ def fit_scan(
     # Seeds: local minima of the cost on a polar grid clipped to the box.
     b, r = np.meshgrid(np.radians(_GRID_BEARINGS_DEG), _GRID_DISTANCES_M, indexing="ij")
     grid = np.stack([-r * np.sin(b), r * np.cos(b)], axis=-1)
-    cost_grid = pairwise_cost(phase - k * np.linalg.norm(grid[..., None, :] - p_dev, axis=-1), m)
+    # Compiled (the grid is some 6000 cells by every read): pairwise_cost at every cell.
+    runs = np.unique(run_ids, return_inverse=True)[1].ravel().astype(np.int64)
+    cost_grid = _kernels.scan_grid_cost(np.ascontiguousarray(grid[..., 0]).ravel(), np.ascontiguousarray(grid[..., 1]).ravel(),
+                                        phase, k, np.ascontiguousarray(p_dev[:, 0]), np.ascontiguousarray(p_dev[:, 1]),
+                                        runs, m.shape[1]).reshape(grid.shape[:2])
     if bounds is not None:
         x0, x1, y0, y1 = bounds
         inside = (grid[..., 0] >= x0) & (grid[..., 0] <= x1) & (grid[..., 1] >= y0) & (grid[..., 1] <= y1)
