@@ -296,6 +296,92 @@ def scan_grid_cost(x: np.ndarray, y: np.ndarray, phase: np.ndarray, wavenumber: 
         out[c] = total
     return out
 
+
+@njit(cache=True)
+def _scan_cost_terms(x: float, y: float, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray, py: np.ndarray,
+                     run: np.ndarray, counts: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Cost (11) of ``scan_ls`` at the target ``(x, y)`` with its gradient and exact Hessian:
+    ``f = sum_i N_run (e_i - mean_run e)^2``, ``e_i = phi_i - k_i d_i``, ``d e_i / d T = -k_i u_i``
+    and ``d2 e_i / d T2 = -k_i (I - u_i u_i') / d_i`` (``u_i`` the unit vector from the device
+    to T; the range floored as the model does, ``d^2 + 1e-12``)."""
+    n, n_runs = phase.size, counts.size
+    terms = np.zeros((n, 6))
+    sums = np.zeros((n_runs, 6))
+    for i in range(n):
+        dx, dy = x - px[i], y - py[i]
+        d = math.sqrt(dx * dx + dy * dy + 1e-12)
+        ux, uy = dx / d, dy / d
+        k = wavenumber[i]
+        terms[i, 0] = phase[i] - k * d
+        terms[i, 1], terms[i, 2] = -k * ux, -k * uy
+        terms[i, 3], terms[i, 4], terms[i, 5] = -k * (1.0 - ux * ux) / d, k * ux * uy / d, -k * (1.0 - uy * uy) / d
+        for j in range(6):
+            sums[run[i], j] += terms[i, j]
+    f = g0 = g1 = h00 = h01 = h11 = 0.0
+    for i in range(n):
+        c, m = counts[run[i]], run[i]
+        e, e0, e1 = terms[i, 0] - sums[m, 0] / c, terms[i, 1] - sums[m, 1] / c, terms[i, 2] - sums[m, 2] / c
+        e00, e01, e11 = terms[i, 3] - sums[m, 3] / c, terms[i, 4] - sums[m, 4] / c, terms[i, 5] - sums[m, 5] / c
+        f += c * e * e
+        g0 += 2.0 * c * e * e0
+        g1 += 2.0 * c * e * e1
+        h00 += 2.0 * c * (e0 * e0 + e * e00)
+        h01 += 2.0 * c * (e0 * e1 + e * e01)
+        h11 += 2.0 * c * (e1 * e1 + e * e11)
+    return f, g0, g1, h00, h01, h11
+
+
+@njit(cache=True)
+def scan_fit(x: float, y: float, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray, py: np.ndarray,
+             run: np.ndarray, n_runs: int, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
+    """The local minimum of cost (11) (:func:`_scan_cost_terms`) from ``(x, y)`` in the box
+    ``lower <= T <= upper``: damped Newton steps on the exact Hessian (Levenberg's damping,
+    raised until the damped Hessian is positive definite and the step lowers the cost), a
+    coordinate held at a bound while the gradient pushes it out. Stops when a step no longer
+    moves the target (1e-12 m) or lowers the cost (1e-15 of it)."""
+    counts = np.zeros(n_runs)
+    for i in range(run.size):
+        counts[run[i]] += 1.0
+    for j in range(n_runs):
+        counts[j] = max(counts[j], 1.0)
+    t = np.array([min(max(x, lower[0]), upper[0]), min(max(y, lower[1]), upper[1])])
+    f, g0, g1, h00, h01, h11 = _scan_cost_terms(t[0], t[1], phase, wavenumber, px, py, run, counts)
+    lam = 1e-6
+    for _ in range(200):
+        g = np.array([g0, g1])
+        free = np.ones(2, dtype=np.bool_)
+        for j in range(2):
+            if (t[j] <= lower[j] and g[j] > 0.0) or (t[j] >= upper[j] and g[j] < 0.0):
+                free[j] = False
+        if not free[0] and not free[1]:
+            break
+        scale = max(abs(h00), abs(h11), 1e-12)
+        moved = False
+        while lam < 1e12:
+            a = (h00 + lam * scale) if free[0] else 1.0
+            d = (h11 + lam * scale) if free[1] else 1.0
+            b = h01 if free[0] and free[1] else 0.0
+            det = a * d - b * b
+            if a <= 0.0 or det <= 0.0:
+                lam *= 10.0
+                continue
+            s0 = -(d * g0 - b * g1) / det if free[0] else 0.0
+            s1 = -(a * g1 - b * g0) / det if free[1] else 0.0
+            trial = np.array([min(max(t[0] + s0, lower[0]), upper[0]), min(max(t[1] + s1, lower[1]), upper[1])])
+            terms = _scan_cost_terms(trial[0], trial[1], phase, wavenumber, px, py, run, counts)
+            if terms[0] < f:
+                step = math.hypot(trial[0] - t[0], trial[1] - t[1])
+                decrease = f - terms[0]
+                t = trial
+                f, g0, g1, h00, h01, h11 = terms
+                lam = max(lam / 10.0, 1e-12)
+                moved = step > 1e-12 and decrease > 1e-15 * f
+                break
+            lam *= 10.0
+        if not moved:
+            break
+    return t[0], t[1]
+
 @njit(cache=True)
 def track_unwrap(t_s: np.ndarray, wrapped: np.ndarray, wrap_rad: float, model_aided: bool, phase_sigma_rad: float,
                  split_score: float) -> tuple[np.ndarray, np.ndarray, float]:

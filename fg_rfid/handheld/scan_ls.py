@@ -12,16 +12,17 @@ shows that the bearing barely depends on the assumed radius and the distance str
 
 With the per-read residual ``e_i = phi_i - (4 pi / lambda_i) |T - P_i|`` the pairwise term of
 eq. (11) is ``e_i - e_j``. Only reads of one run (one channel, see ``session.py``) share an
-offset, so pairs are formed within runs only. The cost is minimised with ipopt (casadi) from
-several starts, because in a bounded box it is not convex: the best cells of a coarse polar grid
-seed the local solves.
+offset, so pairs are formed within runs only. The cost is minimised from several starts,
+because in a bounded box it is not convex: the best cells of a coarse polar grid seed the local
+solves, damped Newton steps on the cost's exact Hessian within the box
+(``fg_rfid._kernels.scan_fit``). Ipopt (casadi) found the same minima, within 2e-7 m on the
+169 SCANs of eight scenarios times four seeds, but built a solver per problem size, a quarter of
+a second each.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,9 +32,6 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.session import MIN_FIT_READS, Scan, Session
 from fg_rfid.signal import wrap_deg
-
-if TYPE_CHECKING:
-    import casadi as ca
 
 #: Assumed radius of the SCAN arc. The paper's simulations use a true radius of 0.5 m, an
 #: adult's forearm plus the device; Section II-C shows the bearing does not depend on it.
@@ -120,36 +118,6 @@ def pairwise_cost(residual: NDArray[np.float64], run_matrix: NDArray[np.float64]
     return (centred**2) @ run_matrix @ counts
 
 
-def _round_up(value: int, step: int) -> int:
-    return -(-value // step) * step
-
-
-@lru_cache(maxsize=64)
-def _solver(n: int, runs: int) -> ca.Function:
-    """An ipopt solver of cost (11) for ``n`` reads in ``runs`` runs; data enter as parameters."""
-    # casadi loads here, at the first SCAN fit: the particle filter and the factor graph import
-    # this module for its constants and start without it
-    import casadi as ca
-
-    x = ca.SX.sym("x", 2)
-    phase, k, px, py = (ca.SX.sym(name, n) for name in ("phase", "k", "px", "py"))
-    m = ca.SX.sym("m", n, runs)
-    counts = ca.SX.sym("counts", runs)
-    # eq. (13): predicted round-trip phase (4 pi / lambda) |T - P_i|; e_i its residual. The
-    # 1e-12 m^2 keeps the range's gradient finite when a degenerate fit of a few reads puts the
-    # target on the arc itself (ipopt then warns of NaN on stderr); a range of 0.1 m moves 5e-12 m.
-    d = ca.sqrt((x[0] - px) ** 2 + (x[1] - py) ** 2 + 1e-12)
-    e = phase - k * d
-    means = ca.mtimes(m.T, e) / counts
-    centred = e - ca.mtimes(m, means)
-    # eq. (11) in O(N): per run, sum over pairs (e_i - e_j)^2 = N sum (e - mean e)^2.
-    cost = ca.dot(ca.mtimes(m.T, centred**2), counts)
-    p = ca.vertcat(phase, k, px, py, ca.vec(m), counts)
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
-            "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 200}
-    return ca.nlpsol(f"scan_ls_{n}_{runs}", "ipopt", {"x": x, "p": p, "f": cost}, opts)
-
-
 def fit_scan(
     phase_rad: ArrayLike,
     rot_rad: ArrayLike,
@@ -195,9 +163,9 @@ def fit_scan(
     grid = np.stack([-r * np.sin(b), r * np.cos(b)], axis=-1)
     # Compiled (the grid is some 6000 cells by every read): pairwise_cost at every cell.
     runs = np.unique(run_ids, return_inverse=True)[1].ravel().astype(np.int64)
+    px, py = np.ascontiguousarray(p_dev[:, 0]), np.ascontiguousarray(p_dev[:, 1])
     cost_grid = _kernels.scan_grid_cost(np.ascontiguousarray(grid[..., 0]).ravel(), np.ascontiguousarray(grid[..., 1]).ravel(),
-                                        phase, k, np.ascontiguousarray(p_dev[:, 0]), np.ascontiguousarray(p_dev[:, 1]),
-                                        runs, m.shape[1]).reshape(grid.shape[:2])
+                                        phase, k, px, py, runs, m.shape[1]).reshape(grid.shape[:2])
     if bounds is not None:
         x0, x1, y0, y1 = bounds
         inside = (grid[..., 0] >= x0) & (grid[..., 0] <= x1) & (grid[..., 1] >= y0) & (grid[..., 1] <= y1)
@@ -213,26 +181,15 @@ def fit_scan(
     if not seeds:
         seeds = [grid.reshape(-1, 2)[int(np.argmin(cost_grid))]]
 
-    # Building an ipopt solver costs tens of milliseconds, solving one a few: solvers are built
-    # for sizes rounded up (reads to 64, runs to 8) and the data padded with reads that cost
-    # nothing whatever the target (wavenumber 0, phase 0, in a run of their own, far from the
-    # target so that the range stays smooth); empty runs get a count of 1 (no members, no cost).
-    n_pad, runs_pad = _round_up(phase.size, 64), _round_up(m.shape[1] + 1, 8)
-    solver = _solver(n_pad, runs_pad)
+    # The phase relative to each run's mean: the cost ignores a run's offset, and the solve's
+    # arithmetic stays near zero.
     centred_phase = phase - (m @ ((phase @ m) / counts))
-    pad = n_pad - phase.size
-    m_pad = np.zeros((n_pad, runs_pad))
-    m_pad[: phase.size, : m.shape[1]] = m
-    m_pad[phase.size :, m.shape[1]] = 1.0
-    counts_pad = np.maximum(m_pad.sum(axis=0), 1.0)
-    far = np.full(pad, 1e3)
-    params = np.concatenate([centred_phase, np.zeros(pad), k, np.zeros(pad), p_dev[:, 0], far, p_dev[:, 1], far,
-                             m_pad.ravel(order="F"), counts_pad])
-    lbx, ubx = ([-np.inf, -np.inf], [np.inf, np.inf]) if bounds is None else ([bounds[0], bounds[2]], [bounds[1], bounds[3]])
+    lower, upper = ((np.full(2, -np.inf), np.full(2, np.inf)) if bounds is None
+                    else (np.array([bounds[0], bounds[2]]), np.array([bounds[1], bounds[3]])))
     best: tuple[float, NDArray[np.float64]] | None = None
     for seed in seeds:
-        sol = solver(x0=seed, p=params, lbx=lbx, ubx=ubx)
-        xy = np.asarray(sol["x"]).ravel()
+        xy = np.array(_kernels.scan_fit(float(seed[0]), float(seed[1]), centred_phase, k, px, py, runs, m.shape[1],
+                                        lower, upper))
         cost = float(pairwise_cost(phase - k * np.linalg.norm(xy - p_dev, axis=-1), m))
         if np.all(np.isfinite(xy)) and np.isfinite(cost) and (best is None or cost < best[0]):
             best = (cost, xy)
