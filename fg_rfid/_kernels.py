@@ -170,6 +170,45 @@ def arc_phase_batch(
     return total
 
 
+
+# -- RSSI of a SCAN (fg_rfid.factors.arc_priors) ---------------------------------------------
+
+
+@njit(cache=True)
+def rssi_range_rows(pose: np.ndarray, radius: np.ndarray, target: np.ndarray, reference: np.ndarray,
+                    rssi: np.ndarray, sigma: np.ndarray, closest: float,
+                    db_per_decade: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loop of ``fg_rfid.factors.arc_priors.rssi_range_residual`` over SCANs (documented
+    there): residuals (F,) and Jacobians (F, 3 + 1 + dim + 1)."""
+    n, tdim = pose.shape[0], target.shape[1]
+    r = np.empty(n)
+    jac = np.zeros((n, 5 + tdim))
+    for f in range(n):
+        dx, dy = target[f, 0] - pose[f, 0], target[f, 1] - pose[f, 1]
+        height2 = target[f, 2] if tdim == 3 else 0.0
+        centre_range = max(math.hypot(dx, dy), 1e-9)
+        ux, uy = dx / centre_range, dy / centre_range
+        ahead = centre_range - radius[f]
+        active = ahead > closest
+        ahead = max(ahead, closest)
+        rng = math.sqrt(max(ahead * ahead + height2, closest * closest))
+        active_height = ahead * ahead + height2 > closest * closest
+        active = active and active_height
+        r[f] = (rssi[f] - reference[f] + db_per_decade * math.log10(rng)) / sigma[f]
+        # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
+        slope = db_per_decade / (math.log(10.0) * rng * sigma[f])
+        along = slope * ahead / rng if active else 0.0
+        c, s = math.cos(pose[f, 2]), math.sin(pose[f, 2])
+        jac[f, 0] = -along * (ux * c + uy * s)
+        jac[f, 1] = -along * (uy * c - ux * s)
+        jac[f, 3] = -along
+        jac[f, 4] = along * ux
+        jac[f, 5] = along * uy
+        if tdim == 3 and active_height:
+            jac[f, 6] = 0.5 * slope / rng
+        jac[f, 4 + tdim] = -1.0 / sigma[f]
+    return r, jac
+
 # -- GTSAM's Pose2 priors and between factors (fg_rfid.dense_lm) -----------------------------
 
 

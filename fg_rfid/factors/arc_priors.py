@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from fg_rfid import _kernels
 from fg_rfid.dense_lm import add_rows
 
 
@@ -124,32 +125,12 @@ def _rssi_rows(pose: np.ndarray, radius_m: np.ndarray, target: np.ndarray, refer
                rssi_dbm: np.ndarray, sigma_db: np.ndarray, closest_m: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`rssi_range_residual` of several SCANs at once (pose (F, 3), target (F, dim), the
     rest (F,)): residuals (F,) and Jacobians (F, 3 + 1 + dim + 1), columns pose, radius,
-    target, ``P0``."""
-    dx, dy = target[:, 0] - pose[:, 0], target[:, 1] - pose[:, 1]
-    tdim = target.shape[1]
-    height2 = target[:, 2] if tdim == 3 else np.zeros(len(pose))
-    centre_range = np.maximum(np.hypot(dx, dy), 1e-9)
-    ux, uy = dx / centre_range, dy / centre_range
-    ahead = centre_range - radius_m
-    active_height = np.maximum(ahead, closest_m) ** 2 + height2 > closest_m * closest_m
-    active = (ahead > closest_m) & active_height
-    ahead = np.maximum(ahead, closest_m)
-    rng = np.sqrt(np.maximum(ahead * ahead + height2, closest_m * closest_m))
-    r = (rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * np.log10(rng)) / sigma_db
-    # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
-    slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
-    along = np.where(active, slope * ahead / rng, 0.0)
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    jac = np.zeros((len(pose), 5 + tdim))
-    jac[:, 0] = -along * (ux * c + uy * s)
-    jac[:, 1] = -along * (uy * c - ux * s)
-    jac[:, 3] = -along
-    jac[:, 4] = along * ux
-    jac[:, 5] = along * uy
-    if tdim == 3:
-        jac[:, 6] = np.where(active_height, 0.5 * slope / rng, 0.0)
-    jac[:, 4 + tdim] = -1.0 / sigma_db
-    return r, jac
+    target, ``P0``; one compiled loop (``fg_rfid._kernels.rssi_range_rows``)."""
+    return _kernels.rssi_range_rows(np.ascontiguousarray(pose, dtype=float), np.ascontiguousarray(radius_m, dtype=float),
+                                    np.ascontiguousarray(target, dtype=float),
+                                    np.ascontiguousarray(reference_dbm, dtype=float),
+                                    np.ascontiguousarray(rssi_dbm, dtype=float), np.ascontiguousarray(sigma_db, dtype=float),
+                                    float(closest_m), BACKSCATTER_DB_PER_DECADE)
 
 
 class RssiRange:
