@@ -158,7 +158,9 @@ def tracker(duration_s: float, long_s: float, seeds: int) -> list[dict[str, Any]
 
 
 def handheld(walks: tuple[tuple[str, int], ...]) -> list[dict[str, Any]]:
-    """Update time per SCAN of the factor graph and of the particle filter on the same walks."""
+    """Update time per SCAN of the factor graph and of the particle filter on the same walks:
+    wall time (the graph's own ``update_times_s``) and the process's CPU time, which other jobs
+    on a shared machine inflate less."""
     from fg_rfid.handheld.factor_graph import HandheldGraph
     from fg_rfid.handheld.particle_filter import ParticleFilter, ParticleFilterOptions
     from fg_rfid.handheld.session import session_from_messages
@@ -170,12 +172,15 @@ def handheld(walks: tuple[tuple[str, int], ...]) -> list[dict[str, Any]]:
         session = session_from_messages(sim.messages, sim.setup.phase_wrap_rad, epc=sim.setup.target_epc)
         graph = HandheldGraph(phase_wrap_rad=session.phase_wrap_rad)
         pf = ParticleFilter(ParticleFilterOptions(), seed)
-        pf_ms = []
+        pf_ms, fg_cpu_ms, pf_cpu_ms = [], [], []
         for it in session.iterations:
+            cpu = time.process_time()
             graph.add_scan(it.scan, session.yaw)
-            tic = time.perf_counter()
+            fg_cpu_ms.append((time.process_time() - cpu) * 1e3)
+            tic, cpu = time.perf_counter(), time.process_time()
             pf.scan(it.scan)
             pf_ms.append((time.perf_counter() - tic) * 1e3)
+            pf_cpu_ms.append((time.process_time() - cpu) * 1e3)
             if it.turn is not None:
                 graph.add_turn(it.turn, session.yaw)
                 pf.turn(it.turn.turn_rad)
@@ -183,7 +188,7 @@ def handheld(walks: tuple[tuple[str, int], ...]) -> list[dict[str, Any]]:
                 graph.add_move(it.move, session.yaw)
                 pf.move(it.move)
         runs.append({"scenario": scenario, "seed": seed, "fg_ms": [t * 1e3 for t in graph.update_times_s],
-                     "pf_ms": pf_ms})
+                     "pf_ms": pf_ms, "fg_cpu_ms": fg_cpu_ms, "pf_cpu_ms": pf_cpu_ms})
     return runs
 
 
@@ -293,7 +298,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
                      r["real_time_factor"], r["states"], r["update_median_ms"], r["update_p90_ms"], r["mean_error_m"]]
                     for r in doc["tracker"]]
     walk_rows = [[f"{r['scenario']} {r['seed']}", len(r["fg_ms"]), float(np.median(r["fg_ms"])), r["fg_ms"][0],
-                  float(np.median(r["pf_ms"])), r["pf_ms"][0]] for r in doc["handheld"]]
+                  float(np.median(r["fg_cpu_ms"])), float(np.median(r["pf_ms"])), r["pf_ms"][0],
+                  float(np.median(r["pf_cpu_ms"]))] for r in doc["handheld"]]
     start = _startup_rows(doc["startup"])
     md = [
         "# Speed (issue 14)", "",
@@ -312,7 +318,9 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         markdown_table(["recording", "solver", "length (s)", "reads", "track (s)", "x real time", "states",
                         "update median (ms)", "update p90 (ms)", "mean error (m)"], tracker_rows), "",
         "## Handheld: update per SCAN (ms)", "",
-        markdown_table(["walk", "SCANs", "fg median", "fg first SCAN", "pf median", "pf first SCAN"], walk_rows), "",
+        "Wall time per SCAN; CPU: the process's CPU time over the same calls (less inflated by other jobs).", "",
+        markdown_table(["walk", "SCANs", "fg median", "fg first SCAN", "fg CPU median", "pf median", "pf first SCAN",
+                        "pf CPU median"], walk_rows), "",
         "## Start-up (s, median of the runs)", "", markdown_table(["command", "wall time (s)"], start), "",
     ]
     (out / "README.md").write_text("\n".join(md) + "\n")

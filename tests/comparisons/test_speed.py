@@ -7,8 +7,9 @@ from comparisons import speed
 
 def test_handheld_times_both_methods_on_every_scan():
     (run,) = speed.handheld((("exp2a", 1001),))
-    assert len(run["fg_ms"]) == len(run["pf_ms"]) >= 3
+    assert len(run["fg_ms"]) == len(run["pf_ms"]) == len(run["fg_cpu_ms"]) == len(run["pf_cpu_ms"]) >= 3
     assert min(run["fg_ms"]) > 0 and min(run["pf_ms"]) > 0
+    assert min(run["fg_cpu_ms"]) > 0 and min(run["pf_cpu_ms"]) > 0
 
 
 def _doc(rtf, update_ms, fg_ms, pf_ms, info_s, overhead_s, training_s, training_error_m):
@@ -20,7 +21,8 @@ def _doc(rtf, update_ms, fg_ms, pf_ms, info_s, overhead_s, training_s, training_
         "tracker": [{"recording": "human-1001.mcap", "duration_s": 90.0, "reads": 100, "wall_s": 90.0 / rtf,
                      "real_time_factor": rtf, "states": 900, "update_median_ms": update_ms, "update_p90_ms": update_ms,
                      "mean_error_m": 0.1, "updates_ms": [update_ms] * 5}],
-        "handheld": [{"scenario": "exp2a", "seed": 1001, "fg_ms": fg_ms, "pf_ms": pf_ms}],
+        "handheld": [{"scenario": "exp2a", "seed": 1001, "fg_ms": fg_ms, "pf_ms": pf_ms, "fg_cpu_ms": fg_ms,
+                      "pf_cpu_ms": pf_ms}],
         "new_installation": {"first_track_s": 2.0, "first_track_positions": 10, "training_s": training_s,
                              "training_error_m": training_error_m},
     }
