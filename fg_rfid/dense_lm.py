@@ -198,14 +198,28 @@ class DenseSolution:
         return _cho_solve(self._factor, unit)[cols]
 
 
-def add_rows(hessian: np.ndarray, gradient: np.ndarray, r: np.ndarray, jac: np.ndarray, columns: np.ndarray) -> None:
-    """Adds ``J'J`` and ``-J'r`` of one-row factors (row f: residual ``r[f]``, Jacobian
-    ``jac[f]`` at ``columns[f]``, distinct within a row) to a dense system."""
-    rows = np.zeros((r.size, gradient.size))
-    rows[np.arange(r.size)[:, None], columns] = jac
-    hessian += rows.T @ rows
-    # A JacobianFactor (A, b) of a whitened residual r has A = J, b = -r.
-    gradient -= rows.T @ r
+class RowScatter:
+    """Adds ``J'J`` and ``-J'r`` of one-row factors to a dense system: row f has the residual
+    ``r[f]`` and the Jacobian ``jac[f]`` at ``columns[f]`` (distinct within a row). The rows are
+    gathered on the columns they touch, multiplied there and scattered once.
+
+    Args:
+        columns: (F, width) columns of each row.
+    """
+
+    def __init__(self, columns: NDArray[np.int64]):
+        self.union, inverse = np.unique(columns, return_inverse=True)
+        self.local = inverse.reshape(columns.shape)
+        self.rows = np.arange(columns.shape[0])[:, None]
+        self.block = np.ix_(self.union, self.union)
+
+    def add(self, hessian: NDArray[np.float64], gradient: NDArray[np.float64], r: NDArray[np.float64],
+            jac: NDArray[np.float64]) -> None:
+        rows = np.zeros((r.size, self.union.size))
+        rows[self.rows, self.local] = jac
+        hessian[self.block] += rows.T @ rows
+        # A JacobianFactor (A, b) of a whitened residual r has A = J, b = -r.
+        gradient[self.union] -= rows.T @ r
 
 
 #: GTSAM's factors whose whitened residual is linear in their variables' coordinates (when no

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from fg_rfid import _kernels
-from fg_rfid.dense_lm import add_rows
+from fg_rfid.dense_lm import RowScatter
 
 
 def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
@@ -84,13 +84,14 @@ class BoundsBatch:
 
     def __init__(self, factors: list[Bounds], index: dict[int, tuple[int, int]]):
         self.columns = np.array([[index[f.keys[0]][0]] for f in factors], dtype=np.int64)
+        self.scatter = RowScatter(self.columns)
         self.lower = np.array([f.lower for f in factors])
         self.upper = np.array([f.upper for f in factors])
         self.sigma = np.array([f.sigma for f in factors])
 
     def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
         r, slope = _bounds_rows(x[self.columns[:, 0]], self.lower, self.upper, self.sigma)
-        add_rows(hessian, gradient, r, slope[:, None], self.columns)
+        self.scatter.add(hessian, gradient, r, slope[:, None])
         return 0.5 * float(r @ r)
 
     def error(self, x: np.ndarray) -> float:
@@ -169,6 +170,7 @@ class RssiRangeBatch:
         self.target_dim = dims.pop()
         self.columns = np.array([np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys])
                                  for f in factors], dtype=np.int64)
+        self.scatter = RowScatter(self.columns)
         self.rssi = np.array([f.rssi_dbm for f in factors])
         self.sigma = np.array([f.sigma_db for f in factors])
 
@@ -179,7 +181,7 @@ class RssiRangeBatch:
 
     def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
         r, jac = self._rows(x)
-        add_rows(hessian, gradient, r, jac, self.columns)
+        self.scatter.add(hessian, gradient, r, jac)
         return 0.5 * float(r @ r)
 
     def error(self, x: np.ndarray) -> float:
