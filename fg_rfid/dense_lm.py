@@ -5,14 +5,23 @@ eliminates into a Bayes tree and, with Python ``CustomFactor`` callbacks, crosse
 boundary for every factor twice. The handheld factor graph solves a window of a few dozen
 variables (a hundred or so scalar dimensions) after every SCAN, for each of several hypotheses,
 where that bookkeeping costs more than the arithmetic. :func:`solve` runs the same
-Levenberg-Marquardt on the same factors (each linearised by GTSAM, ``factor.linearize``, in its
-own tangent space) but accumulates the normal equations in one dense matrix and solves them
-by Cholesky, and it returns the information matrix at the solution, from which a marginal
-covariance is one triangular solve instead of a ``gtsam.Marginals``.
+Levenberg-Marquardt on the same factors but accumulates the normal equations in one dense
+matrix and solves them by Cholesky, and it returns the information matrix at the solution,
+from which a marginal covariance is one triangular solve instead of a ``gtsam.Marginals``;
+:func:`marginalize` summarises factors by their Schur complement on the same system.
 
-Factors written in Python can skip GTSAM altogether: a :class:`NativeFactor` computes its
-whitened residual and Jacobian from a :class:`ValueReader`, which :func:`solve` calls directly
-(no callback, no copy of the values, no conversion to Eigen and back), and
+The variables live in one flat vector of coordinates (:class:`FlatValues`: a Pose2 as
+``(x, y, theta)``, retracted as GTSAM retracts it), and each factor is evaluated where it is
+cheapest: GTSAM's factors that are linear in their variables (vector and point priors and
+betweens, linear containers) once per solve, as a fixed quadratic; its Pose2 priors and
+betweens in one compiled call with GTSAM's residual and Jacobians
+(``fg_rfid._kernels.pose2_factors``); any other GTSAM factor linearised by GTSAM at every step.
+
+Factors written in Python skip GTSAM altogether: a :class:`NativeFactor` computes its whitened
+residual and Jacobian from a :class:`ValueReader` or :class:`FlatValues`, which :func:`solve`
+calls directly (no callback, no copy of the values, no conversion to Eigen and back); a kind
+of native factor with a ``batch`` class method is evaluated all at once (:class:`NativeBatch`:
+one compiled or vectorised call for every factor of the kind in the problem), and
 :func:`custom_factor` wraps the same object as a ``gtsam.CustomFactor`` for GTSAM's own
 optimizers and marginals, so one implementation serves both.
 
@@ -494,7 +503,8 @@ def solve(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iteratio
 
     Args:
         graph: the factors; every key they name must be in ``initial``.
-        initial: the start: a value for every variable of the graph, and no others.
+        initial: the start: a value (a Pose2, Point2, Point3 or vector) for every variable of
+            the graph, and no others.
         max_iterations: linearisations at most.
         relative_tolerance, absolute_tolerance: see above.
         lambda_initial, lambda_max: Marquardt damping, relative to the diagonal.

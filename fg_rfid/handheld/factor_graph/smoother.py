@@ -2,11 +2,11 @@
 
 Each hypothesis is solved by Levenberg-Marquardt, warm-started, after every SCAN, on dense
 normal equations (``fg_rfid.dense_lm``: a window of a few dozen variables, where GTSAM's sparse
-machinery and its Python callbacks cost more than the arithmetic; the phase factors' inner
-loops are compiled, ``fg_rfid._kernels``). Its active graph holds every factor of the last
-``window_scans`` iterations and a linear prior (a marginal, ``LinearContainerFactor``)
-summarising the older ones once the bank has settled, so an update costs the same however long
-the walk; :meth:`HypothesisSmoother.smooth` re-solves the whole graph at the end. An iSAM2
+machinery and its Python callbacks cost more than the arithmetic; every phase factor of the
+window is evaluated in one compiled call, ``fg_rfid._kernels``). Its active graph holds every
+factor of the last ``window_scans`` iterations and a linear prior (their marginal,
+``fg_rfid.dense_lm.LinearSummary``, from the same dense system) summarising the older ones once
+the bank has settled, so an update costs the same however long the walk; :meth:`HypothesisSmoother.smooth` re-solves the whole graph at the end. An iSAM2
 smoother was measured in place of the warm-started LM: one Gauss-Newton step per update,
 relinearising only what moved, did not converge on these robust, wrapped phase factors (its
 errors several times LM's), so it is not used.
