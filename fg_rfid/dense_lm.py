@@ -201,10 +201,22 @@ class DenseSolution:
                 self._factor = _cholesky(self.information)
             except LinAlgError as exc:
                 raise RuntimeError(f"indeterminate system: {exc}") from None
-        cols = np.concatenate([np.arange(self.index[k][0], self.index[k][0] + self.index[k][1]) for k in keys])
+        cols = key_columns(self.index, keys)
         unit = np.zeros((self.information.shape[0], cols.size))
         unit[cols, np.arange(cols.size)] = 1.0
         return _cho_solve(self._factor, unit)[cols]
+
+
+def key_columns(index: dict[int, tuple[int, int]], keys: Sequence[int]) -> NDArray[np.int64]:
+    """The columns of ``keys`` in a dense system (``index``: each key's first column and
+    dimension), stacked in their order."""
+    if not keys:
+        return np.zeros(0, dtype=np.int64)
+    start, dim = np.array([index[k] for k in keys], dtype=np.int64).T
+    # Every key's range start .. start + dim, in one pass: its offset within the stack added to
+    # its first column.
+    first = np.cumsum(dim) - dim
+    return np.arange(int(dim.sum()), dtype=np.int64) + np.repeat(start - first, dim)
 
 
 class RowScatter:
@@ -300,9 +312,7 @@ class _Layout:
 
     def columns(self, keys: Sequence[int]) -> NDArray[np.int64]:
         """The columns of ``keys``, stacked in their order."""
-        if not keys:
-            return np.zeros(0, dtype=np.int64)
-        return np.concatenate([np.arange(self.index[k][0], self.index[k][0] + self.index[k][1]) for k in keys])
+        return key_columns(self.index, keys)
 
     def values(self, x: NDArray[np.float64], keys: Sequence[int] | None = None) -> gtsam.Values:
         """``gtsam.Values`` of ``keys`` (default: all) at coordinates ``x``."""

@@ -53,7 +53,7 @@ import gtsam
 import numpy as np
 
 from fg_rfid import _kernels
-from fg_rfid.dense_lm import custom_factor
+from fg_rfid.dense_lm import custom_factor, key_columns
 from fg_rfid.factors.robust import LOSS_CODES, loss_code
 
 
@@ -309,9 +309,8 @@ class ArcPhaseBatch:
         self.reads = _packed_reads(tuple(factors))
         self.key_start = np.array([[index[f.keys[0]][0], index[f.keys[1]][0] if f.moving else -1]
                                    + [index[key][0] for key in f.keys[-3:]] for f in factors], dtype=np.int64)
-        columns = [np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys]) for f in factors]
-        self.columns = np.concatenate(columns).astype(np.int64)
-        self.column_start = np.concatenate([[0], np.cumsum([c.size for c in columns])]).astype(np.int64)
+        self.columns = key_columns(index, [k for f in factors for k in f.keys])
+        self.column_start = np.concatenate([[0], np.cumsum([sum(f.dims) for f in factors])]).astype(np.int64)
 
     def _call(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
         p = self.reads

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from fg_rfid import _kernels
-from fg_rfid.dense_lm import RowScatter
+from fg_rfid.dense_lm import RowScatter, key_columns
 
 
 def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
@@ -168,8 +168,7 @@ class RssiRangeBatch:
         if len(dims) != 1:
             raise ValueError("the RSSI factors of one problem must share their target's dimension")
         self.target_dim = dims.pop()
-        self.columns = np.array([np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in f.keys])
-                                 for f in factors], dtype=np.int64)
+        self.columns = key_columns(index, [k for f in factors for k in f.keys]).reshape(len(factors), -1)
         self.scatter = RowScatter(self.columns)
         self.rssi = np.array([f.rssi_dbm for f in factors])
         self.sigma = np.array([f.sigma_db for f in factors])
