@@ -116,6 +116,311 @@ def arc_phase(
     return out
 
 
+
+# -- Arc phase factors, batched (fg_rfid.factors.arc_phase.ArcPhaseBatch) -----------------------
+
+
+@njit(cache=True)
+def arc_phase_batch(
+    x: np.ndarray, key_start: np.ndarray, moving: np.ndarray, target_dim: np.ndarray,
+    read_start: np.ndarray, phase: np.ndarray, wavenumber: np.ndarray, rot: np.ndarray, run: np.ndarray,
+    fraction: np.ndarray, sigma: np.ndarray, n_runs: np.ndarray,
+    basis: np.ndarray, basis_start: np.ndarray, n_wobble: np.ndarray,
+    heading_basis: np.ndarray, heading_start: np.ndarray, n_heading: np.ndarray,
+    wrap: np.ndarray, loss: np.ndarray, threshold: np.ndarray,
+    columns: np.ndarray, column_start: np.ndarray, hessian: np.ndarray, gradient: np.ndarray,
+) -> float:
+    """Every arc phase factor of a dense problem in one call: the factors' error at the flat
+    state ``x``, and, unless ``hessian`` is empty, each factor's ``J'J`` and ``-J'r`` added at
+    its ``columns``. Factor ``f`` reads its variables at ``key_start[f]`` (pose a, pose b or -1,
+    radius, target, nuisance), its reads at ``read_start[f]:read_start[f + 1]`` and its spline
+    bases, flattened row by row, from ``basis_start[f]`` and ``heading_start[f]``; the residual
+    and Jacobian are :func:`arc_phase`'s."""
+    total = 0.0
+    want = hessian.shape[0] > 0
+    no_pose = np.zeros(3)
+    for f in range(key_start.shape[0]):
+        lo, hi = read_start[f], read_start[f + 1]
+        n = hi - lo
+        sa, sb, sr, st, sn = key_start[f, 0], key_start[f, 1], key_start[f, 2], key_start[f, 3], key_start[f, 4]
+        m, k, h = n_runs[f], n_wobble[f], n_heading[f]
+        pose_b = x[sb:sb + 3] if moving[f] else no_pose
+        nuisance = x[sn:sn + m + k + h]
+        c0, c1 = column_start[f], column_start[f + 1]
+        jac = np.zeros((n, c1 - c0)) if want else np.zeros((0, 0))
+        r = arc_phase(
+            x[sa:sa + 3], pose_b, moving[f], x[sr], x[st:st + target_dim[f]], nuisance[:m], nuisance[m:m + k],
+            nuisance[m + k:], phase[lo:hi], wavenumber[lo:hi], rot[lo:hi], run[lo:hi],
+            fraction[lo:hi] if moving[f] else fraction[:0],
+            basis[basis_start[f]:basis_start[f] + n * k].reshape((n, k)),
+            heading_basis[heading_start[f]:heading_start[f] + n * h].reshape((n, h)),
+            sigma[lo:hi], wrap[f], loss[f], threshold[f], jac,
+        )
+        total += 0.5 * np.dot(r, r)
+        if not want:
+            continue
+        information = jac.T @ jac
+        descent = jac.T @ r
+        cols = columns[c0:c1]
+        for a in range(cols.size):
+            # A JacobianFactor (A, b) of a whitened residual r has A = J, b = -r.
+            gradient[cols[a]] -= descent[a]
+            for b in range(cols.size):
+                hessian[cols[a], cols[b]] += information[a, b]
+    return total
+
+
+
+# -- RSSI of a SCAN (fg_rfid.factors.arc_priors) ---------------------------------------------
+
+
+@njit(cache=True)
+def rssi_range_rows(pose: np.ndarray, radius: np.ndarray, target: np.ndarray, reference: np.ndarray,
+                    rssi: np.ndarray, sigma: np.ndarray, closest: float,
+                    db_per_decade: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loop of ``fg_rfid.factors.arc_priors.rssi_range_residual`` over SCANs (documented
+    there): residuals (F,) and Jacobians (F, 3 + 1 + dim + 1)."""
+    n, tdim = pose.shape[0], target.shape[1]
+    r = np.empty(n)
+    jac = np.zeros((n, 5 + tdim))
+    for f in range(n):
+        dx, dy = target[f, 0] - pose[f, 0], target[f, 1] - pose[f, 1]
+        height2 = target[f, 2] if tdim == 3 else 0.0
+        centre_range = max(math.hypot(dx, dy), 1e-9)
+        ux, uy = dx / centre_range, dy / centre_range
+        ahead = centre_range - radius[f]
+        active = ahead > closest
+        ahead = max(ahead, closest)
+        rng = math.sqrt(max(ahead * ahead + height2, closest * closest))
+        active_height = ahead * ahead + height2 > closest * closest
+        active = active and active_height
+        r[f] = (rssi[f] - reference[f] + db_per_decade * math.log10(rng)) / sigma[f]
+        # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
+        slope = db_per_decade / (math.log(10.0) * rng * sigma[f])
+        along = slope * ahead / rng if active else 0.0
+        c, s = math.cos(pose[f, 2]), math.sin(pose[f, 2])
+        jac[f, 0] = -along * (ux * c + uy * s)
+        jac[f, 1] = -along * (uy * c - ux * s)
+        jac[f, 3] = -along
+        jac[f, 4] = along * ux
+        jac[f, 5] = along * uy
+        if tdim == 3 and active_height:
+            jac[f, 6] = 0.5 * slope / rng
+        jac[f, 4 + tdim] = -1.0 / sigma[f]
+    return r, jac
+
+# -- GTSAM's Pose2 priors and between factors (fg_rfid.dense_lm) -----------------------------
+
+
+@njit(cache=True)
+def pose2_logmap(x: float, y: float, c: float, s: float) -> tuple[float, float, float]:
+    """``Pose2::Logmap`` of the pose ``(x, y)``, rotation ``(cos, sin)``, as GTSAM computes it."""
+    w = math.atan2(s, c)
+    if abs(w) < 1e-10:
+        return x, y, w
+    c_1 = c - 1.0
+    det = c_1 * c_1 + s * s
+    # R_PI_2 (R' t - t)
+    ux, uy = c * x + s * y - x, -s * x + c * y - y
+    return (w / det) * -uy, (w / det) * ux, w
+
+
+@njit(cache=True)
+def _pose2_logmap_derivative(v0: float, v1: float, alpha: float, out: np.ndarray) -> None:
+    """``Pose2::LogmapDerivative`` at the log ``(v0, v1, alpha)``, GTSAM's formula (and its
+    rounding: the same Jacobian gives the same Levenberg-Marquardt path)."""
+    out[:] = 0.0
+    out[0, 0] = out[1, 1] = out[2, 2] = 1.0
+    if abs(alpha) > 1e-5:
+        inverse = 1.0 / alpha
+        half_cot = 0.5 * math.sin(alpha) / (1.0 - math.cos(alpha))
+        out[0, 0] = out[1, 1] = alpha * half_cot
+        out[0, 1], out[1, 0] = -0.5 * alpha, 0.5 * alpha
+        out[0, 2] = v0 * inverse - v0 * half_cot + 0.5 * v1
+        out[1, 2] = v1 * inverse - 0.5 * v0 - v1 * half_cot
+    else:
+        out[0, 2], out[1, 2] = 0.5 * v1, -0.5 * v0
+
+
+@njit(cache=True)
+def pose2_factors(x: np.ndarray, start_a: np.ndarray, start_b: np.ndarray, measured: np.ndarray,
+                  inv_sigma: np.ndarray, columns: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+    """GTSAM's ``PriorFactorPose2`` (``start_a`` -1: the prior is on the pose at ``start_b``) and
+    ``BetweenFactorPose2`` (a to b) with diagonal noise, at the flat coordinates ``x``
+    (``fg_rfid.dense_lm.FlatValues``): their error, and, unless ``hessian`` is empty, ``J'J``
+    and ``-J'r`` added at ``columns`` (a's three then b's, a's -1 for a prior). The residual is
+    ``Logmap(measured^-1 h)``, ``h = a^-1 b`` (the pose itself for a prior), with GTSAM's
+    Jacobians: ``LogmapDerivative`` times ``-Ad(h^-1)`` for a and the identity for b."""
+    total = 0.0
+    want = hessian.shape[0] > 0
+    local = np.empty((3, 3))
+    jac = np.zeros((3, 6))
+    for f in range(start_b.size):
+        b = start_b[f]
+        bx, by, bt = x[b], x[b + 1], x[b + 2]
+        cb, sb = math.cos(bt), math.sin(bt)
+        if start_a[f] >= 0:
+            a = start_a[f]
+            ca, sa = math.cos(x[a + 2]), math.sin(x[a + 2])
+            dx, dy = bx - x[a], by - x[a + 1]
+            hx, hy = ca * dx + sa * dy, -sa * dx + ca * dy
+            hc, hs = ca * cb + sa * sb, ca * sb - sa * cb
+        else:
+            hx, hy, hc, hs = bx, by, cb, sb
+        mc, ms = math.cos(measured[f, 2]), math.sin(measured[f, 2])
+        dx, dy = hx - measured[f, 0], hy - measured[f, 1]
+        v0, v1, v2 = pose2_logmap(mc * dx + ms * dy, -ms * dx + mc * dy, mc * hc + ms * hs, mc * hs - ms * hc)
+        r0, r1, r2 = v0 * inv_sigma[f, 0], v1 * inv_sigma[f, 1], v2 * inv_sigma[f, 2]
+        total += 0.5 * (r0 * r0 + r1 * r1 + r2 * r2)
+        if not want:
+            continue
+        _pose2_logmap_derivative(v0, v1, v2, local)
+        jac[:, :] = 0.0
+        for i in range(3):
+            for j in range(3):
+                jac[i, 3 + j] = local[i, j] * inv_sigma[f, i]
+        n = 3
+        if start_a[f] >= 0:
+            n = 6
+            # Ad(h^-1) of h^-1 = (-R' t, -theta): [[c, s, y'], [-s, c, -x'], [0, 0, 1]].
+            ix, iy = -(hc * hx + hs * hy), -(-hs * hx + hc * hy)
+            ad = np.array([[hc, hs, iy], [-hs, hc, -ix], [0.0, 0.0, 1.0]])
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc -= local[i, k] * ad[k, j]
+                    jac[i, j] = acc * inv_sigma[f, i]
+        r = (r0, r1, r2)
+        first = 0 if n == 6 else 3
+        for p in range(first, 6):
+            cp = columns[f, p]
+            gp = 0.0
+            for i in range(3):
+                gp += jac[i, p] * r[i]
+            gradient[cp] -= gp
+            for q in range(first, 6):
+                hq = 0.0
+                for i in range(3):
+                    hq += jac[i, p] * jac[i, q]
+                hessian[cp, columns[f, q]] += hq
+    return total
+
+
+# -- Single-scan least squares (fg_rfid.handheld.scan_ls) -----------------------------------
+
+
+@njit(cache=True)
+def scan_grid_cost(x: np.ndarray, y: np.ndarray, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray,
+                   py: np.ndarray, run: np.ndarray, n_runs: int) -> np.ndarray:
+    """``scan_ls.pairwise_cost`` of the residuals ``phase - k |T - P|`` at every candidate
+    target ``(x[c], y[c])``, reads in runs ``0 .. n_runs - 1``, without the (cells, reads)
+    arrays: per run ``N sum (e - mean e)^2``."""
+    n = phase.size
+    counts = np.zeros(n_runs)
+    for i in range(n):
+        counts[run[i]] += 1.0
+    out = np.empty(x.size)
+    e = np.empty(n)
+    sums = np.empty(n_runs)
+    for c in range(x.size):
+        sums[:] = 0.0
+        for i in range(n):
+            e[i] = phase[i] - wavenumber[i] * math.sqrt((x[c] - px[i]) ** 2 + (y[c] - py[i]) ** 2)
+            sums[run[i]] += e[i]
+        total = 0.0
+        for i in range(n):
+            centred = e[i] - sums[run[i]] / counts[run[i]]
+            total += centred * centred * counts[run[i]]
+        out[c] = total
+    return out
+
+
+@njit(cache=True)
+def _scan_cost_terms(x: float, y: float, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray, py: np.ndarray,
+                     run: np.ndarray, counts: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Cost (11) of ``scan_ls`` at the target ``(x, y)`` with its gradient and exact Hessian:
+    ``f = sum_i N_run (e_i - mean_run e)^2``, ``e_i = phi_i - k_i d_i``, ``d e_i / d T = -k_i u_i``
+    and ``d2 e_i / d T2 = -k_i (I - u_i u_i') / d_i`` (``u_i`` the unit vector from the device
+    to T; the range floored as the model does, ``d^2 + 1e-12``)."""
+    n, n_runs = phase.size, counts.size
+    terms = np.zeros((n, 6))
+    sums = np.zeros((n_runs, 6))
+    for i in range(n):
+        dx, dy = x - px[i], y - py[i]
+        d = math.sqrt(dx * dx + dy * dy + 1e-12)
+        ux, uy = dx / d, dy / d
+        k = wavenumber[i]
+        terms[i, 0] = phase[i] - k * d
+        terms[i, 1], terms[i, 2] = -k * ux, -k * uy
+        terms[i, 3], terms[i, 4], terms[i, 5] = -k * (1.0 - ux * ux) / d, k * ux * uy / d, -k * (1.0 - uy * uy) / d
+        for j in range(6):
+            sums[run[i], j] += terms[i, j]
+    f = g0 = g1 = h00 = h01 = h11 = 0.0
+    for i in range(n):
+        c, m = counts[run[i]], run[i]
+        e, e0, e1 = terms[i, 0] - sums[m, 0] / c, terms[i, 1] - sums[m, 1] / c, terms[i, 2] - sums[m, 2] / c
+        e00, e01, e11 = terms[i, 3] - sums[m, 3] / c, terms[i, 4] - sums[m, 4] / c, terms[i, 5] - sums[m, 5] / c
+        f += c * e * e
+        g0 += 2.0 * c * e * e0
+        g1 += 2.0 * c * e * e1
+        h00 += 2.0 * c * (e0 * e0 + e * e00)
+        h01 += 2.0 * c * (e0 * e1 + e * e01)
+        h11 += 2.0 * c * (e1 * e1 + e * e11)
+    return f, g0, g1, h00, h01, h11
+
+
+@njit(cache=True)
+def scan_fit(x: float, y: float, phase: np.ndarray, wavenumber: np.ndarray, px: np.ndarray, py: np.ndarray,
+             run: np.ndarray, n_runs: int, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
+    """The local minimum of cost (11) (:func:`_scan_cost_terms`) from ``(x, y)`` in the box
+    ``lower <= T <= upper``: damped Newton steps on the exact Hessian (Levenberg's damping,
+    raised until the damped Hessian is positive definite and the step lowers the cost), a
+    coordinate held at a bound while the gradient pushes it out. Stops when a step no longer
+    moves the target (1e-12 m) or lowers the cost (1e-15 of it)."""
+    counts = np.zeros(n_runs)
+    for i in range(run.size):
+        counts[run[i]] += 1.0
+    for j in range(n_runs):
+        counts[j] = max(counts[j], 1.0)
+    t = np.array([min(max(x, lower[0]), upper[0]), min(max(y, lower[1]), upper[1])])
+    f, g0, g1, h00, h01, h11 = _scan_cost_terms(t[0], t[1], phase, wavenumber, px, py, run, counts)
+    lam = 1e-6
+    for _ in range(200):
+        g = np.array([g0, g1])
+        free = np.ones(2, dtype=np.bool_)
+        for j in range(2):
+            if (t[j] <= lower[j] and g[j] > 0.0) or (t[j] >= upper[j] and g[j] < 0.0):
+                free[j] = False
+        if not free[0] and not free[1]:
+            break
+        scale = max(abs(h00), abs(h11), 1e-12)
+        moved = False
+        while lam < 1e12:
+            a = (h00 + lam * scale) if free[0] else 1.0
+            d = (h11 + lam * scale) if free[1] else 1.0
+            b = h01 if free[0] and free[1] else 0.0
+            det = a * d - b * b
+            if a <= 0.0 or det <= 0.0:
+                lam *= 10.0
+                continue
+            s0 = -(d * g0 - b * g1) / det if free[0] else 0.0
+            s1 = -(a * g1 - b * g0) / det if free[1] else 0.0
+            trial = np.array([min(max(t[0] + s0, lower[0]), upper[0]), min(max(t[1] + s1, lower[1]), upper[1])])
+            terms = _scan_cost_terms(trial[0], trial[1], phase, wavenumber, px, py, run, counts)
+            if terms[0] < f:
+                step = math.hypot(trial[0] - t[0], trial[1] - t[1])
+                decrease = f - terms[0]
+                t = trial
+                f, g0, g1, h00, h01, h11 = terms
+                lam = max(lam / 10.0, 1e-12)
+                moved = step > 1e-12 and decrease > 1e-15 * f
+                break
+            lam *= 10.0
+        if not moved:
+            break
+    return t[0], t[1]
+
 @njit(cache=True)
 def track_unwrap(t_s: np.ndarray, wrapped: np.ndarray, wrap_rad: float, model_aided: bool, phase_sigma_rad: float,
                  split_score: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -46,14 +46,14 @@ estimates back towards the plane model's, 0.09 -> 0.13 m median error with the t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import gtsam
 import numpy as np
 
 from fg_rfid import _kernels
-from fg_rfid.dense_lm import custom_factor
+from fg_rfid.dense_lm import custom_factor, key_columns
 from fg_rfid.factors.robust import LOSS_CODES, loss_code
 
 
@@ -288,6 +288,80 @@ class ArcPhase:
         out = _arc_phase(pose_a, radius, target, nuisance[:m], self.reads, pose_b, wobble, heading, self.wrap_rad,
                          self.layout, jac, sigma=self.reads.sigma_rad, loss=self.loss, threshold=self.threshold)
         return out, jac
+
+    @classmethod
+    def batch(cls, factors: list[ArcPhase], index: dict[int, tuple[int, int]]) -> ArcPhaseBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return ArcPhaseBatch(factors, index)
+
+
+class ArcPhaseBatch:
+    """Every :class:`ArcPhase` of a dense problem (``fg_rfid.dense_lm``) as one compiled call,
+    ``fg_rfid._kernels.arc_phase_batch``: a window holds a dozen phase factors, evaluated ten
+    times per solve, and one Python call per factor cost more than its arithmetic.
+
+    Args:
+        factors: the phase factors.
+        index: each key's first column and dimension in the dense system.
+    """
+
+    def __init__(self, factors: list[ArcPhase], index: dict[int, tuple[int, int]]):
+        self.reads = _packed_reads(tuple(factors))
+        self.key_start = np.array([[index[f.keys[0]][0], index[f.keys[1]][0] if f.moving else -1]
+                                   + [index[key][0] for key in f.keys[-3:]] for f in factors], dtype=np.int64)
+        self.columns = key_columns(index, [k for f in factors for k in f.keys])
+        self.column_start = np.concatenate([[0], np.cumsum([sum(f.dims) for f in factors])]).astype(np.int64)
+
+    def _call(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        p = self.reads
+        return float(_kernels.arc_phase_batch(
+            x, self.key_start, p.moving, p.target_dim, p.read_start, p.phase, p.wavenumber, p.rot, p.run, p.fraction,
+            p.sigma, p.n_runs, p.basis, p.basis_start, p.n_wobble, p.heading_basis, p.heading_start, p.n_heading,
+            p.wrap, p.loss, p.threshold, self.columns, self.column_start, hessian, gradient))
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        return self._call(x, hessian, gradient)
+
+    def error(self, x: np.ndarray) -> float:
+        return self._call(x, _NO_JACOBIAN, _EMPTY)
+
+
+class _PackedReads:
+    """The reads and settings of several :class:`ArcPhase`, concatenated for
+    ``fg_rfid._kernels.arc_phase_batch`` (the spline bases flattened row by row)."""
+
+    def __init__(self, factors: tuple[ArcPhase, ...]):
+        def concatenated(parts: list[np.ndarray], dtype: type = float) -> np.ndarray:
+            return np.ascontiguousarray(np.concatenate(parts), dtype=dtype) if parts else np.zeros(0, dtype=dtype)
+
+        self.moving = np.array([f.moving for f in factors])
+        self.target_dim = np.array([f.target_dim for f in factors], dtype=np.int64)
+        reads = [f.reads for f in factors]
+        self.read_start = np.concatenate([[0], np.cumsum([len(r) for r in reads])]).astype(np.int64)
+        self.phase = concatenated([r.phase_rad for r in reads])
+        self.wavenumber = concatenated([r.wavenumber for r in reads])
+        self.rot = concatenated([r.rot_rad for r in reads])
+        self.run = concatenated([r.run for r in reads], np.int64)
+        self.fraction = concatenated([r.fraction if f.moving else np.zeros(len(r)) for f, r in zip(factors, reads)])
+        self.sigma = concatenated([r.sigma_rad for r in reads])
+        self.n_runs = np.array([f.m for f in factors], dtype=np.int64)
+        wobble = [f.layout.basis if f.wobbly else f.layout.no_basis for f in factors]
+        heading = [f.layout.heading_basis if f.turning else f.layout.no_basis for f in factors]
+        self.n_wobble = np.array([b.shape[1] for b in wobble], dtype=np.int64)
+        self.n_heading = np.array([b.shape[1] for b in heading], dtype=np.int64)
+        self.basis = concatenated([b.ravel() for b in wobble])
+        self.heading_basis = concatenated([b.ravel() for b in heading])
+        self.basis_start = np.concatenate([[0], np.cumsum([b.size for b in wobble])[:-1]]).astype(np.int64)
+        self.heading_start = np.concatenate([[0], np.cumsum([b.size for b in heading])[:-1]]).astype(np.int64)
+        self.wrap = np.array([-1.0 if f.wrap_rad is None else float(f.wrap_rad) for f in factors])
+        self.loss = np.array([LOSS_CODES[f.loss] for f in factors], dtype=np.int64)
+        self.threshold = np.array([float(f.threshold) for f in factors])
+
+
+@lru_cache(maxsize=16)
+def _packed_reads(factors: tuple[ArcPhase, ...]) -> _PackedReads:
+    """Packed once per window: every hypothesis solves the same factors."""
+    return _PackedReads(factors)
 
 
 def arc_phase_factor(reads: ArcReads, pose_a_key: int, radius_key: int, target_key: int, nuisance_key: int,

@@ -8,6 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from fg_rfid import _kernels
+from fg_rfid.dense_lm import RowScatter, key_columns
+
 
 def log_range_residual(target: np.ndarray, centre: np.ndarray, distance_m: float,
                        sigma_log: float) -> tuple[np.ndarray, np.ndarray]:
@@ -44,11 +47,16 @@ class LogRangePrior:
 
 def bounds_residual(value: float, lower: float, upper: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """One-sided soft bounds: 0 inside ``[lower, upper]``, ``distance outside / sigma`` beyond."""
-    if value < lower:
-        return np.array([(lower - value) / sigma]), np.array([[-1.0 / sigma]])
-    if value > upper:
-        return np.array([(value - upper) / sigma]), np.array([[1.0 / sigma]])
-    return np.zeros(1), np.zeros((1, 1))
+    r, slope = _bounds_rows(np.array([value]), np.array([lower]), np.array([upper]), np.array([sigma]))
+    return r, slope[:, None]
+
+
+def _bounds_rows(value: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bounds_residual` of several bounded values at once: residuals and slopes (F,)."""
+    below, above = value < lower, value > upper
+    r = np.where(below, (lower - value) / sigma, np.where(above, (value - upper) / sigma, 0.0))
+    return r, np.where(below, -1.0 / sigma, np.where(above, 1.0 / sigma, 0.0))
 
 
 class Bounds:
@@ -64,6 +72,31 @@ class Bounds:
     def evaluate(self, values: Any, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         r, jac = bounds_residual(float(values.vector(self.keys[0])[0]), self.lower, self.upper, self.sigma)
         return r, jac if jacobian else None
+
+    @classmethod
+    def batch(cls, factors: list[Bounds], index: dict[int, tuple[int, int]]) -> BoundsBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return BoundsBatch(factors, index)
+
+
+class BoundsBatch:
+    """Every :class:`Bounds` of a dense problem, vectorised: a ``fg_rfid.dense_lm.NativeBatch``."""
+
+    def __init__(self, factors: list[Bounds], index: dict[int, tuple[int, int]]):
+        self.columns = np.array([[index[f.keys[0]][0]] for f in factors], dtype=np.int64)
+        self.scatter = RowScatter(self.columns)
+        self.lower = np.array([f.lower for f in factors])
+        self.upper = np.array([f.upper for f in factors])
+        self.sigma = np.array([f.sigma for f in factors])
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        r, slope = _bounds_rows(x[self.columns[:, 0]], self.lower, self.upper, self.sigma)
+        self.scatter.add(hessian, gradient, r, slope[:, None])
+        return 0.5 * float(r @ r)
+
+    def error(self, x: np.ndarray) -> float:
+        r, _ = _bounds_rows(x[self.columns[:, 0]], self.lower, self.upper, self.sigma)
+        return 0.5 * float(r @ r)
 
 
 #: Round-trip free-space path loss: backscattered power falls as distance^-4, 40 dB a decade.
@@ -81,27 +114,24 @@ def rssi_range_residual(pose: np.ndarray, radius_m: float, target: np.ndarray, r
     tangent space), the radius, the target and ``P0``; the horizontal part of the range is held
     at ``closest_m`` or more (a tag inside the arc would be touched).
     """
-    # Scalar arithmetic: this runs for every SCAN at every linearisation.
-    dx, dy = float(target[0]) - float(pose[0]), float(target[1]) - float(pose[1])
-    height2 = float(target[2]) if target.size == 3 else 0.0
-    centre_range = max(math.hypot(dx, dy), 1e-9)
-    ux, uy = dx / centre_range, dy / centre_range
-    ahead = centre_range - radius_m
-    active = ahead > closest_m
-    ahead = max(ahead, closest_m)
-    rng = math.sqrt(max(ahead * ahead + height2, closest_m * closest_m))
-    active_height = ahead * ahead + height2 > closest_m * closest_m
-    active = active and active_height
-    r = np.array([(rssi_dbm - reference_dbm + BACKSCATTER_DB_PER_DECADE * math.log10(rng)) / sigma_db])
-    # d r / d range, and d range / d ahead = ahead / range, d range / d u = 1 / (2 range).
-    slope = BACKSCATTER_DB_PER_DECADE / (math.log(10.0) * rng * sigma_db)
-    along = slope * ahead / rng if active else 0.0
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    h_pose = np.array([[-along * (ux * c + uy * s), -along * (uy * c - ux * s), 0.0]])
-    h_radius = np.array([[-along]])
-    h_target = np.array([[along * ux, along * uy] + ([0.5 * slope / rng if active_height else 0.0] if target.size == 3 else [])])
-    h_reference = np.array([[-1.0 / sigma_db]])
-    return r, [h_pose, h_radius, h_target, h_reference]
+    target = np.asarray(target, dtype=float)
+    r, jac = _rssi_rows(np.asarray(pose, dtype=float)[None, :], np.array([float(radius_m)]), target[None, :],
+                        np.array([float(reference_dbm)]), np.array([float(rssi_dbm)]), np.array([float(sigma_db)]),
+                        closest_m)
+    tdim = target.size
+    return r, [jac[:, :3], jac[:, 3:4], jac[:, 4 : 4 + tdim], jac[:, 4 + tdim :]]
+
+
+def _rssi_rows(pose: np.ndarray, radius_m: np.ndarray, target: np.ndarray, reference_dbm: np.ndarray,
+               rssi_dbm: np.ndarray, sigma_db: np.ndarray, closest_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rssi_range_residual` of several SCANs at once (pose (F, 3), target (F, dim), the
+    rest (F,)): residuals (F,) and Jacobians (F, 3 + 1 + dim + 1), columns pose, radius,
+    target, ``P0``; one compiled loop (``fg_rfid._kernels.rssi_range_rows``)."""
+    return _kernels.rssi_range_rows(np.ascontiguousarray(pose, dtype=float), np.ascontiguousarray(radius_m, dtype=float),
+                                    np.ascontiguousarray(target, dtype=float),
+                                    np.ascontiguousarray(reference_dbm, dtype=float),
+                                    np.ascontiguousarray(rssi_dbm, dtype=float), np.ascontiguousarray(sigma_db, dtype=float),
+                                    float(closest_m), BACKSCATTER_DB_PER_DECADE)
 
 
 class RssiRange:
@@ -122,4 +152,38 @@ class RssiRange:
                                      values.point(target_key, self.target_dim), float(values.vector(reference_key)[0]),
                                      self.rssi_dbm, self.sigma_db)
         return r, np.hstack(jac) if jacobian else None
+
+    @classmethod
+    def batch(cls, factors: list[RssiRange], index: dict[int, tuple[int, int]]) -> RssiRangeBatch:
+        """The factors of a dense problem evaluated together (``fg_rfid.dense_lm.NativeBatch``)."""
+        return RssiRangeBatch(factors, index)
+
+
+class RssiRangeBatch:
+    """Every :class:`RssiRange` of a dense problem (one per SCAN of the window), vectorised: a
+    ``fg_rfid.dense_lm.NativeBatch``."""
+
+    def __init__(self, factors: list[RssiRange], index: dict[int, tuple[int, int]]):
+        dims = {f.target_dim for f in factors}
+        if len(dims) != 1:
+            raise ValueError("the RSSI factors of one problem must share their target's dimension")
+        self.target_dim = dims.pop()
+        self.columns = key_columns(index, [k for f in factors for k in f.keys]).reshape(len(factors), -1)
+        self.scatter = RowScatter(self.columns)
+        self.rssi = np.array([f.rssi_dbm for f in factors])
+        self.sigma = np.array([f.sigma_db for f in factors])
+
+    def _rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        at = x[self.columns]
+        t = 4 + self.target_dim
+        return _rssi_rows(at[:, :3], at[:, 3], at[:, 4:t], at[:, t], self.rssi, self.sigma, 0.1)
+
+    def normal_equations(self, x: np.ndarray, hessian: np.ndarray, gradient: np.ndarray) -> float:
+        r, jac = self._rows(x)
+        self.scatter.add(hessian, gradient, r, jac)
+        return 0.5 * float(r @ r)
+
+    def error(self, x: np.ndarray) -> float:
+        r, _ = self._rows(x)
+        return 0.5 * float(r @ r)
 
