@@ -14,15 +14,18 @@ With the per-read residual ``e_i = phi_i - (4 pi / lambda_i) |T - P_i|`` the pai
 eq. (11) is ``e_i - e_j``. Only reads of one run (one channel, see ``session.py``) share an
 offset, so pairs are formed within runs only. The cost is minimised from several starts,
 because in a bounded box it is not convex: the best cells of a coarse polar grid seed the local
-solves, damped Newton steps on the cost's exact Hessian within the box
-(``fg_rfid._kernels.scan_fit``). Ipopt (casadi) found the same minima, within 2e-7 m on the
-169 SCANs of eight scenarios times four seeds, but built a solver per problem size, a quarter of
-a second each.
+solves. Two solvers minimise it: ipopt (casadi), the published baseline's (``--method scan``),
+and damped Newton steps on the cost's exact Hessian within the box (``fg_rfid._kernels.scan_fit``),
+which the factor graph's first SCAN uses to seed its hypotheses. They find the same minima
+(within 2e-7 m on the 169 SCANs of eight scenarios times four seeds; a test holds them to it);
+ipopt builds a solver per problem size, a quarter of a second each, the compiled one nothing.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,6 +35,9 @@ from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import ScanEstimate, TargetEstimate
 from fg_rfid.handheld.session import MIN_FIT_READS, Scan, Session
 from fg_rfid.signal import wrap_deg
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 #: Assumed radius of the SCAN arc. The paper's simulations use a true radius of 0.5 m, an
 #: adult's forearm plus the device; Section II-C shows the bearing does not depend on it.
@@ -118,6 +124,61 @@ def pairwise_cost(residual: NDArray[np.float64], run_matrix: NDArray[np.float64]
     return (centred**2) @ run_matrix @ counts
 
 
+def _round_up(value: int, step: int) -> int:
+    return -(-value // step) * step
+
+
+@lru_cache(maxsize=64)
+def _ipopt_solver(n: int, runs: int) -> ca.Function:
+    """An ipopt solver of cost (11) for ``n`` reads in ``runs`` runs; data enter as parameters."""
+    # casadi loads here, at the first ipopt fit: the particle filter and the factor graph import
+    # this module and start without it
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    phase, k, px, py = (ca.SX.sym(name, n) for name in ("phase", "k", "px", "py"))
+    m = ca.SX.sym("m", n, runs)
+    counts = ca.SX.sym("counts", runs)
+    # eq. (13): predicted round-trip phase (4 pi / lambda) |T - P_i|; e_i its residual. The
+    # 1e-12 m^2 keeps the range's gradient finite when a degenerate fit of a few reads puts the
+    # target on the arc itself (ipopt then warns of NaN on stderr); a range of 0.1 m moves 5e-12 m.
+    d = ca.sqrt((x[0] - px) ** 2 + (x[1] - py) ** 2 + 1e-12)
+    e = phase - k * d
+    means = ca.mtimes(m.T, e) / counts
+    centred = e - ca.mtimes(m, means)
+    # eq. (11) in O(N): per run, sum over pairs (e_i - e_j)^2 = N sum (e - mean e)^2.
+    cost = ca.dot(ca.mtimes(m.T, centred**2), counts)
+    p = ca.vertcat(phase, k, px, py, ca.vec(m), counts)
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
+            "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 200}
+    return ca.nlpsol(f"scan_ls_{n}_{runs}", "ipopt", {"x": x, "p": p, "f": cost}, opts)
+
+
+def _ipopt_fits(seeds: list[NDArray[np.float64]], centred_phase: NDArray[np.float64], k: NDArray[np.float64],
+                p_dev: NDArray[np.float64], m: NDArray[np.float64], lower: NDArray[np.float64],
+                upper: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The local minimum of cost (11) from each seed, by ipopt."""
+    # Building an ipopt solver costs tens of milliseconds, solving one a few: solvers are built
+    # for sizes rounded up (reads to 64, runs to 8) and the data padded with reads that cost
+    # nothing whatever the target (wavenumber 0, phase 0, in a run of their own, far from the
+    # target so that the range stays smooth); empty runs get a count of 1 (no members, no cost).
+    n, n_pad, runs_pad = centred_phase.size, _round_up(centred_phase.size, 64), _round_up(m.shape[1] + 1, 8)
+    solver = _ipopt_solver(n_pad, runs_pad)
+    pad = n_pad - n
+    m_pad = np.zeros((n_pad, runs_pad))
+    m_pad[:n, : m.shape[1]] = m
+    m_pad[n:, m.shape[1]] = 1.0
+    counts_pad = np.maximum(m_pad.sum(axis=0), 1.0)
+    far = np.full(pad, 1e3)
+    params = np.concatenate([centred_phase, np.zeros(pad), k, np.zeros(pad), p_dev[:, 0], far, p_dev[:, 1], far,
+                             m_pad.ravel(order="F"), counts_pad])
+    return [np.asarray(solver(x0=seed, p=params, lbx=lower, ubx=upper)["x"]).ravel() for seed in seeds]
+
+
+#: The local solvers of :func:`fit_scan`.
+SOLVERS = ("ipopt", "newton")
+
+
 def fit_scan(
     phase_rad: ArrayLike,
     rot_rad: ArrayLike,
@@ -126,6 +187,7 @@ def fit_scan(
     run: ArrayLike | None = None,
     bounds: tuple[float, float, float, float] | None = SEARCH_BOX,
     n_starts: int = N_STARTS,
+    solver: str = "newton",
 ) -> ScanFit:
     """The target minimising cost (11) for an assumed radius (eq. 10).
 
@@ -138,6 +200,8 @@ def fit_scan(
         bounds: search box ``(x_min, x_max, y_min, y_max)`` in the user frame, default the
             paper's 20 m x 20 m in front of the user; ``None`` searches unbounded.
         n_starts: local solves, seeded from the best local minima of a polar grid.
+        solver: ``newton`` (compiled damped Newton within the box) or ``ipopt`` (casadi); the
+            same minima, the first without a solver to build.
 
     Returns:
         The target, its distance (eq. 14), bearing (eq. 15) and the minimised cost.
@@ -145,6 +209,8 @@ def fit_scan(
     Raises:
         EstimationError: fewer than 3 reads in any one run, or no local solve succeeded.
     """
+    if solver not in SOLVERS:
+        raise EstimationError(f"the single-scan solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
     phase = np.asarray(phase_rad, dtype=float)
     rot = np.asarray(rot_rad, dtype=float)
     lam = np.broadcast_to(np.asarray(wavelength_m, dtype=float), phase.shape)
@@ -186,10 +252,13 @@ def fit_scan(
     centred_phase = phase - (m @ ((phase @ m) / counts))
     lower, upper = ((np.full(2, -np.inf), np.full(2, np.inf)) if bounds is None
                     else (np.array([bounds[0], bounds[2]]), np.array([bounds[1], bounds[3]])))
+    if solver == "ipopt":
+        solutions = _ipopt_fits(seeds, centred_phase, k, p_dev, m, lower, upper)
+    else:
+        solutions = [np.array(_kernels.scan_fit(float(seed[0]), float(seed[1]), centred_phase, k, px, py, runs,
+                                                m.shape[1], lower, upper)) for seed in seeds]
     best: tuple[float, NDArray[np.float64]] | None = None
-    for seed in seeds:
-        xy = np.array(_kernels.scan_fit(float(seed[0]), float(seed[1]), centred_phase, k, px, py, runs, m.shape[1],
-                                        lower, upper))
+    for xy in solutions:
         cost = float(pairwise_cost(phase - k * np.linalg.norm(xy - p_dev, axis=-1), m))
         if np.all(np.isfinite(xy)) and np.isfinite(cost) and (best is None or cost < best[0]):
             best = (cost, xy)
@@ -205,9 +274,10 @@ def fit_session_scan(scan: Scan, radius_m: float = DEFAULT_RADIUS_M, **options) 
     return fit_scan(scan.phase_rad, scan.rot_rad, scan.wavelength_m, radius_m=radius_m, run=scan.run, **options)
 
 
-def locate_scans(session: Session, radius_m: float = DEFAULT_RADIUS_M,
+def locate_scans(session: Session, radius_m: float = DEFAULT_RADIUS_M, solver: str = "ipopt",
                  **options) -> tuple[list[ScanEstimate], TargetEstimate | None]:
-    """Method ``scan``: one independent least-squares estimate per SCAN.
+    """Method ``scan``: one independent least-squares estimate per SCAN, by ipopt (casadi) unless
+    ``solver`` says ``newton`` (:func:`fit_scan`).
 
     Every SCAN is fitted on its own with the assumed radius (default 0.5 m); nothing is carried
     from one SCAN to the next, and there is no uncertainty (sigmas are null). The target in the
@@ -227,7 +297,7 @@ def locate_scans(session: Session, radius_m: float = DEFAULT_RADIUS_M,
     fits: list[ScanFit | None] = []
     for scan in session.scans:
         try:
-            fit: ScanFit | None = fit_session_scan(scan, radius_m=radius_m, **options)
+            fit: ScanFit | None = fit_session_scan(scan, radius_m=radius_m, solver=solver, **options)
         except EstimationError:
             fit = None
         fits.append(fit)

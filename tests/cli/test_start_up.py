@@ -45,7 +45,7 @@ def test_the_particle_filter_starts_without_casadi():
     """casadi (ipopt) is the single-SCAN least squares' alone: ``locate --method pf`` skips it."""
     pf = _loaded_after("import fg_rfid.handheld.particle_filter")
     assert "casadi" not in pf
-    scan = _loaded_after("from fg_rfid.handheld.scan_ls import _solver\n_solver(12, 1)")
+    scan = _loaded_after("from fg_rfid.handheld.scan_ls import _ipopt_solver\n_ipopt_solver(12, 1)")
     assert "casadi" in scan
 
 

@@ -74,3 +74,30 @@ def test_fit_is_a_minimum_inside_or_on_the_box(seed: int) -> None:
     assert y == upper_y
     _, g0, g1, *_ = _kernels._scan_cost_terms(x, y, s["phase"], s["k"], s["px"], s["py"], s["run"], counts)
     assert g1 < 0.0 and abs(g0) < 1e-6 * max(abs(g1), 1.0)
+
+
+@pytest.mark.parametrize("scenario,seed", [("exp2a", 1001), ("exp1b", 1002), ("passby", 1003)])
+def test_the_compiled_solve_and_ipopt_find_the_same_minima(scenario: str, seed: int) -> None:
+    """``fit_scan``'s two solvers on every SCAN of a simulated walk with hopping and multipath."""
+    from fg_rfid.handheld.scan_ls import fit_session_scan
+    from fg_rfid.handheld.session import build_session
+    from fg_rfid.recording import COMMAND, READS, YAW, Commands, TagReads, YawSamples
+    from fg_rfid.sim.handheld import simulate_handheld
+
+    sim = simulate_handheld(scenario, seed, channel_plan="etsi", scatterers=6)
+    session = build_session(TagReads.from_messages(sim.messages[READS]), YawSamples.from_messages(sim.messages[YAW]),
+                            Commands.from_messages(sim.messages[COMMAND]), phase_wrap_rad=sim.setup.phase_wrap_rad,
+                            epc=sim.truth.target_epc)
+    for scan in session.scans:
+        newton, ipopt = (fit_session_scan(scan, solver=solver) for solver in ("newton", "ipopt"))
+        assert np.hypot(newton.x_m - ipopt.x_m, newton.y_m - ipopt.y_m) < 1e-5
+        assert newton.cost == pytest.approx(ipopt.cost, rel=1e-8, abs=1e-9)
+
+
+def test_an_unknown_solver_is_refused() -> None:
+    from fg_rfid.errors import EstimationError
+    from fg_rfid.handheld.scan_ls import fit_scan
+
+    s = _scan(0)
+    with pytest.raises(EstimationError, match="solver"):
+        fit_scan(s["phase"], s["rot"], s["wavelength"], run=s["run"], solver="lbfgs")
