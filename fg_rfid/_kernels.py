@@ -656,12 +656,15 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
     With ``P = hessian[order][:, order] = [[S, C], [C', O]]``: ``S = L L'`` (within the
     envelope ``first``: row ``i`` of ``S`` is zero left of column ``first[i]``), ``Y = L^-1 C``,
     ``O - Y'Y = M M'``. Costs ``n b^2 + n b m + n m^2`` for a band of ``n`` variables and
-    bandwidth ``b`` and a border of ``m``, not ``n^3``.
+    bandwidth ``b`` and a border of ``m``, not ``n^3``; less, since a border column (a run's
+    offset) is zero above the first state it couples with, and so is its column of ``Y``
+    (forward substitution keeps leading zeros).
 
     Returns:
-        ``(L, first, Y, M, ok)``: ``L[i, i - k]`` stored as ``L[i, k]`` for ``k <= b`` (the
-        band only), ``first`` the envelope made monotone; ``ok`` is ``False`` when the matrix
-        is not positive definite.
+        ``(L, first, Y, M, start, ok)``: ``L[i, i - k]`` stored as ``L[i, k]`` for ``k <= b``
+        (the band only), ``first`` the envelope made monotone, ``start[c]`` the first band row
+        where column ``c`` of ``C`` (and of ``Y``) is not zero; ``ok`` is ``False`` when the
+        matrix is not positive definite.
     """
     n = order.size
     m = n - n_band
@@ -683,35 +686,40 @@ def arrow_factor(fixed: np.ndarray, rows: np.ndarray, order: np.ndarray, n_band:
                 s -= lower[i, i - k] * lower[j, j - k]
             if i == j:
                 if s <= 0.0:
-                    return lower, first, np.zeros((n_band, m)), np.zeros((m, m)), False
+                    return lower, first, np.zeros((n_band, m)), np.zeros((m, m)), np.zeros(m, np.int64), False
                 lower[j, 0] = math.sqrt(s)
             else:
                 lower[i, i - j] = s / lower[j, 0]
     y = np.zeros((n_band, m))
+    start = np.full(m, n_band, dtype=np.int64)
     for c in range(m):
         col = order[n_band + c]
         for i in range(n_band):
             s = fixed[order[i], col] + rows[order[i], col]
             rows[order[i], col] = rows[col, order[i]] = 0.0
-            for k in range(first[i], i):
+            if start[c] == n_band:
+                if s == 0.0:
+                    continue
+                start[c] = i
+            for k in range(max(first[i], start[c]), i):
                 s -= lower[i, i - k] * y[k, c]
             y[i, c] = s / lower[i, 0]
     border = np.empty((m, m))
     for a in range(m):
-        for b in range(m):
+        for b in range(a + 1):
             s = fixed[order[n_band + a], order[n_band + b]] + rows[order[n_band + a], order[n_band + b]]
-            rows[order[n_band + a], order[n_band + b]] = 0.0
-            for i in range(n_band):
+            rows[order[n_band + a], order[n_band + b]] = rows[order[n_band + b], order[n_band + a]] = 0.0
+            for i in range(max(start[a], start[b]), n_band):
                 s -= y[i, a] * y[i, b]
-            border[a, b] = s
+            border[a, b] = border[b, a] = s
     tail = np.zeros((m, m))
     ok = _cholesky_into(border, tail)
-    return lower, first, y, tail, ok
+    return lower, first, y, tail, start, ok
 
 
 @njit(cache=True)
-def arrow_solve(lower: np.ndarray, first: np.ndarray, y: np.ndarray, tail: np.ndarray, order: np.ndarray,
-                rhs: np.ndarray) -> np.ndarray:
+def arrow_solve(lower: np.ndarray, first: np.ndarray, y: np.ndarray, tail: np.ndarray, start: np.ndarray,
+                order: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """``hessian^-1 rhs`` (rhs: (n, k)) from :func:`arrow_factor`'s factors, in the original order."""
     n_band, m, k = lower.shape[0], tail.shape[0], rhs.shape[1]
     n = n_band + m
@@ -725,7 +733,7 @@ def arrow_solve(lower: np.ndarray, first: np.ndarray, y: np.ndarray, tail: np.nd
             z[i, c] = s / lower[i, 0]
         for a in range(m):
             s = rhs[order[n_band + a], c]
-            for i in range(n_band):
+            for i in range(start[a], n_band):
                 s -= y[i, a] * z[i, c]
             for q in range(a):
                 s -= tail[a, q] * z[n_band + q, c]

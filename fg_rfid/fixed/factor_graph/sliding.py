@@ -43,6 +43,9 @@ FloatArray = NDArray[np.float64]
 
 #: Variables leave the window in batches, once the oldest is this far beyond the lag (s).
 MARGINALISE_EVERY_S = 1.0
+#: Column kinds (``_kind``): positions, velocities, offsets, in the band's order within a state.
+_POSITION, _VELOCITY, _OFFSET = 0, 1, 2
+_KINDS = {"p": _POSITION, "v": _VELOCITY, "c": _OFFSET}
 
 _NO_ROWS = np.zeros((0, 0))
 #: Columns the quadratic's storage keeps spare: a few states' worth of new variables.
@@ -72,6 +75,9 @@ class SlidingWindow:
         self.dim = dim
         self.lag_s = float(lag_s)
         self.x = np.zeros(0)
+        # per column: its variable's symbol index (the state's time) and kind (_KINDS)
+        self._index = np.zeros(0, dtype=np.int64)
+        self._kind = np.zeros(0, dtype=np.int64)
         self.column: dict[int, int] = {}  # key -> first column
         self._width: dict[int, int] = {}  # key -> its dimension
         self._stamp: dict[int, float] = {}  # key -> latest timestamp
@@ -176,7 +182,7 @@ class SlidingWindow:
         return (*factors, order)
 
     def _solve(self, rhs: FloatArray) -> FloatArray:
-        return _kernels.arrow_solve(*self._factor[:4], self._factor[4], np.ascontiguousarray(rhs))
+        return _kernels.arrow_solve(*self._factor, np.ascontiguousarray(rhs))
 
     def _ordering(self) -> tuple[NDArray[np.int64], int, NDArray[np.int64]]:
         """The columns of the states in time order (track, then state, then position before
@@ -184,21 +190,16 @@ class SlidingWindow:
         position each state row couples with (the envelope, from the factors' keys: a row
         couples two consecutive states, the marginalised past the states it touched)."""
         if self._order is None:
-            states, offsets = [], []
-            for key, c in self.column.items():
-                rank = self._rank[key]
-                if rank[1] == "c":
-                    offsets.append(c)
-                else:
-                    states.append((*rank, c))
-            states.sort()
-            d = self.dim
-            band = [c + j for _, _, c in states for j in range(d)]
-            index = np.array([state[0] for state in states], dtype=np.int64)
-            reach = np.array([self._reach.get(i, i) for i in index.tolist()], dtype=np.int64)
+            kind, index = self._kind, self._index
+            columns = np.arange(kind.size)
+            is_state = kind != _OFFSET
+            band = columns[is_state][np.lexsort((columns[is_state], kind[is_state], index[is_state]))]
+            band_index = index[band]
+            states, at = np.unique(band_index, return_inverse=True)
+            reach = np.array([self._reach.get(i, i) for i in states.tolist()], dtype=np.int64)
             # the earliest state still held at or after the one reached: an envelope never narrower
-            first = np.repeat(np.searchsorted(index, reach, side="left") * d, d)
-            self._order = (np.array(band + offsets, dtype=np.int64), len(band), first)
+            first = np.searchsorted(band_index, reach[at], side="left").astype(np.int64)
+            self._order = (np.concatenate([band, columns[~is_state]]), band.size, first)
         return self._order
 
     def _couple(self, keys: Sequence[int]) -> None:
@@ -227,10 +228,13 @@ class SlidingWindow:
             else:
                 value = np.asarray(values.atPoint2(key) if self.dim == 2 else values.atPoint3(key), dtype=float)
             symbol = gtsam.Symbol(key)
-            self._rank[key] = (symbol.index(), chr(symbol.chr()))
+            self._rank[key] = (symbol.index(), kind)
             self.column[key] = start + sum(p.size for p in parts)
             self._width[key] = value.size
             parts.append(value)
+        widths = [part.size for part in parts]
+        self._index = np.concatenate([self._index, np.repeat([self._rank[key][0] for key in keys], widths)])
+        self._kind = np.concatenate([self._kind, np.repeat([_KINDS[self._rank[key][1]] for key in keys], widths)])
         self.x = np.concatenate([self.x, *parts])
         self._lookup = self._order = None
         n = self.x.size
@@ -294,13 +298,13 @@ class SlidingWindow:
         self._h[idx] += a.T @ a
         self._q[cols] += a.T @ (a @ x_local + b)
 
-    def _add_gradient(self, hessian: FloatArray, gradient: FloatArray, rows: Mapping[str, NDArray],
+    def _add_gradient(self, x: FloatArray, hessian: FloatArray, gradient: FloatArray, rows: Mapping[str, NDArray],
                       columns: tuple[NDArray[np.int64], NDArray[np.int64]]) -> None:
-        """Adds the rows' ``J'J`` and ``-J'r`` at the current estimate."""
+        """Adds the rows' ``J'J`` and ``-J'r`` at ``x`` (the variables in ``columns``)."""
         if rows["kind"].size == 0:
             return
         wrap, loss, threshold = self._kernel
-        _kernels.interval_rows(self.x, rows["kind"], rows["alpha"], rows["antenna"], rows["plane_sq"], rows["kappa"],
+        _kernels.interval_rows(x, rows["kind"], rows["alpha"], rows["antenna"], rows["plane_sq"], rows["kappa"],
                                rows["measured"], rows["sigma"], columns[0], columns[1], wrap, MIN_RANGE_M, loss,
                                threshold, _NO_ROWS, hessian, gradient)
 
@@ -312,7 +316,7 @@ class SlidingWindow:
             self._scratch = np.zeros(self._capacity.shape)
         rows_hessian = self._scratch[:n, :n]  # zero: the factorisation clears what it reads
         gradient = self._q - self._h @ self.x
-        self._add_gradient(rows_hessian, gradient, self._rows, self._row_columns)
+        self._add_gradient(self.x, rows_hessian, gradient, self._rows, self._row_columns)
         return self._h, rows_hessian, gradient
 
     # -- marginalisation ---------------------------------------------------------------
@@ -328,13 +332,19 @@ class SlidingWindow:
         rows = self._rows
         fold = np.isin(rows["state_keys"], gone).any(axis=1) | np.isin(rows["offset_keys"], gone).any(axis=1)
         if fold.any():
-            hessian = np.zeros_like(self._h)
-            gradient = np.zeros_like(self._q)
             folded = {name: np.ascontiguousarray(array[fold]) for name, array in rows.items()}
-            self._add_gradient(hessian, gradient, folded, self._row_columns_of(folded))
+            states, offsets = self._row_columns_of(folded)
+            # the folded rows on the few columns they touch (a state's columns stay consecutive)
+            touched = np.unique(np.concatenate([(states[states >= 0][:, None] + np.arange(self.dim)).ravel(),
+                                                offsets[offsets >= 0]]))
+            local = tuple(np.where(cols >= 0, np.searchsorted(touched, cols), -1) for cols in (states, offsets))
+            x = self.x[touched]
+            hessian = np.zeros((touched.size, touched.size))
+            gradient = np.zeros(touched.size)
+            self._add_gradient(x, hessian, gradient, folded, local)
             # 0.5 |r + J dx|^2 about x: hessian J'J, and q = J'J x - J'r
-            self._h += hessian
-            self._q += hessian @ self.x + gradient
+            self._h[np.ix_(touched, touched)] += hessian
+            self._q[touched] += hessian @ x + gradient
             self._rows = {name: np.ascontiguousarray(array[~fold]) for name, array in rows.items()}
         m = np.concatenate([np.arange(self.column[k], self.column[k] + self._width[k]) for k in leaving])
         keep_mask = np.ones(self.x.size, dtype=bool)
@@ -355,11 +365,15 @@ class SlidingWindow:
         reduced = self._h[block] - h_lm @ solved[:, :-1]
         self._h[block] = 0.5 * (reduced + reduced.T)
         self._q[linked] -= h_lm @ solved[:, -1]
-        self._capacity = np.zeros((r.size + _SPARE, r.size + _SPARE))
+        # compacted in place: the storage beyond the kept block must be zero for the next variables
+        n = self.x.size
         self._capacity[: r.size, : r.size] = self._h[np.ix_(r, r)]
+        self._capacity[r.size : n, :n] = 0.0
+        self._capacity[:n, r.size : n] = 0.0
         self._h = self._capacity[: r.size, : r.size]
         self._q = self._q[r]
         self.x = self.x[r]
+        self._index, self._kind = self._index[r], self._kind[r]
         gone_keys = set(leaving)
         remaining = [key for key in sorted(self.column, key=self.column.__getitem__) if key not in gone_keys]
         self.column, at = {}, 0

@@ -4,6 +4,7 @@ import gtsam
 import numpy as np
 import pytest
 
+from fg_rfid import _kernels
 from fg_rfid.errors import EstimationError
 from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
@@ -68,6 +69,56 @@ def test_marginalisation_is_exact_on_a_linear_track():
         np.testing.assert_allclose(window.value(velocity_key(1, k)), batch.atVector(velocity_key(1, k)), atol=1e-9)
         np.testing.assert_allclose(window.marginal(position_key(1, k)),
                                    marginals.marginalCovariance(position_key(1, k)), rtol=1e-6, atol=1e-12)
+
+
+def _arrow_system(seed, n_band=40, m=5, width=6):
+    """A positive definite arrow matrix, shuffled: a band of ``width`` whose envelope widens at
+    one row (a marginal coupling several states), and a border whose columns start at
+    different band rows (runs' offsets), one column coupling with no band row at all."""
+    rng = np.random.default_rng(seed)
+    n = n_band + m
+    first = np.maximum(np.arange(n_band) - width + 1, 0)
+    first[25:] = np.minimum(first[25:], 12)
+    a = np.zeros((n, n))
+    for i in range(n_band):
+        a[i, first[i] : i + 1] = rng.normal(size=i + 1 - first[i])
+    starts = [0, 10, 30, n_band, 38][:m]
+    for c, begin in enumerate(starts):
+        a[begin:n_band, n_band + c] = rng.normal(size=n_band - begin)
+    dense = a @ a.T  # not yet in the arrow's pattern: keep only the pattern
+    mask = np.zeros((n, n), dtype=bool)
+    for i in range(n_band):
+        mask[i, first[i] : i + 1] = True
+    for c, begin in enumerate(starts):
+        mask[begin:n_band, n_band + c] = True
+    mask[n_band:, n_band:] = True
+    mask |= mask.T
+    pattern = np.where(mask, dense, 0.0) + n * np.eye(n)  # diagonally dominant: positive definite
+    order = rng.permutation(n)
+    shuffled = np.empty_like(pattern)
+    shuffled[np.ix_(order, order)] = pattern
+    return shuffled, order, n_band, first
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_arrow_factorisation_solves_like_a_dense_one(seed):
+    """``arrow_factor`` / ``arrow_solve`` on a band with a border, split into two addends as the
+    window splits its normal equations, against numpy's dense solve; the second addend comes
+    back zero where it was read (it is the window's scratch matrix)."""
+    hessian, order, n_band, first = _arrow_system(seed)
+    rng = np.random.default_rng(seed + 10)
+    rows = np.where(hessian != 0.0, rng.uniform(0.0, 1.0, hessian.shape), 0.0)
+    rows = 0.5 * (rows + rows.T)
+    fixed = hessian - rows
+    *factors, ok = _kernels.arrow_factor(fixed, rows, order, n_band, first)
+    assert ok
+    np.testing.assert_array_equal(rows, 0.0)
+    rhs = rng.normal(size=(hessian.shape[0], 3))
+    np.testing.assert_allclose(_kernels.arrow_solve(*factors, order, rhs), np.linalg.solve(hessian, rhs),
+                               rtol=1e-9, atol=1e-12)
+    indefinite = hessian.copy()
+    indefinite[order[n_band + 1], order[n_band + 1]] = -1.0
+    assert not _kernels.arrow_factor(indefinite, np.zeros_like(hessian), order, n_band, first)[-1]
 
 
 def test_an_unconstrained_variable_is_an_indeterminate_system():
