@@ -6,7 +6,8 @@ import pytest
 
 from fg_rfid import _kernels
 from fg_rfid.errors import EstimationError
-from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph
+from fg_rfid.factors import IntervalFactor
+from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph, tracker_over
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import offset_key, position_key, velocity_key
 from fg_rfid.fixed.inputs import open_fixed
@@ -149,3 +150,47 @@ def test_the_backend_is_checked(straight):
     path, sim = straight
     with pytest.raises(EstimationError, match="backend"):
         track_factor_graph(open_fixed(path, None, ExactHyperbolaSolver(sim.truth.geometry)), backend="ceres")
+
+
+def test_the_window_converges_to_the_batch_optimum_of_a_recordings_factors(straight, monkeypatch):
+    """The tracker's own factors of a recording (phase rows, dwell velocities, pair links, motion
+    factors, priors), in a window longer than the recording (nothing leaves it): iterated, the
+    window stops where GTSAM's Gauss-Newton over the same graph (the interval factors as
+    ``CustomFactor``s) stops, so its rows and its quadratic are that graph's."""
+    path, sim = straight
+    fed = []
+    update = SlidingWindow.update
+
+    def recording_update(self, factors, values, stamps):
+        fed.append((list(factors), gtsam.Values(values)))
+        return update(self, factors, values, stamps)
+
+    monkeypatch.setattr(SlidingWindow, "update", recording_update)
+    tracker = tracker_over(open_fixed(path, None, ExactHyperbolaSolver(sim.truth.geometry)), backend="native",
+                           lag_s=60.0)
+    window = tracker.smoother._solver
+    for _ in range(5):
+        window.iterate()
+    graph, estimate = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for factors, _ in fed:
+        for factor in factors:
+            graph.add(factor.custom_factor() if isinstance(factor, IntervalFactor) else factor)
+    for key in window.column:
+        value = window.value(key)
+        if chr(gtsam.Symbol(key).chr()) == "c":
+            estimate.insert(key, float(value[0]))
+        elif chr(gtsam.Symbol(key).chr()) == "v":
+            estimate.insert(key, value)
+        else:
+            estimate.insert(key, gtsam.Point2(value))
+    assert graph.size() > 100 and window.size == estimate.size()
+    params = gtsam.GaussNewtonParams()
+    params.setMaxIterations(20)
+    params.setRelativeErrorTol(1e-12)
+    optimum = gtsam.GaussNewtonOptimizer(graph, estimate, params).optimize()
+    assert graph.error(optimum) <= graph.error(estimate) + 1e-9
+    for key in window.column:
+        kind = chr(gtsam.Symbol(key).chr())
+        there = (np.array([optimum.atDouble(key)]) if kind == "c" else
+                 optimum.atVector(key) if kind == "v" else optimum.atPoint2(key))
+        np.testing.assert_allclose(window.value(key), there, atol=1e-6)
