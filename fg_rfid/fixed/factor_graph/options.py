@@ -41,10 +41,13 @@ class TrackerOptions:
         backend: the incremental solver: ``isam2`` (GTSAM's ``IncrementalFixedLagSmoother``
             over iSAM2, the interval factors as Python callbacks) or ``native`` (a fixed-lag
             window solved in compiled loops, the states that leave it marginalised,
-            :mod:`.sliding`): 1.4-1.8x faster on the realistic recordings
-            (``comparisons/results/speed``), its tracks as accurate on some recordings and less
-            on others (the 10-minute report recording: 0.85 m against 0.69 m), so not the
-            default yet.
+            :mod:`.sliding`): about twice as fast on the realistic recordings
+            (``comparisons/results/speed``), and on the stress matrix's fixed cells base,
+            ideal, dwell 5 / 50 ms and pair dropouts as accurate or more (report seeds
+            1001-1002: 0.241 / 0.020 / 0.183 / 0.788 / 0.215 m against 0.318 / 0.026 / 0.273 /
+            0.821 / 0.278 m); less on two of the speed recordings (human-1003: 0.28 m against
+            0.23 m, the 10-minute one: 0.85 m against 0.67 m, both solvers there in a biased
+            mode of the reads), so not the default yet.
         lag_s: fixed-lag smoothing window; ``None`` keeps every state (full iSAM2, whatever
             the backend). A shorter lag is cheaper but smooths less: at 3 s the mean error on
             the tuning seeds grows by a fifth to a third where the track is good.
