@@ -59,7 +59,7 @@ HANDHELD_WALKS = (("exp2a", 1001), ("exp1a", 1002), ("exp1c", 1003), ("random", 
 #: The realistic recordings: the stress matrix's base with a pair dropping out now and then.
 REALISTIC = {**FIXED_BASE, "dropouts_per_min": 2.0, "dropout_scope": "pair", "dropout_length_s": (1.0, 3.0)}
 #: Issue 14's goals.
-#: The tracker's other solver, on the first recording: the native fixed-lag window.
+#: The tracker's other solver, on every recording: the native fixed-lag window.
 OTHER_SOLVER = {"backend": "native"}
 GOALS = {"tracker_real_time_factor": 300.0, "tracker_update_median_ms": 1.0, "handheld_scan_median_ms": 5.0,
          "info_s": 0.5, "command_overhead_s": 0.5, "training_s": 120.0, "training_error_m": 0.02}
@@ -149,11 +149,10 @@ def tracker(duration_s: float, long_s: float, seeds: int) -> list[dict[str, Any]
             simulate_fixed("human", seed, path, duration_s=duration, keep_messages=False, **REALISTIC)
             runs.append(_track_one(path))
             print(f"  tracker {name}: {runs[-1]['real_time_factor']:.1f}x real time", file=sys.stderr, flush=True)
-            if seed == REPORT_SEED:
-                # the same recording with the other solver, side by side
-                runs.append(_track_one(path, **OTHER_SOLVER))
-                print(f"  tracker {name} (native): {runs[-1]['real_time_factor']:.1f}x real time", file=sys.stderr,
-                      flush=True)
+            # the same recording with the other solver, side by side: whether it can be the default
+            runs.append(_track_one(path, **OTHER_SOLVER))
+            print(f"  tracker {name} (native): {runs[-1]['real_time_factor']:.1f}x real time", file=sys.stderr,
+                  flush=True)
     return runs
 
 
@@ -307,7 +306,7 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "![speed](speed.png)", "",
         "## Tracker (realistic: offsets, ETSI hopping, reference tag, scatterers, pair dropouts)", "",
         "The tracker's default solver is GTSAM's fixed-lag smoother over iSAM2 (`backend=\"isam2\"`); "
-        "the first recording is tracked again with the native fixed-lag window (`backend=\"native\"`, "
+        "every recording is tracked again with the native fixed-lag window (`backend=\"native\"`, "
         "`fg_rfid/fixed/factor_graph/sliding.py`) for comparison (not in the goals).", "",
         markdown_table(["recording", "solver", "length (s)", "reads", "track (s)", "x real time", "states",
                         "update median (ms)", "update p90 (ms)", "mean error (m)"], tracker_rows), "",
