@@ -4,8 +4,10 @@ import gtsam
 import numpy as np
 import pytest
 
+from fg_rfid import _kernels
 from fg_rfid.errors import EstimationError
-from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph
+from fg_rfid.factors import IntervalFactor
+from fg_rfid.fixed.factor_graph import ExactHyperbolaSolver, track_factor_graph, tracker_over
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import offset_key, position_key, velocity_key
 from fg_rfid.fixed.inputs import open_fixed
@@ -70,6 +72,56 @@ def test_marginalisation_is_exact_on_a_linear_track():
                                    marginals.marginalCovariance(position_key(1, k)), rtol=1e-6, atol=1e-12)
 
 
+def _arrow_system(seed, n_band=40, m=5, width=6):
+    """A positive definite arrow matrix, shuffled: a band of ``width`` whose envelope widens at
+    one row (a marginal coupling several states), and a border whose columns start at
+    different band rows (runs' offsets), one column coupling with no band row at all."""
+    rng = np.random.default_rng(seed)
+    n = n_band + m
+    first = np.maximum(np.arange(n_band) - width + 1, 0)
+    first[25:] = np.minimum(first[25:], 12)
+    a = np.zeros((n, n))
+    for i in range(n_band):
+        a[i, first[i] : i + 1] = rng.normal(size=i + 1 - first[i])
+    starts = [0, 10, 30, n_band, 38][:m]
+    for c, begin in enumerate(starts):
+        a[begin:n_band, n_band + c] = rng.normal(size=n_band - begin)
+    dense = a @ a.T  # not yet in the arrow's pattern: keep only the pattern
+    mask = np.zeros((n, n), dtype=bool)
+    for i in range(n_band):
+        mask[i, first[i] : i + 1] = True
+    for c, begin in enumerate(starts):
+        mask[begin:n_band, n_band + c] = True
+    mask[n_band:, n_band:] = True
+    mask |= mask.T
+    pattern = np.where(mask, dense, 0.0) + n * np.eye(n)  # diagonally dominant: positive definite
+    order = rng.permutation(n)
+    shuffled = np.empty_like(pattern)
+    shuffled[np.ix_(order, order)] = pattern
+    return shuffled, order, n_band, first
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_arrow_factorisation_solves_like_a_dense_one(seed):
+    """``arrow_factor`` / ``arrow_solve`` on a band with a border, split into two addends as the
+    window splits its normal equations, against numpy's dense solve; the second addend comes
+    back zero where it was read (it is the window's scratch matrix)."""
+    hessian, order, n_band, first = _arrow_system(seed)
+    rng = np.random.default_rng(seed + 10)
+    rows = np.where(hessian != 0.0, rng.uniform(0.0, 1.0, hessian.shape), 0.0)
+    rows = 0.5 * (rows + rows.T)
+    fixed = hessian - rows
+    *factors, ok = _kernels.arrow_factor(fixed, rows, order, n_band, first)
+    assert ok
+    np.testing.assert_array_equal(rows, 0.0)
+    rhs = rng.normal(size=(hessian.shape[0], 3))
+    np.testing.assert_allclose(_kernels.arrow_solve(*factors, order, rhs), np.linalg.solve(hessian, rhs),
+                               rtol=1e-9, atol=1e-12)
+    indefinite = hessian.copy()
+    indefinite[order[n_band + 1], order[n_band + 1]] = -1.0
+    assert not _kernels.arrow_factor(indefinite, np.zeros_like(hessian), order, n_band, first)[-1]
+
+
 def test_an_unconstrained_variable_is_an_indeterminate_system():
     window = SlidingWindow(2, lag_s=1.0)
     values = gtsam.Values()
@@ -98,3 +150,47 @@ def test_the_backend_is_checked(straight):
     path, sim = straight
     with pytest.raises(EstimationError, match="backend"):
         track_factor_graph(open_fixed(path, None, ExactHyperbolaSolver(sim.truth.geometry)), backend="ceres")
+
+
+def test_the_window_converges_to_the_batch_optimum_of_a_recordings_factors(straight, monkeypatch):
+    """The tracker's own factors of a recording (phase rows, dwell velocities, pair links, motion
+    factors, priors), in a window longer than the recording (nothing leaves it): iterated, the
+    window stops where GTSAM's Gauss-Newton over the same graph (the interval factors as
+    ``CustomFactor``s) stops, so its rows and its quadratic are that graph's."""
+    path, sim = straight
+    fed = []
+    update = SlidingWindow.update
+
+    def recording_update(self, factors, values, stamps):
+        fed.append((list(factors), gtsam.Values(values)))
+        return update(self, factors, values, stamps)
+
+    monkeypatch.setattr(SlidingWindow, "update", recording_update)
+    tracker = tracker_over(open_fixed(path, None, ExactHyperbolaSolver(sim.truth.geometry)), backend="native",
+                           lag_s=60.0)
+    window = tracker.smoother._solver
+    for _ in range(5):
+        window.iterate()
+    graph, estimate = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for factors, _ in fed:
+        for factor in factors:
+            graph.add(factor.custom_factor() if isinstance(factor, IntervalFactor) else factor)
+    for key in window.column:
+        value = window.value(key)
+        if chr(gtsam.Symbol(key).chr()) == "c":
+            estimate.insert(key, float(value[0]))
+        elif chr(gtsam.Symbol(key).chr()) == "v":
+            estimate.insert(key, value)
+        else:
+            estimate.insert(key, gtsam.Point2(value))
+    assert graph.size() > 100 and window.size == estimate.size()
+    params = gtsam.GaussNewtonParams()
+    params.setMaxIterations(20)
+    params.setRelativeErrorTol(1e-12)
+    optimum = gtsam.GaussNewtonOptimizer(graph, estimate, params).optimize()
+    assert graph.error(optimum) <= graph.error(estimate) + 1e-9
+    for key in window.column:
+        kind = chr(gtsam.Symbol(key).chr())
+        there = (np.array([optimum.atDouble(key)]) if kind == "c" else
+                 optimum.atVector(key) if kind == "v" else optimum.atPoint2(key))
+        np.testing.assert_allclose(window.value(key), there, atol=1e-6)
