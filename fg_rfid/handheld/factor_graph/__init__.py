@@ -23,6 +23,8 @@ Modules, each one collaborator of :class:`HandheldGraph`:
 - ``graph``: the shared factors and what each segment adds to them;
 - ``hypotheses``: the hypothesis bank, initial values, evidence weights, pruning and merging;
 - ``smoother``: solving each hypothesis on its window, marginalisation, the final smoothing;
+- ``uncertainty``: the per-SCAN covariance, the measurements' information taken from their
+  residuals (a robust sandwich);
 - ``readout``: the mixture's per-SCAN estimate and smoothed target with their covariances;
 - ``handheld_graph``: :class:`HandheldGraph`, :func:`run_session`, :func:`locate_factor_graph`.
 

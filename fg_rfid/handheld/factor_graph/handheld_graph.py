@@ -26,6 +26,7 @@ from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions
 from fg_rfid.handheld.factor_graph.readout import Readout
 from fg_rfid.handheld.factor_graph.reads import SegmentReads, segment_reads
 from fg_rfid.handheld.factor_graph.smoother import HypothesisSmoother
+from fg_rfid.handheld.factor_graph.uncertainty import sandwich_covariance
 from fg_rfid.handheld.factor_graph.unwrap import unwrap_segment
 from fg_rfid.handheld.factor_graph.variables import TARGET, ScanRecord, UserPose
 from fg_rfid.handheld.session import Move, Scan, Session, Turn, session_from_recording
@@ -233,7 +234,10 @@ class HandheldGraph:
         keys = [TARGET, self.scans[-1].pose.key]
         for h in self.bank:
             try:
-                h.covariance = self.smoother.update(h).covariance(keys)
+                solution = self.smoother.update(h)
+                h.covariance = solution.covariance(keys)
+                h.reported_covariance = sandwich_covariance(h.graph, h.natives, solution, keys,
+                                                            p.residual_correlation_m)
                 self.bank.weigh(h)
             except RuntimeError:
                 # An indeterminate system or a failed solve rules the hypothesis out.

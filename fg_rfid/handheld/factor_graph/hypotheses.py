@@ -46,6 +46,10 @@ class Hypothesis:
     log_weight: float = 0.0
     weight: float = 1.0
     covariance: NDArray[np.float64] = field(default_factory=lambda: np.zeros((5, 5)))
+    #: The same joint covariance with the phase factors' information taken from their
+    #: residuals (``uncertainty.sandwich_covariance``): what the estimates report. The weights,
+    #: merging and the window's summaries stay on the model's ``covariance``.
+    reported_covariance: NDArray[np.float64] = field(default_factory=lambda: np.zeros((5, 5)))
 
 
 class HypothesisBank:

@@ -43,6 +43,10 @@ class HandheldGraphOptions:
         imu_wander_time_s: ``tau``, how long the wander takes to change.
         imu_wander_knot_s: knot spacing of a SCAN's heading-error spline.
         heading_drift_deg_per_sqrt_s: random walk of the IMU heading between two poses.
+        residual_correlation_m: length of the kernel over the reads' device positions with
+            which the reported covariance weighs the residuals' products
+            (``uncertainty.sandwich_covariance``): how far the device moves before the
+            multipath error it reads changes.
         robust_loss: ``huber``, ``cauchy`` or ``gaussian``, applied per read.
         wrap_residuals: wrap phase residuals into half a wrap either side, so that a read a
             whole wrap off (an unwrapping slip, multipath winding the phase round a deep fade)
@@ -113,6 +117,7 @@ class HandheldGraphOptions:
     imu_wander_time_s: float = 3.0
     imu_wander_knot_s: float = 1.0
     heading_drift_deg_per_sqrt_s: float = 0.1
+    residual_correlation_m: float = 0.08
     robust_loss: str = "huber"
     wrap_residuals: bool = False
     robust_threshold: float = 2.0

@@ -1,9 +1,11 @@
 """What the graph reports: the hypotheses' mixture as a per-SCAN estimate (distance, bearing
 and their sigmas relative to the user at the SCAN) and as the smoothed target.
 
-Sigmas come from each hypothesis's joint marginal of the target and the current pose through
+Sigmas come from each hypothesis's joint covariance of the target and the current pose through
 the Jacobian of (distance, bearing), plus the spread between the hypotheses; the facing's own
-uncertainty (the IMU yaw the SCAN started with), which the phase cannot see, is added.
+uncertainty (the IMU yaw the SCAN started with), which the phase cannot see, is added. The
+per-SCAN covariance is the sandwich of ``uncertainty`` (the measurements' information taken
+from their residuals); the smoothed target's is the model's marginal on the whole graph.
 Bearings are counter-clockwise positive, a target to the left positive (docs/conventions.md).
 """
 
@@ -127,7 +129,8 @@ class Readout:
         target = self.bank.target(h)
         dist, bearing, jac = distance_bearing_jacobian(target, pose)
         p_user, jac_user = user_frame_jacobian(target, pose)
-        cov = h.covariance if self.bank.target_dim == 2 else np.delete(np.delete(h.covariance, 2, 0), 2, 1)
+        full = h.reported_covariance
+        cov = full if self.bank.target_dim == 2 else np.delete(np.delete(full, 2, 0), 2, 1)
         facing_var = record.pose.yaw_sigma_rad**2
         cov_db = jac @ cov @ jac.T + np.diag([0.0, facing_var])
         tangential = np.array([-p_user[1], p_user[0]])
