@@ -27,7 +27,7 @@ from fg_rfid.handheld.factor_graph.readout import Readout
 from fg_rfid.handheld.factor_graph.reads import SegmentReads, segment_reads
 from fg_rfid.handheld.factor_graph.smoother import HypothesisSmoother
 from fg_rfid.handheld.factor_graph.uncertainty import sandwich_covariance
-from fg_rfid.handheld.factor_graph.unwrap import unwrap_segment
+from fg_rfid.handheld.factor_graph.unwrap import bearing_grid_predictions, unwrap_segment
 from fg_rfid.handheld.factor_graph.variables import TARGET, ScanRecord, UserPose
 from fg_rfid.handheld.session import Move, Scan, Session, Turn, session_from_recording
 from fg_rfid.options import with_overrides
@@ -103,7 +103,11 @@ class HandheldGraph:
 
     def _unwrap(self, seg: SegmentReads, anchor: UserPose, radius_key: int,
                 end: UserPose | None) -> tuple[ArcReads, np.ndarray] | None:
-        predictions = self.bank.predicted_phases(seg, anchor, radius_key, end)
+        if self.bank.started:
+            predictions = self.bank.predicted_phases(seg, anchor, radius_key, end)
+        else:
+            p = self.options
+            predictions = bearing_grid_predictions(seg, p.radius_prior_m[0], p.range_hypotheses_m)
         return unwrap_segment(seg, predictions, self.phase_wrap_rad, self.options.min_run_reads)
 
     # -- segments -----------------------------------------------------------------------------

@@ -7,9 +7,17 @@ predicts, and around none: what is tracked is the slow difference between the ph
 model that roughly knows the motion. The track with the best innovation score wins, so a wrong
 hypothesis cannot corrupt the data; wherever the next read's wrap cannot be told, a new run (a
 new offset) starts.
+
+The session's first SCAN comes before any hypothesis: its reads are tracked around the phase
+of targets on a grid of bearings and distances (:func:`bearing_grid_predictions`) instead.
+Tracked raw, a sweep's phase turns at up to ~30 rad/s, so a pi-ambiguous reader or a sparse
+one (10 reads/s) slips whole wraps there; every hypothesis would start from the slipped reads,
+and the slips, fitted into the geometry, would be carried to the end of the walk.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +26,31 @@ from fg_rfid.factors import ArcReads
 from fg_rfid.handheld.factor_graph.reads import SegmentReads
 from fg_rfid.handheld.unwrap import track_unwrap
 from fg_rfid.signal import wrap_phase
+
+
+#: Bearing spacing of the first SCAN's grid: the phase of a target this far off the true bearing
+#: drifts from the truth's by at most ``k a sin(5 deg)`` (about 2 rad over a sweep of a 0.45 m
+#: arm): slow enough for the model-aided tracker to follow.
+GRID_BEARING_STEP_DEG = 10.0
+
+
+def bearing_grid_predictions(seg: SegmentReads, radius_m: float, ranges_m: tuple[float, ...]
+                             ) -> list[NDArray[np.float64]]:
+    """The phase (offsets aside) of a SCAN's reads for targets every ``GRID_BEARING_STEP_DEG``
+    of bearing at each of ``ranges_m``, the device at ``radius_m`` from a still user.
+
+    Args:
+        seg: a SCAN's reads (``rot_rad`` relative to the facing the SCAN starts with).
+        radius_m: the arc radius.
+        ranges_m: the distances of the grid.
+    """
+    device = radius_m * np.stack([np.cos(seg.rot_rad), np.sin(seg.rot_rad)], axis=1)
+    predictions = []
+    for bearing in np.radians(np.arange(-180.0, 180.0, GRID_BEARING_STEP_DEG)):
+        for d in ranges_m:
+            target = d * np.array([math.cos(bearing), math.sin(bearing)])
+            predictions.append(seg.wavenumber * np.linalg.norm(target - device, axis=1))
+    return predictions
 
 
 def unwrap_segment(seg: SegmentReads, predictions: list[NDArray[np.float64]], wrap_rad: float,
