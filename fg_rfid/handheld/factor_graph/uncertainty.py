@@ -46,18 +46,18 @@ _MAX_LEVERAGE = 0.95
 
 def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object], solution: DenseSolution,
                         keys: list[int], correlation_m: float) -> NDArray[np.float64]:
-    """The joint covariance of ``keys`` (stacked in that order), the phase factors' information
+    """The joint covariance of ``keys`` (stacked in that order), the measurements' information
     replaced by their residuals' (see the module's docstring).
 
     Every factor is linearised afresh at the solution: the solver's information matrix is the
     one linearised before its last step, which along a weakly observed direction (a far
-    target's range) can be a long one, and the sandwich must subtract exactly the phase
-    factors' share of the information it adds their residuals' for.
+    target's range) can be a long one, and the sandwich must subtract exactly the
+    measurements' share of the information it adds their residuals' for.
 
     Args:
         graph: the hypothesis's active graph.
-        natives: for each factor of ``graph``, its native factor or ``None``; the
-            :class:`ArcPhase` ones are the phase factors.
+        natives: for each factor of ``graph``, its native factor or ``None``
+            (:class:`ArcPhase` and :class:`RssiRange` are measurements, other natives priors).
         solution: the hypothesis's solution on ``graph`` (its values and their index).
         keys: the variables whose covariance is wanted.
         correlation_m: the kernel's length: how far along its path the device moves before the
