@@ -32,7 +32,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from fg_rfid.dense_lm import DenseSolution, ValueReader
+from fg_rfid.dense_lm import DenseSolution, ValueReader, single_threaded_blas
 from fg_rfid.factors import ArcPhase, RssiRange, arc_device_positions
 
 #: GTSAM factors that are measurements (the IMU's heading change and the step between two
@@ -99,7 +99,10 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
     for cols, _, jac, _ in measured:
         information[np.ix_(cols, cols)] += jac.T @ jac
     try:
-        inverse = np.linalg.inv(information)
+        # One thread: BLAS's pool costs more than it saves on a few hundred rows, and the
+        # solver around it runs single-threaded too (``dense_lm``).
+        with single_threaded_blas():
+            inverse = np.linalg.inv(information)
     except np.linalg.LinAlgError as exc:
         raise RuntimeError(f"indeterminate system: {exc}") from None
     middle = priors
@@ -122,6 +125,7 @@ def _path_kernel(factor: ArcPhase, reader: ValueReader, correlation_m: float) ->
     pose_b = reader.pose2(keys[1]) if factor.moving else None
     radius = float(reader.vector(keys[2 if factor.moving else 1])[0])
     device = arc_device_positions(pose_a, radius, factor.reads, pose_b)
-    gap2 = np.sum((device[:, None, :] - device[None, :, :]) ** 2, axis=2)
-    return np.exp(-0.5 * gap2 / max(correlation_m, 1e-6) ** 2)
+    square = np.sum(device**2, axis=1)
+    gap2 = np.maximum(square[:, None] + square[None, :] - 2.0 * device @ device.T, 0.0)
+    return np.exp(gap2 * (-0.5 / max(correlation_m, 1e-6) ** 2))
 
