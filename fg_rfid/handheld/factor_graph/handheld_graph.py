@@ -236,17 +236,26 @@ class HandheldGraph:
         settled, summarises the factors older than the last ``window_scans`` iterations."""
         p = self.options
         keys = [TARGET, self.scans[-1].pose.key]
+        solutions = {}
         for h in self.bank:
             try:
-                solution = self.smoother.update(h)
+                solutions[id(h)] = solution = self.smoother.update(h)
                 h.covariance = solution.covariance(keys)
-                h.reported_covariance = sandwich_covariance(h.graph, h.natives, solution, keys,
-                                                            p.residual_correlation_m)
                 self.bank.weigh(h)
             except RuntimeError:
                 # An indeterminate system or a failed solve rules the hypothesis out.
                 h.log_weight = -math.inf
         self.bank.prune_and_merge()
+        # The reported covariance only of the hypotheses kept: the weights, pruning and merging
+        # use the model's, and the sandwich costs as much as a solve.
+        for h in (h for h in self.bank if id(h) in solutions):
+            try:
+                h.reported_covariance = sandwich_covariance(h.graph, h.natives, solutions[id(h)], keys,
+                                                            p.residual_correlation_m)
+            except RuntimeError:
+                h.log_weight = -math.inf
+        if any(h.log_weight == -math.inf for h in self.bank):
+            self.bank.prune_and_merge()
         if p.window_scans is not None and len(self.scans) > p.window_scans:
             for h in self.bank:
                 if self.bank.settled(h):

@@ -73,31 +73,35 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
         return np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in factor_keys])
 
     reader = ValueReader(solution.values)
-    # (columns, whitened residual, whitened Jacobian, the phase factor or None) of every
-    # measurement; the priors' information is kept as the model states it.
+    # (flat indices of its block in the system, whitened residual, whitened Jacobian, the phase
+    # factor or None) of every measurement; the priors' information is kept as the model states
+    # it. Blocks are added through flat indices: a factor's columns are distinct, and this is
+    # several times cheaper than np.ix_ on the hundreds of factors of a window.
     measured: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], ArcPhase | None]] = []
     priors = np.zeros((size, size))
+    flat_priors = priors.reshape(-1)
     for i in range(graph.size()):
         native = natives[i]
         if native is not None:
             r, jac = native.evaluate(reader, True)
             assert jac is not None
             cols = columns(list(native.keys))
-            if isinstance(native, (ArcPhase, RssiRange)):
-                measured.append((cols, r, jac, native if isinstance(native, ArcPhase) else None))
-            else:
-                priors[np.ix_(cols, cols)] += jac.T @ jac
-            continue
-        factor = graph.at(i)
-        jac, b = factor.linearize(solution.values).jacobian()
-        cols = columns(list(factor.keys()))
-        if isinstance(factor, _MEASUREMENTS):
-            measured.append((cols, -b, jac, None))
+            is_measurement = isinstance(native, (ArcPhase, RssiRange))
+            phase = native if isinstance(native, ArcPhase) else None
         else:
-            priors[np.ix_(cols, cols)] += jac.T @ jac
+            factor = graph.at(i)
+            jac, b = factor.linearize(solution.values).jacobian()
+            cols = columns(list(factor.keys()))
+            r, is_measurement, phase = -b, isinstance(factor, _MEASUREMENTS), None
+        flat = (cols[:, None] * size + cols[None, :]).ravel()
+        if is_measurement:
+            measured.append((flat, r, jac, phase))
+        else:
+            flat_priors[flat] += (jac.T @ jac).ravel()
     information = priors.copy()
-    for cols, _, jac, _ in measured:
-        information[np.ix_(cols, cols)] += jac.T @ jac
+    flat_information = information.reshape(-1)
+    for flat, _, jac, _ in measured:
+        flat_information[flat] += (jac.T @ jac).ravel()
     try:
         # One thread: BLAS's pool costs more than it saves on a few hundred rows, and the
         # solver around it runs single-threaded too (``dense_lm``).
@@ -106,13 +110,15 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
     except np.linalg.LinAlgError as exc:
         raise RuntimeError(f"indeterminate system: {exc}") from None
     middle = priors
-    for cols, r, jac, phase in measured:
-        leverage = np.einsum("ij,jk,ik->i", jac, inverse[np.ix_(cols, cols)], jac)
+    flat_middle, flat_inverse = middle.reshape(-1), inverse.reshape(-1)
+    for flat, r, jac, phase in measured:
+        block = flat_inverse[flat].reshape(jac.shape[1], jac.shape[1])
+        leverage = np.sum((jac @ block) * jac, axis=1)
         scores = jac * (r / np.sqrt(1.0 - np.clip(leverage, 0.0, _MAX_LEVERAGE)))[:, None]
         if phase is None:
-            middle[np.ix_(cols, cols)] += scores.T @ scores
+            flat_middle[flat] += (scores.T @ scores).ravel()
         else:
-            middle[np.ix_(cols, cols)] += scores.T @ _path_kernel(phase, reader, correlation_m) @ scores
+            flat_middle[flat] += (scores.T @ _path_kernel(phase, reader, correlation_m) @ scores).ravel()
     half = inverse[columns(keys)]
     cov = half @ middle @ half.T
     return 0.5 * (cov + cov.T)
