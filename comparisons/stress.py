@@ -622,7 +622,7 @@ def _heat_map(cells: list[dict[str, Any]], method: str, columns: tuple[tuple[str
             value = s[key]
             row.append("-" if value is None else (f"{value:.0f}" if kind == "count" else f"{value:.3g}"))
         text.append(row)
-    fig, ax = plt.subplots(figsize=(2.0 + 1.25 * len(columns), 0.8 + 0.32 * len(cells)))
+    fig, ax = plt.subplots(figsize=(2.0 + 1.25 * len(columns), max(2.4, 0.8 + 0.32 * len(cells))))
     cmap = matplotlib.colormaps["RdYlGn_r"].with_extremes(bad="lightgray")
     ax.imshow(np.ma.masked_invalid(colour), cmap=cmap, vmin=0.0, vmax=1.0, aspect="auto")
     for i, row in enumerate(text):
