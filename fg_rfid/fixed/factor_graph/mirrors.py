@@ -23,7 +23,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import NDArray
 
-from fg_rfid.geometry import Geometry
+from fg_rfid.geometry import Area, Geometry
 from fg_rfid.recording.types import TagReads
 
 #: Standard deviation of an antenna's mean RSSI (dB) about ``C - 40 log10 d``: its gain towards
@@ -47,6 +47,9 @@ MIRROR_MARGIN = 6.0
 MAX_MOVES = 4
 #: How often a running track is checked (seconds).
 CHECK_EVERY_S = 1.0
+#: Places the RSSI alone proposes (``SignalStrength.likely_places``), from a grid this fine.
+SIGNAL_PLACES = 2
+SIGNAL_GRID_M = 0.25
 
 
 
@@ -78,6 +81,12 @@ class SignalStrength:
         ``times_ns[0]`` to ``times_ns[-1]``, ``m_a`` an antenna's mean of ``rssi + 40 log10 d_a``
         along the track through ``positions`` (x, y) at ``times_ns``, linear between them and
         moved by ``shift`` (the tag's unknown gain is the mean); ``None`` with too few reads."""
+        found = self.misfits(times_ns, positions, plane_z, np.zeros((1, 2)) if shift is None else shift[None, :2])
+        return None if found is None else float(found[0])
+
+    def misfits(self, times_ns: NDArray, positions: NDArray, plane_z: float,
+                shifts: NDArray) -> NDArray[np.float64] | None:
+        """:meth:`misfit` of the track moved by each of ``shifts`` (m, 2), all at once."""
         if not self._reads:
             return None
         t = np.concatenate([r[0] for r in self._reads])
@@ -88,16 +97,50 @@ class SignalStrength:
         if np.count_nonzero(inside) < MIN_READS:
             return None
         t, port, rssi = t[inside], port[inside], rssi[inside]
-        offset = np.zeros(2) if shift is None else shift
-        xy = np.column_stack([np.interp(t, times_ns, positions[:, i]) + offset[i] for i in range(2)])
-        xyz = np.column_stack([xy[:, 0], xy[:, 1], np.full(t.size, plane_z)])
-        antenna = np.array([self._antennas[int(p)] for p in port])
-        level = rssi + 40.0 * np.log10(np.maximum(np.linalg.norm(xyz - antenna, axis=1), 0.05))
         ports, inverse = np.unique(port, return_inverse=True)
         if ports.size < MIN_ANTENNAS:
             return None
-        means = np.bincount(inverse, level) / np.bincount(inverse)
-        return float(0.5 * np.sum((means - means.mean()) ** 2) / ANTENNA_SIGMA_DB**2)
+        xy = np.column_stack([np.interp(t, times_ns, positions[:, i]) for i in range(2)])
+        antenna = np.array([self._antennas[int(p)] for p in ports])[inverse]
+        gap = xy[None, :, :] + np.asarray(shifts, dtype=float)[:, None, :] - antenna[None, :, :2]
+        distance = np.sqrt(np.sum(gap * gap, axis=2) + (plane_z - antenna[None, :, 2]) ** 2)
+        level = rssi[None, :] + 40.0 * np.log10(np.maximum(distance, 0.05))
+        # each antenna's mean level, for every shift: one matrix product with the reads' one-hot antennas
+        one_hot = np.zeros((t.size, ports.size))
+        one_hot[np.arange(t.size), inverse] = 1.0
+        means = (level @ one_hot) / one_hot.sum(axis=0)[None, :]
+        return 0.5 * np.sum((means - means.mean(axis=1, keepdims=True)) ** 2, axis=1) / ANTENNA_SIGMA_DB**2
+
+    def likely_places(self, times_ns: NDArray, positions: NDArray, plane_z: float, area: Area
+                      ) -> list[NDArray[np.float64]]:
+        """Where the RSSI puts the track's newest position: the ``SIGNAL_PLACES`` points of a
+        grid over the area (``SIGNAL_GRID_M``) whose rigid moves of the track fit the RSSI
+        best, at least ``MIRROR_DISTANCE_M`` apart, best first. The phase alone cannot reach a
+        tag whose pair differences multipath has bent by a radian or more (the hyperbolas of
+        some other wrap then fit them best); its signal strength still fits only near it."""
+        axes = [np.arange(lo, hi + 1e-9, SIGNAL_GRID_M) for lo, hi in ((area.x_min, area.x_max), (area.y_min, area.y_max))]
+        grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+        found = self.misfits(times_ns, positions, plane_z, grid - positions[-1, :2])
+        if found is None:
+            return []
+        order = np.argsort(found, kind="stable")
+        out: list[NDArray[np.float64]] = []
+        for i in order.tolist():
+            if all(np.hypot(*(grid[i] - p)) > MIRROR_DISTANCE_M for p in out):
+                out.append(grid[i])
+                if len(out) == SIGNAL_PLACES:
+                    break
+        return out
+
+
+def distinct_places(xy: NDArray[np.float64], places: list[NDArray[np.float64]]) -> list[NDArray[np.float64]]:
+    """The ``places`` farther than ``MIRROR_DISTANCE_M`` from ``xy`` and from the places kept
+    before them (in their order)."""
+    out: list[NDArray[np.float64]] = []
+    for place in places:
+        if np.hypot(*(place - xy)) > MIRROR_DISTANCE_M and all(np.hypot(*(place - p)) > MIRROR_DISTANCE_M for p in out):
+            out.append(place)
+    return out
 
 
 def mirror_candidates(geometry: Geometry, xy: NDArray[np.float64]) -> list[NDArray[np.float64]]:
@@ -113,13 +156,7 @@ def mirror_candidates(geometry: Geometry, xy: NDArray[np.float64]) -> list[NDArr
     near = far & (gap < MATCH_M)
     starts = grid[near][np.argsort(gap[near], kind="stable")]
     places, misses = _solve(geometry, starts, target)
-    out: list[NDArray[np.float64]] = []
-    for i in np.argsort(misses, kind="stable").tolist():
-        place = places[i]
-        if misses[i] < MATCH_M and np.hypot(*(place - xy)) > MIRROR_DISTANCE_M and all(
-                np.hypot(*(place - p)) > MIRROR_DISTANCE_M for p in out):
-            out.append(place)
-    return out
+    return distinct_places(xy, [places[i] for i in np.argsort(misses, kind="stable").tolist() if misses[i] < MATCH_M])
 
 
 def _solve(geometry: Geometry, starts: NDArray[np.float64], target: NDArray[np.float64]

@@ -33,10 +33,11 @@ from fg_rfid.fixed.factor_graph.mirrors import (
     MAX_MOVES,
     MIRROR_MARGIN,
     SignalStrength,
+    distinct_places,
     mirror_candidates,
 )
 from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern, coarse_intervals
-from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
+from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, hypothesis_centres, turned_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import (
     StatePlane,
@@ -362,7 +363,7 @@ class FactorGraphTracker:
         if now is None or now < MIRROR_MARGIN:
             return []
         moves = []
-        for place in mirror_candidates(self.geometry, positions[-1, :2]):
+        for place in self._other_places(window, times, positions):
             shift = place - positions[-1, :2]
             there = self.signal.misfit(times, positions, plane_z, shift)
             if there is not None and now - there >= MIRROR_MARGIN:
@@ -388,6 +389,19 @@ class FactorGraphTracker:
         start = (moved[0], smoother.marginal(position_key(track, ks[0])), velocities[0],
                  smoother.marginal(velocity_key(track, ks[0])))
         return self._reseed(window, moved, velocities, start)
+
+    def _other_places(self, window: Sequence[Interval], times: NDArray, positions: NDArray
+                      ) -> list[NDArray[np.float64]]:
+        """Where else the tag may be than at the window's newest position: the mirror images of
+        it (the same distance differences), the positions of every whole-wrap reading of the
+        window's pair differences (the acquisition's hypotheses: a track that took a wrong
+        wrap follows a hyperbola beside the tag's, which no mirror of its own position
+        reaches), and where the RSSI alone puts the tag (:meth:`~.mirrors.SignalStrength.likely_places`)."""
+        xy = positions[-1, :2]
+        readings = hypothesis_centres(window, self.epc, self.geometry, self.calibration, self.model, self.wrap_rad,
+                                      self.options.area_margin_m)
+        signal = self.signal.likely_places(times, positions, self.plane.plane_z, self.geometry.area)
+        return distinct_places(xy, mirror_candidates(self.geometry, xy) + readings + signal)
 
     def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start: StartPrior
                 ) -> list[TrackPoint]:
