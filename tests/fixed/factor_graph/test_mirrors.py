@@ -84,3 +84,18 @@ def test_a_track_put_on_the_mirror_comes_back_within_three_seconds(seed):
     assert late
     errors = np.array([np.hypot(p.x - STAND[0], p.y - STAND[1]) for p in late])
     assert errors.max() < 0.4 and errors.mean() < 0.25
+
+
+def test_the_signal_strength_scores_many_moves_as_one():
+    signal = SignalStrength(GEOMETRY)
+    reads = _standing_reads(3.0, seed=3)
+    signal.add(reads)
+    span = np.array([int(reads.t_ns[0]), int(reads.t_ns[-1])])
+    track = np.array([STAND, STAND])
+    shifts = np.array([[0.0, 0.0], [1.0, -0.5], [-1.2, 2.0]])
+    many = signal.misfits(span, track, 1.0, shifts)
+    one = [signal.misfit(span, track, 1.0, s) for s in shifts]
+    assert np.allclose(many, one)
+    # the RSSI alone puts the visitor near where it stands
+    best = signal.likely_places(span, track + np.array([2.0, 1.5]), 1.0, GEOMETRY.area)[0]
+    assert np.hypot(*(best - STAND)) < 0.5
