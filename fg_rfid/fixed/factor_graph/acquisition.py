@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.fixed.factor_graph.intervals import Interval, StateClock
 from fg_rfid.fixed.factor_graph.mirrors import SignalStrength
-from fg_rfid.fixed.factor_graph.options import COARSE_ITERATIONS, MAX_SPEED_M_S, TrackerOptions
+from fg_rfid.fixed.factor_graph.options import COARSE_ITERATIONS, LOST_MARGIN_M, MAX_SPEED_M_S, TrackerOptions
 from fg_rfid.fixed.factor_graph.runs import ReadPattern, coarse_intervals
 from fg_rfid.fixed.factor_graph.seeding import couple_hypotheses, dwell_velocity, hypothesis_centres
 from fg_rfid.fixed.factor_graph.track_factors import StatePlane
@@ -140,12 +140,14 @@ class Acquisition:
         return Decision(start=Acquired(intervals, batch, solution))
 
     def _inside(self, batch: Batch, x: NDArray[np.float64]) -> bool:
-        """Whether a solved window's track stays in the area (grown by ``area_margin_m``): the
-        people carrying the tags walk there, and a window solved away from it has fallen into
-        an alias of the wrapped phase."""
+        """Whether a solved window's newest state lies near the area (grown by ``LOST_MARGIN_M``):
+        the running track's test for a lost track (a window solved away from the area has
+        fallen into an alias of the wrapped phase). Only the newest state: the first ones of a
+        window that starts as a visitor walks in lie beyond the area's edge, and before the
+        later reads smooth them, by over a metre."""
         positions, _ = batch.window.states(x)
-        inside = self.geometry.area.contains(positions[:, 0], positions[:, 1], margin_m=self.options.area_margin_m)
-        return bool(np.all(inside))
+        return bool(self.geometry.area.contains(float(positions[-1, 0]), float(positions[-1, 1]),
+                                                margin_m=LOST_MARGIN_M))
 
     def _signal_misfit(self, batch: Batch, x: NDArray[np.float64]) -> float:
         """The RSSI misfit of a solved window's track (:meth:`~.mirrors.SignalStrength.misfit`)."""
