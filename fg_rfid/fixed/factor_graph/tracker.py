@@ -337,10 +337,12 @@ class FactorGraphTracker:
 
     def _check_mirror(self) -> list[TrackPoint]:
         """Every ``CHECK_EVERY_S`` of a track: whether it follows a mirror image of the pairs'
-        hyperbolas (:mod:`.mirrors`); if so, the track is re-seeded on the true side.
+        hyperbolas (:mod:`.mirrors`) or another wrap's hyperbolas; if so, the track is re-seeded
+        where the tag is.
 
-        The recent window's track is moved rigidly onto each place with the same distance
-        differences as its newest state; the ``MAX_MOVES`` best of those whose RSSI misfit is
+        The recent window's track is moved rigidly onto each of :meth:`_other_places` (the
+        mirrors of its newest state, the window's whole-wrap readings, the RSSI's likely
+        places); the ``MAX_MOVES`` best of those whose RSSI misfit is
         ``MIRROR_MARGIN`` below the track's are solved as batch windows, as is the track as it
         is, and the best is taken if its cost plus its RSSI misfit leads by ``MIRROR_MARGIN`` (a mirror
         fits the phase of a tag standing still as well: the signal strength decides; a track
