@@ -398,12 +398,19 @@ class FactorGraphTracker:
         it (the same distance differences), the positions of every whole-wrap reading of the
         window's pair differences (the acquisition's hypotheses: a track that took a wrong
         wrap follows a hyperbola beside the tag's, which no mirror of its own position
-        reaches), and where the RSSI alone puts the tag (:meth:`~.mirrors.SignalStrength.likely_places`)."""
+        reaches), and where the RSSI alone puts the tag (:meth:`~.mirrors.SignalStrength.likely_places`).
+        With sparse reads only the mirrors: the reads do not align into pair differences, and
+        an antenna's mean RSSI over a few reads, shadowed by the crowd's bodies, points
+        anywhere (a museum's twelve visitors: 0.18 m mean error with the mirrors alone, 0.28 m
+        with the RSSI's places)."""
         xy = positions[-1, :2]
+        mirrors = mirror_candidates(self.geometry, xy)
+        if not self.pattern.several_per_dwell:
+            return mirrors
         readings = hypothesis_centres(window, self.epc, self.geometry, self.calibration, self.model, self.wrap_rad,
                                       self.options.area_margin_m)
         signal = self.signal.likely_places(times, positions, self.plane.plane_z, self.geometry.area)
-        return distinct_places(xy, mirror_candidates(self.geometry, xy) + readings + signal)
+        return distinct_places(xy, mirrors + readings + signal)
 
     def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start: StartPrior
                 ) -> list[TrackPoint]:
