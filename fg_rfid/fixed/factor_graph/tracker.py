@@ -387,6 +387,12 @@ class FactorGraphTracker:
         if total > stay + now - MIRROR_MARGIN:
             return []
         self.mirrors += 1
+        first_k, acquired_k, acquired_track = self._acquired
+        if self.clock.t(self._k) - self.clock.t(acquired_k) < SHORT_TRACK_S * 1e9:
+            # the acquisition took the wrong place: as for a track lost this soon, its states
+            # before the re-seeded window never fit the tag
+            for old in range(acquired_track, track + 1):
+                self.smoother.withdraw(old, first_k - 1, self.geometry.area, self.options.area_margin_m)
         # the new track's first state as sure as the old one's, where the mirror puts it
         start = (moved[0], smoother.marginal(position_key(track, ks[0])), velocities[0],
                  smoother.marginal(velocity_key(track, ks[0])))
