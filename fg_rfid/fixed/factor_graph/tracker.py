@@ -33,10 +33,11 @@ from fg_rfid.fixed.factor_graph.mirrors import (
     MAX_MOVES,
     MIRROR_MARGIN,
     SignalStrength,
+    distinct_places,
     mirror_candidates,
 )
 from fg_rfid.fixed.factor_graph.runs import ChannelRuns, ReadPattern, coarse_intervals
-from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, turned_velocity
+from fg_rfid.fixed.factor_graph.seeding import ExactHyperbolaSolver, hypothesis_centres, turned_velocity
 from fg_rfid.fixed.factor_graph.smoother import Smoother
 from fg_rfid.fixed.factor_graph.track_factors import (
     StatePlane,
@@ -336,10 +337,12 @@ class FactorGraphTracker:
 
     def _check_mirror(self) -> list[TrackPoint]:
         """Every ``CHECK_EVERY_S`` of a track: whether it follows a mirror image of the pairs'
-        hyperbolas (:mod:`.mirrors`); if so, the track is re-seeded on the true side.
+        hyperbolas (:mod:`.mirrors`) or another wrap's hyperbolas; if so, the track is re-seeded
+        where the tag is.
 
-        The recent window's track is moved rigidly onto each place with the same distance
-        differences as its newest state; the ``MAX_MOVES`` best of those whose RSSI misfit is
+        The recent window's track is moved rigidly onto each of :meth:`_other_places` (the
+        mirrors of its newest state, the window's whole-wrap readings, the RSSI's likely
+        places); the ``MAX_MOVES`` best of those whose RSSI misfit is
         ``MIRROR_MARGIN`` below the track's are solved as batch windows, as is the track as it
         is, and the best is taken if its cost plus its RSSI misfit leads by ``MIRROR_MARGIN`` (a mirror
         fits the phase of a tag standing still as well: the signal strength decides; a track
@@ -362,7 +365,7 @@ class FactorGraphTracker:
         if now is None or now < MIRROR_MARGIN:
             return []
         moves = []
-        for place in mirror_candidates(self.geometry, positions[-1, :2]):
+        for place in self._other_places(window, times, positions):
             shift = place - positions[-1, :2]
             there = self.signal.misfit(times, positions, plane_z, shift)
             if there is not None and now - there >= MIRROR_MARGIN:
@@ -384,10 +387,36 @@ class FactorGraphTracker:
         if total > stay + now - MIRROR_MARGIN:
             return []
         self.mirrors += 1
+        first_k, acquired_k, acquired_track = self._acquired
+        if self.clock.t(self._k) - self.clock.t(acquired_k) < SHORT_TRACK_S * 1e9:
+            # the acquisition took the wrong place: as for a track lost this soon, its states
+            # before the re-seeded window never fit the tag
+            for old in range(acquired_track, track + 1):
+                self.smoother.withdraw(old, first_k - 1, self.geometry.area, self.options.area_margin_m)
         # the new track's first state as sure as the old one's, where the mirror puts it
         start = (moved[0], smoother.marginal(position_key(track, ks[0])), velocities[0],
                  smoother.marginal(velocity_key(track, ks[0])))
         return self._reseed(window, moved, velocities, start)
+
+    def _other_places(self, window: Sequence[Interval], times: NDArray, positions: NDArray
+                      ) -> list[NDArray[np.float64]]:
+        """Where else the tag may be than at the window's newest position: the mirror images of
+        it (the same distance differences), the positions of every whole-wrap reading of the
+        window's pair differences (the acquisition's hypotheses: a track that took a wrong
+        wrap follows a hyperbola beside the tag's, which no mirror of its own position
+        reaches), and where the RSSI alone puts the tag (:meth:`~.mirrors.SignalStrength.likely_places`).
+        With sparse reads only the mirrors: the reads do not align into pair differences, and
+        an antenna's mean RSSI over a few reads, shadowed by the crowd's bodies, points
+        anywhere (a museum's twelve visitors: 0.18 m mean error with the mirrors alone, 0.28 m
+        with the RSSI's places)."""
+        xy = positions[-1, :2]
+        mirrors = mirror_candidates(self.geometry, xy)
+        if not self.pattern.several_per_dwell:
+            return mirrors
+        readings = hypothesis_centres(window, self.epc, self.geometry, self.calibration, self.model, self.wrap_rad,
+                                      self.options.area_margin_m)
+        signal = self.signal.likely_places(times, positions, self.plane.plane_z, self.geometry.area)
+        return distinct_places(xy, mirrors + readings + signal)
 
     def _reseed(self, window: Sequence[Interval], positions: NDArray, velocities: NDArray, start: StartPrior
                 ) -> list[TrackPoint]:
