@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from fg_rfid.factors import ArcReads
 from fg_rfid.handheld.factor_graph.reads import SegmentReads
+from fg_rfid.handheld.scan_ls import device_positions
 from fg_rfid.handheld.unwrap import track_unwrap
 from fg_rfid.signal import wrap_phase
 
@@ -44,11 +45,13 @@ def bearing_grid_predictions(seg: SegmentReads, radius_m: float, ranges_m: tuple
         radius_m: the arc radius.
         ranges_m: the distances of the grid.
     """
-    device = radius_m * np.stack([np.cos(seg.rot_rad), np.sin(seg.rot_rad)], axis=1)
+    # The user frame of [P1] eq. (9) (facing +y): the grid covers every bearing, so the frame
+    # only has to be the arc's.
+    device = device_positions(seg.rot_rad, radius_m)
     predictions = []
     for bearing in np.radians(np.arange(-180.0, 180.0, GRID_BEARING_STEP_DEG)):
         for d in ranges_m:
-            target = d * np.array([math.cos(bearing), math.sin(bearing)])
+            target = d * np.array([-math.sin(bearing), math.cos(bearing)])
             predictions.append(seg.wavenumber * np.linalg.norm(target - device, axis=1))
     return predictions
 
