@@ -279,15 +279,22 @@ class FactorGraphTracker:
         reads misfit), and those outside the area, are withdrawn from the smoothed track (all
         its states, for a track lost within ``SHORT_TRACK_S`` of its acquisition), and the next reads
         re-acquire."""
-        since, tracks = self._k - max(self._streak, WITHDRAW_STATES), [self._track]
-        first_k, acquired_k, acquired_track = self._acquired
-        if self.clock.t(self._k) - self.clock.t(acquired_k) < SHORT_TRACK_S * 1e9:
-            # the acquired track and the re-seeds that followed it
-            since, tracks = first_k - 1, list(range(acquired_track, self._track + 1))
-        for track in tracks:
-            self.smoother.withdraw(track, since, self.geometry.area, self.options.area_margin_m)
+        if not self._withdraw_short_track(self._track):
+            since = self._k - max(self._streak, WITHDRAW_STATES)
+            self.smoother.withdraw(self._track, since, self.geometry.area, self.options.area_margin_m)
         self.losses += 1
         self._end_track()
+
+    def _withdraw_short_track(self, last_track: int) -> bool:
+        """Within ``SHORT_TRACK_S`` of its acquisition, a track lost or re-seeded elsewhere was
+        never the tag's: every state of the acquired track and of the re-seeds that followed it
+        (up to ``last_track``) is withdrawn. Returns whether it was that short."""
+        first_k, acquired_k, acquired_track = self._acquired
+        if self.clock.t(self._k) - self.clock.t(acquired_k) >= SHORT_TRACK_S * 1e9:
+            return False
+        for track in range(acquired_track, last_track + 1):
+            self.smoother.withdraw(track, first_k - 1, self.geometry.area, self.options.area_margin_m)
+        return True
 
     def _end_track(self) -> None:
         if self._tracking or self.acquisition.buffer:
@@ -387,12 +394,8 @@ class FactorGraphTracker:
         if total > stay + now - MIRROR_MARGIN:
             return []
         self.mirrors += 1
-        first_k, acquired_k, acquired_track = self._acquired
-        if self.clock.t(self._k) - self.clock.t(acquired_k) < SHORT_TRACK_S * 1e9:
-            # the acquisition took the wrong place: as for a track lost this soon, its states
-            # before the re-seeded window never fit the tag
-            for old in range(acquired_track, track + 1):
-                self.smoother.withdraw(old, first_k - 1, self.geometry.area, self.options.area_margin_m)
+        # re-seeded this soon, the acquisition took the wrong place, as for a track lost this soon
+        self._withdraw_short_track(track)
         # the new track's first state as sure as the old one's, where the mirror puts it
         start = (moved[0], smoother.marginal(position_key(track, ks[0])), velocities[0],
                  smoother.marginal(velocity_key(track, ks[0])))
