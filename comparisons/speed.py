@@ -105,8 +105,32 @@ def startup(repeats: int) -> dict[str, Any]:
         # wall time is start-up, imports, reading the file and printing.
         own = [float(json.loads(stdout)["runtime_s"]) for _, stdout in runs]
         out["estimators"][name] = {"command_s": float(np.median(walls)), "estimator_s": float(np.median(own)),
-                                   "overhead_s": float(np.median(np.subtract(walls, own)))}
+                                   "overhead_s": float(np.median(np.subtract(walls, own))),
+                                   "imports_s": _import_profile(argv[len(cli):])}
     return out
+
+
+def _import_profile(args: list[str]) -> dict[str, float]:
+    """Where a command's start goes: the self time of every module it imports (``python -X
+    importtime``, one run), summed by top-level package, in seconds, largest first."""
+    argv = [sys.executable, "-X", "importtime", "-m", "fg_rfid.cli", *args]
+    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+    by_package: dict[str, float] = {}
+    for line in done.stderr.splitlines():
+        # "import time: <self us> | <cumulative us> | <indent><module>"
+        head, _, rest = line.partition(":")
+        parts = rest.split("|")
+        if head != "import time" or len(parts) != 3 or not parts[0].strip().isdigit():
+            continue
+        package = parts[2].strip().split(".")[0]
+        by_package[package] = by_package.get(package, 0.0) + int(parts[0]) * 1e-6
+    ranked = sorted(by_package.items(), key=lambda kv: -kv[1])
+    # the packages of a millisecond or more by name, the many small ones together
+    kept = {package: t for package, t in ranked if t >= 1e-3}
+    kept["(the smaller ones)"] = sum(t for _, t in ranked if t < 1e-3)
+    return kept
 
 
 def _track_one(path: Path, **options: Any) -> dict[str, Any]:
@@ -321,6 +345,12 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         markdown_table(["walk", "SCANs", "fg median", "fg first SCAN", "fg CPU median", "pf median", "pf first SCAN",
                         "pf CPU median"], walk_rows), "",
         "## Start-up (s, median of the runs)", "", markdown_table(["command", "wall time (s)"], start), "",
+        "### What `locate` and `track` add: the imports", "",
+        "Self time of every imported module, summed by package (one run with `python -X importtime`, "
+        "which itself slows imports a little); *the rest* is what the command adds beyond its imports "
+        "(interpreter start, reading and checking the file, printing).", "",
+        markdown_table(["command", "added (s)", "imports in all (s)", "largest packages (s)", "the rest (s)"],
+                       _import_rows(doc["startup"])), "",
     ]
     (out / "README.md").write_text("\n".join(md) + "\n")
     _plot(doc, out / "speed.png")
@@ -330,6 +360,18 @@ def _startup_rows(startup_doc: dict[str, Any]) -> list[list[Any]]:
     rows: list[list[Any]] = [[name, wall] for name, wall in startup_doc["commands"].items()]
     rows += [[f"fg-rfid {n} (command / estimator alone)", f"{e['command_s']:.2f} / {e['estimator_s']:.2f}"]
              for n, e in startup_doc["estimators"].items()]
+    return rows
+
+
+def _import_rows(startup_doc: dict[str, Any]) -> list[list[Any]]:
+    rows: list[list[Any]] = []
+    for name, e in startup_doc["estimators"].items():
+        imports = e.get("imports_s")
+        if imports is None:  # a results file written before the import profile was measured
+            continue
+        total = sum(imports.values())
+        largest = ", ".join(f"{package} {t:.2f}" for package, t in list(imports.items())[:6])
+        rows.append([f"fg-rfid {name}", e["overhead_s"], total, largest, max(e["overhead_s"] - total, 0.0)])
     return rows
 
 
@@ -365,6 +407,8 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(doc, indent=1, default=json_default))
         if args.only == "startup":
             print(markdown_table(["command", "wall time (s)"], _startup_rows(doc["startup"])))
+            print(markdown_table(["command", "added (s)", "imports in all (s)", "largest packages (s)", "the rest (s)"],
+                                 _import_rows(doc["startup"])))
         return
     args.out.mkdir(parents=True, exist_ok=True)
     for part in PARTS:

@@ -316,7 +316,9 @@ class Recording:
         """The batch's typed arrays when every message passes the column test, else ``None``
         (then nothing is taken from the batch, and ``order`` is as it was)."""
         ids = np.array(batch.channel_ids)
-        present = np.unique(ids).tolist()
+        # sorted(set()), not np.unique: np.unique without counts or indices imports numpy.ma
+        # (tens of ms, a fifth of what `fg-rfid info` may take, issue 14)
+        present = sorted(set(batch.channel_ids))
         if any(channel not in channels for channel in present):
             return None
         typed: dict[str, _Columns] = {}
@@ -839,8 +841,8 @@ def summarize(path: str | os.PathLike[str]) -> RecordingSummary:
         end_t_ns=t_max,
         topics=dict(sorted(topics.items())),
         epcs=dict(sorted(epcs.items(), key=lambda kv: (-kv[1], kv[0]))),
-        frequencies_hz=np.unique(reads.frequency_hz).tolist(),
-        antennas=np.unique(reads.antenna).tolist(),
+        frequencies_hz=sorted(set(reads.frequency_hz.tolist())),
+        antennas=sorted(set(reads.antenna.tolist())),
         target_epc=rec.setup.target_epc,
         foreign_topics=foreign,
     )

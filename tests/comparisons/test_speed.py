@@ -36,3 +36,15 @@ def test_the_goals_are_judged_against_the_issue(tmp_path):
     speed.write_report(_doc(10.0, 5.0, list(np.linspace(1, 50, 9)), [5.0] * 9, 0.9, 2.0, 300.0, 0.03), tmp_path)
     assert (tmp_path / "speed.png").stat().st_size > 0
     assert "| tracker: update per state, median | <= 1 ms | 5.00 ms | False |" in (tmp_path / "README.md").read_text()
+
+
+def test_the_import_profile_sums_a_command_s_imports_by_package():
+    imports = speed._import_profile(["info", str(speed.REPO / "data" / "handheld-exp2a-seed1.mcap")])
+    # info reads the recording with numpy and mcap, and never loads an estimator
+    assert imports["numpy"] > 0 and imports["mcap"] > 0 and imports["fg_rfid"] > 0
+    assert "gtsam" not in imports and "numba" not in imports and "torch" not in imports
+    assert list(imports.values())[:-1] == sorted(list(imports.values())[:-1], reverse=True)
+    doc = {"estimators": {"info": {"command_s": 1.0, "estimator_s": 0.2, "overhead_s": 0.8, "imports_s": imports}}}
+    ((name, added, total, largest, rest),) = speed._import_rows(doc)
+    assert name == "fg-rfid info" and added == 0.8 and largest.startswith(next(iter(imports)))
+    assert abs(total - sum(imports.values())) < 1e-12 and rest == max(0.8 - total, 0.0)
