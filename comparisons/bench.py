@@ -263,25 +263,31 @@ def fixed_job(job: tuple[str, int, dict[str, Any], bool]) -> list[dict[str, Any]
 
 
 def fixed_bound(sim: Any, options: dict[str, Any]) -> float:
-    """Median over the walk of the position bound from one second of calibrated reads."""
+    """Median over the track's states of the position bound from every read of the recording
+    (``crb.fixed_track_bound``): the offsets of every (antenna, carrier) unknown when the
+    simulated reader is uncalibrated (``random_offsets``), informed then by the reference tags'
+    reads. Multipath and the drift of the offsets are left out: the bound is the read noise's."""
+    from fg_rfid.recording.schemas import READS
+
     truth = sim.truth
-    reads = truth.reads
-    mask = reads["epc"] == truth.target_epc
-    if not np.any(mask):
+    reads, messages = truth.reads, sim.messages.get(READS, [])
+    if not len(messages) or not np.any(reads["epc"] == truth.target_epc):
         return float("nan")
-    ants = np.array([truth.geometry.antennas[p] for p in sorted(truth.geometry.antennas)])
-    t = reads["t_ns"][mask]
-    duration = max((t[-1] - t[0]) * 1e-9, 1e-9)
-    per_antenna = mask.sum() / duration / ants.shape[0]
-    track = truth.tracks[truth.target_epc]
-    pick = np.linspace(0, track["t_ns"].size - 1, 50).astype(int)
+    moving = reads["epc"] == truth.target_epc
+    known = moving | np.isin(reads["epc"], list(truth.reference_tags))
+    frequency = np.array([m["frequency_hz"] for m in messages], dtype=float)
+    antenna = reads["antenna"]
+    if options.get("random_offsets"):
+        _, group = np.unique(np.stack([antenna, frequency], axis=1), axis=0, return_inverse=True)
+        group = group.ravel().astype(np.int64)
+    else:
+        group = np.full(antenna.size, -1, dtype=np.int64)
+    ports = truth.geometry.antennas
+    antenna_xyz = np.array([ports[int(a)] for a in antenna], dtype=float)
     sigma = float(options.get("phase_sigma_rad", 0.1))
-    values = []
-    for i in pick:
-        tag = np.array([track["x"][i], track["y"][i], track["z"][i]])
-        cov = crb.fixed_position_bound(tag, ants, truth.geometry.frequency_hz, sigma, per_antenna)
-        values.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else float("inf"))
-    return float(np.median(values))
+    per_state = crb.fixed_track_bound(reads["t_ns"][known] * 1e-9, antenna_xyz[known], frequency[known],
+                                      reads["tag_xyz"][known], moving[known], group[known], sigma)
+    return float(np.median(per_state))
 
 
 # -- running -----------------------------------------------------------------------------

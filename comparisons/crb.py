@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
 from fg_rfid.signal import wavelength_m
 
@@ -133,6 +134,86 @@ def static_tag_bound(
     n = 3 if free_z else 2
     jac = np.hstack([k[:, None] * unit[:, :n], _offset_columns(np.asarray(channel))])
     return bound_covariance(jac, np.full(a.shape[0], sigma_phase_rad), n)
+
+
+def fixed_track_bound(
+    t_s: NDArray[np.float64],
+    antenna_xyz: NDArray[np.float64],
+    frequency_hz: NDArray[np.float64],
+    tag_xyz: NDArray[np.float64],
+    moving: NDArray[np.bool_],
+    offset_group: NDArray[np.int64],
+    sigma_phase_rad: float,
+    state_dt_s: float = 0.1,
+    step_sigma_m: float = 0.2,
+) -> NDArray[np.float64]:
+    """CRB of a moving tag's track from every read of a fixed installation, the phase offsets
+    unknown where the reader's calibration is unknown.
+
+    The track is a state (x, y) every ``state_dt_s`` (a read between two states sees their
+    linear interpolation); consecutive states are tied by a weak prior, a step of
+    ``step_sigma_m`` standard deviation (0.2 m in 0.1 s: a brisk walk), so that a stretch
+    without reads has a finite, large bound instead of none; the bound is then a Bayesian one
+    (the posterior's floor for an estimator that knows that much of the motion). Reads of
+    static tags at known places (``moving`` false: reference tags) inform only the offsets. The
+    tag's height is taken as known.
+
+    Args:
+        t_s: (n,) read times, seconds.
+        antenna_xyz: (n, 3) the reading antenna of each read.
+        frequency_hz: (n,) each read's carrier.
+        tag_xyz: (n, 3) the true position of the read tag at the read.
+        moving: (n,) whether the read is of the tracked tag.
+        offset_group: (n,) the unknown offset (an (antenna, carrier) pair) each read carries, or
+            -1 for a read whose offset is known (a calibrated reader).
+        sigma_phase_rad: read noise.
+        state_dt_s: spacing of the track's states.
+        step_sigma_m: standard deviation of the step between consecutive states.
+
+    Returns:
+        (k,) root of the trace of each state's 2x2 bound, metres, for the states from the first
+        read of the tag to its last.
+    """
+    t = np.asarray(t_s, dtype=float)
+    moving = np.asarray(moving, dtype=bool)
+    group = np.asarray(offset_group, dtype=np.int64)
+    k = 4.0 * np.pi / wavelength_m(np.asarray(frequency_hz, dtype=float))
+    diff = np.asarray(tag_xyz, dtype=float) - np.asarray(antenna_xyz, dtype=float)
+    grad = k[:, None] * diff[:, :2] / np.linalg.norm(diff, axis=1)[:, None]
+    t0 = t[moving].min()
+    u = (t - t0) / state_dt_s
+    n_states = int(np.floor(u[moving].max())) + 2
+    n_offsets = int(group.max()) + 1 if group.size and group.max() >= 0 else 0
+    cols = 2 * n_states + n_offsets
+    # each read touches at most two states and one offset: a sparse Jacobian, and its normal
+    # matrix, small (2 per state plus the offsets), made dense
+    rows = np.flatnonzero(moving)
+    state = np.minimum(np.floor(u[rows]).astype(np.int64), n_states - 2)
+    w = u[rows] - state
+    unknown = np.flatnonzero(group >= 0)
+    entries = [(rows, 2 * state + d, (1.0 - w) * grad[rows, d]) for d in range(2)]
+    entries += [(rows, 2 * (state + 1) + d, w * grad[rows, d]) for d in range(2)]
+    entries.append((unknown, 2 * n_states + group[unknown], np.ones(unknown.size)))
+    r, c, v = (np.concatenate(parts) for parts in zip(*entries))
+    jac = sparse.csr_matrix((v, (r, c)), shape=(t.size, cols))
+    fisher = (jac.T @ jac).toarray() / sigma_phase_rad**2
+    # the step prior: (p_{j+1} - p_j) / step_sigma, x and y apart
+    step = np.arange(n_states - 1)
+    prior = 1.0 / step_sigma_m**2
+    for d in range(2):
+        a, b = 2 * step + d, 2 * (step + 1) + d
+        np.add.at(fisher, (a, a), prior)
+        np.add.at(fisher, (b, b), prior)
+        np.add.at(fisher, (a, b), -prior)
+        np.add.at(fisher, (b, a), -prior)
+    try:
+        cov = np.linalg.inv(fisher)
+    except np.linalg.LinAlgError:
+        return np.full(n_states, np.inf)
+    if not np.all(np.isfinite(cov)) or np.linalg.cond(fisher) > 1e14:  # offsets the reads cannot tell apart
+        return np.full(n_states, np.inf)
+    diag = np.diag(cov)[: 2 * n_states].reshape(n_states, 2)
+    return np.sqrt(np.maximum(diag.sum(axis=1), 0.0))
 
 
 def fixed_position_bound(

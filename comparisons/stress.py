@@ -782,7 +782,10 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "Columns: errors of the final SCAN of each walk (handheld) or of every position (fixed); coverage is the "
         "share of estimates whose truth lies within the reported 1 sigma (distance and bearing apart for handheld, "
         "x and y pooled for fixed); `bound` is the Cramer-Rao bound (handheld: distance at the final SCAN with the "
-        "walk known; fixed: position from one second of calibrated reads), the floor no estimator can beat.",
+        "walk known; fixed: the median over the track of each state's position bound from every read of the "
+        "recording, a state every 0.1 s, the offsets of an uncalibrated reader unknown and told only by its reads "
+        "and the reference tags'), the floor of the read noise. Multipath is not in it: a scatterer biases the "
+        "phase rather than adding noise, so the cells with scatterers sit far above their bound.",
         "",
     ]
     (out / "README.md").write_text("\n".join(md))
