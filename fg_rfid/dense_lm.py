@@ -586,6 +586,10 @@ class LinearSummary:
     there (a vector's difference, a Pose2's ``Logmap(lin^-1 x)``), so that its error is
     ``0.5 d'Lambda d - eta'd`` plus a constant; the Jacobian stays the one at the linearisation
     point, as GTSAM's ``LinearContainerFactor`` keeps it.
+
+    ``middle`` is the summarised factors' share of a sandwich covariance's middle, in the
+    same coordinates as ``Lambda`` (``fg_rfid.handheld.factor_graph.uncertainty``), set by
+    whoever computes it; ``None`` stands for ``Lambda`` itself.
     """
 
     def __init__(self, keys: list[int], dims: list[int], is_pose: list[bool], linearization: NDArray[np.float64],
@@ -601,6 +605,7 @@ class LinearSummary:
         self.sqrt_information = root[:, None] * vectors[:, kept].T
         self.offset = (vectors[:, kept].T @ gradient) / root
         self.residual_dim = int(kept.sum())
+        self.middle: NDArray[np.float64] | None = None
 
     def local(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The local coordinates ``d`` of the stacked coordinates ``x`` of the keys."""

@@ -23,6 +23,7 @@ from fg_rfid import dense_lm
 from fg_rfid.handheld.factor_graph.graph import SessionGraph
 from fg_rfid.handheld.factor_graph.hypotheses import Hypothesis
 from fg_rfid.handheld.factor_graph.options import HandheldGraphOptions
+from fg_rfid.handheld.factor_graph.uncertainty import summary_middle
 from fg_rfid.handheld.factor_graph.variables import copy_value, graph_keys, is_pose
 
 
@@ -80,8 +81,10 @@ class HypothesisSmoother:
         linearization = gtsam.Values()
         for key in old_keys:
             copy_value(h.values, linearization, key)
-        summary, old_error = dense_lm.marginalize(old, linearization, keep, old_natives,
-                                                  pose_keys={key for key in old_keys if is_pose(key)})
+        old_poses = {key for key in old_keys if is_pose(key)}
+        summary, old_error = dense_lm.marginalize(old, linearization, keep, old_natives, pose_keys=old_poses)
+        summary.middle = summary_middle(old, old_natives, linearization, old_poses, keep,
+                                        self.options.residual_correlation_m)
         # The summary keeps the old factors' shape, not their level: carry the level so that
         # hypotheses stay comparable.
         at_keep = dense_lm.FlatValues(summary.linearization, {k: (int(s), d) for k, s, d in zip(

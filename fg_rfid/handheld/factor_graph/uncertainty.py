@@ -9,21 +9,30 @@ solution's residuals measure the actual scatter: with ``A_f`` the whitened Jacob
 measurement ``f`` and ``r_f`` its whitened residuals (robustly whitened, so ``r_f`` and ``A_f``
 carry the robust loss's weights: an M-estimator's ``psi`` and ``psi'``), the robust sandwich is
 
-    Sigma = I^-1 (I - sum_f A_f' A_f + sum_f A_f' (K_f o e_f e_f') A_f) I^-1,
+    Sigma = I^-1 (R + sum_f A_f' (K_f o e_f e_f') A_f) I^-1,
 
-the information of the priors (the gauge, the radius, the nuisances' and the range
-hypothesis's priors, the marginal of old factors) kept as the model states it and each
-measurement's replaced by the empirical one. Reads of one phase factor close along the
-device's path share their multipath error, so their residuals' products are weighed by a
-Gaussian kernel ``K_f`` of the distance between the reads' device positions (a
-heteroscedasticity- and correlation-consistent estimate; the kernel is positive definite, so is
-the meat); the other measurements' rows are independent (``K_f = I``). ``e_f`` are the
-residuals corrected for their leverage, ``r_i / sqrt(1 - h_i)`` (HC2): the fit's offsets,
-wobble and heading splines absorb part of each read's error, more so in a short run.
+``I`` the information of every factor at the solution and ``R`` the information of the
+factors that model a random error rather than measure: the nuisances' priors (the runs'
+offsets, the wobble, the IMU's heading error), the radius's random walk from SCAN to SCAN, the
+gauge and the marginal of old factors, kept as the model states them.
 
-Measured on the stress cells (``comparisons.stress``, tuning seeds 1-4, base and FCC): the
-phase factors' share comes out at the model's (their residuals match the noise model), the
-pose links' below it; the distance sigmas of later SCANs shrink to 0.67-0.8 of the model's.
+The priors on the scene itself (the target's reading range, the range hypothesis's log-normal
+prior, each SCAN's arm radius, the RSSI level at 1 m) are in ``I`` and not in the middle: the
+coverage asked of the estimate is over repeated walks of one scene, in which the truth does
+not vary, so such a prior shrinks the estimate (the bread) but adds no error of its own (the
+sandwich of a penalised estimator). Keeping them in the middle made the sigmas of the early
+SCANs, which the priors dominate, the prior's width: over repeated walks of a tag 4-5 m away
+the truth lay within 1 sigma in every estimate of the first SCAN.
+
+Reads of one phase factor close along the device's path share their multipath error, so their
+residuals' products are weighed by a Gaussian kernel ``K_f`` of the distance between the
+reads' device positions (a heteroscedasticity- and correlation-consistent estimate; the kernel
+is positive definite, so is the middle). ``K_f`` is sparse: reads more than
+``KERNEL_CUTOFF`` kernel lengths apart are not coupled (their weight is below ``4e-6``), and
+only the pairs within that distance are formed. The other measurements' rows are independent
+(``K_f = I``). ``e_f`` are the residuals corrected for their leverage, ``r_i / sqrt(1 - h_i)``
+(HC2): the fit's offsets, wobble and heading splines absorb part of each read's error, more so
+in a short run.
 """
 
 from __future__ import annotations
@@ -31,9 +40,11 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.spatial import cKDTree
 
-from fg_rfid.dense_lm import DenseSolution, ValueReader, single_threaded_blas
-from fg_rfid.factors import ArcPhase, RssiRange, arc_device_positions
+from fg_rfid.dense_lm import DenseSolution, LinearSummary, ValueReader, key_columns, single_threaded_blas
+from fg_rfid.factors import ArcPhase, LogRangePrior, RssiRange, arc_device_positions
 
 #: GTSAM factors that are measurements (the IMU's heading change and the step between two
 #: poses): their residuals show their noise. Priors and the summaries of old factors are not.
@@ -42,6 +53,18 @@ _MEASUREMENTS = (gtsam.BetweenFactorPose2,)
 #: Leverage is capped below one: a read that alone fixes a parameter (a run's offset with
 #: one read) has no residual to show its error.
 _MAX_LEVERAGE = 0.95
+
+#: GTSAM priors whose variable is part of the scene (module docstring): they shrink the
+#: estimate, so are in the information, and add no error, so are not in the middle.
+_SCENE_PRIORS = (gtsam.PriorFactorPoint2, gtsam.PriorFactorPoint3, gtsam.PriorFactorVector)
+
+#: Symbols of the scene's variables (``variables.py``): the target, the SCANs' arm radii, the
+#: RSSI level at 1 m. A ``PriorFactorVector`` on a nuisance (``n``) models a random error.
+_SCENE_SYMBOLS = frozenset("tap")
+
+#: Reads farther apart than this many kernel lengths are not coupled: their kernel weight
+#: ``exp(-c^2 / 2)`` is below 4e-6.
+KERNEL_CUTOFF = 5.0
 
 
 def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object], solution: DenseSolution,
@@ -66,51 +89,106 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
     Raises:
         RuntimeError: the information matrix is singular (as ``DenseSolution.covariance``).
     """
-    index = solution.index
-    size = solution.information.shape[0]
+    _, middle, inverse = _bread_and_middle(graph, natives, solution.values, solution.index, correlation_m, exact=True)
+    half = inverse[key_columns(solution.index, keys)]
+    cov = half @ middle @ half.T
+    return 0.5 * (cov + cov.T)
 
-    def columns(factor_keys: list[int]) -> NDArray[np.int64]:
-        return np.concatenate([np.arange(index[k][0], index[k][0] + index[k][1]) for k in factor_keys])
 
-    reader = ValueReader(solution.values)
+def summary_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], values: gtsam.Values,
+                   pose_keys: set[int], keep: list[int], correlation_m: float) -> NDArray[np.float64]:
+    """The middle of the sandwich that factors summarised onto ``keep`` contribute
+    (``LinearSummary.middle``): their scores' scatter carried through the same elimination
+    as their information, ``T M T'`` with ``T = [I, -H_km H_mm^-1]``.
+
+    A summary otherwise stands in the middle with its information, as the model states it:
+    the old SCANs' phase at the noise model's weight and their scene priors as errors, which
+    the sandwich of the factors still live does not make them.
+
+    Args:
+        graph, natives: the factors summarised (earlier summaries among them).
+        values: their variables at the linearisation point.
+        pose_keys: which of them are poses.
+        keep: the variables the summary is on, in its order.
+        correlation_m: as for :func:`sandwich_covariance`.
+    """
+    index, at = {}, 0
+    for key in sorted(values.keys()):
+        dim = 3 if key in pose_keys else int(np.asarray(values.atVector(key)).size)
+        index[key], at = (at, dim), at + dim
+    bread, middle, _ = _bread_and_middle(graph, natives, values, index, correlation_m, exact=False)
+    kept = key_columns(index, keep)
+    gone = np.setdiff1d(np.arange(at), kept)
+    if not gone.size:
+        return middle[np.ix_(kept, kept)]
+    # The eliminated variables' share: solving H_mm y = H_mk (the summary exists, so H_mm is
+    # determined: ``dense_lm.marginalize`` factors it too).
+    transfer = np.linalg.solve(bread[np.ix_(gone, gone)], bread[np.ix_(gone, kept)])
+    t = np.zeros((kept.size, at))
+    t[:, kept] = np.eye(kept.size)
+    t[:, gone] = -transfer.T
+    out = t @ middle @ t.T
+    return 0.5 * (out + out.T)
+
+
+def _bread_and_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], values: gtsam.Values,
+                      index: dict[int, tuple[int, int]], correlation_m: float, exact: bool
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(I, middle, I^-1)`` of the sandwich (module docstring) at ``values``.
+
+    ``exact``: ``I`` must be invertible (the hypothesis's whole active graph); otherwise (the
+    factors of a summary alone, which leave the newest variables partly free) leverages are
+    taken from its pseudo-inverse, on the directions the factors see.
+
+    Raises:
+        RuntimeError: ``exact`` and ``I`` is singular.
+    """
+    size = sum(dim for _, dim in index.values())
+    reader = ValueReader(values)
     # (flat indices of its block in the system, whitened residual, whitened Jacobian, the phase
-    # factor or None) of every measurement; the priors' information is kept as the model states
-    # it. Blocks are added through flat indices: a factor's columns are distinct, and this is
-    # several times cheaper than np.ix_ on the hundreds of factors of a window.
+    # factor or None) of every measurement; the random errors' priors are in the middle as the
+    # model states them (a summary's with its own middle), the scene's priors only in the
+    # information. Blocks are added through flat indices: a factor's columns are distinct, and
+    # this is several times cheaper than np.ix_ on the hundreds of factors of a window.
     measured: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], ArcPhase | None]] = []
-    priors = np.zeros((size, size))
-    flat_priors = priors.reshape(-1)
+    information = np.zeros((size, size))
+    middle = np.zeros((size, size))
+    flat_information, flat_middle = information.reshape(-1), middle.reshape(-1)
     for i in range(graph.size()):
         native = natives[i]
         if native is not None:
             r, jac = native.evaluate(reader, True)
             assert jac is not None
-            cols = columns(list(native.keys))
+            cols = key_columns(index, list(native.keys))
             is_measurement = isinstance(native, (ArcPhase, RssiRange))
             phase = native if isinstance(native, ArcPhase) else None
+            scene = isinstance(native, LogRangePrior)
         else:
             factor = graph.at(i)
-            jac, b = factor.linearize(solution.values).jacobian()
-            cols = columns(list(factor.keys()))
+            jac, b = factor.linearize(values).jacobian()
+            cols = key_columns(index, list(factor.keys()))
             r, is_measurement, phase = -b, isinstance(factor, _MEASUREMENTS), None
+            scene = _is_scene_prior(factor)
         flat = (cols[:, None] * size + cols[None, :]).ravel()
+        block = (jac.T @ jac).ravel()
+        flat_information[flat] += block
         if is_measurement:
             measured.append((flat, r, jac, phase))
+        elif isinstance(native, LinearSummary) and native.middle is not None:
+            flat_middle[flat] += native.middle.ravel()
+        elif not scene:
+            flat_middle[flat] += block
+    # One thread: BLAS's pool costs more than it saves on a few hundred rows, and the solver
+    # around it runs single-threaded too (``dense_lm``).
+    with single_threaded_blas():
+        if exact:
+            try:
+                inverse = np.linalg.inv(information)
+            except np.linalg.LinAlgError as exc:
+                raise RuntimeError(f"indeterminate system: {exc}") from None
         else:
-            flat_priors[flat] += (jac.T @ jac).ravel()
-    information = priors.copy()
-    flat_information = information.reshape(-1)
-    for flat, _, jac, _ in measured:
-        flat_information[flat] += (jac.T @ jac).ravel()
-    try:
-        # One thread: BLAS's pool costs more than it saves on a few hundred rows, and the
-        # solver around it runs single-threaded too (``dense_lm``).
-        with single_threaded_blas():
-            inverse = np.linalg.inv(information)
-    except np.linalg.LinAlgError as exc:
-        raise RuntimeError(f"indeterminate system: {exc}") from None
-    middle = priors
-    flat_middle, flat_inverse = middle.reshape(-1), inverse.reshape(-1)
+            inverse = np.linalg.pinv(information, hermitian=True)
+    flat_inverse = inverse.reshape(-1)
     for flat, r, jac, phase in measured:
         block = flat_inverse[flat].reshape(jac.shape[1], jac.shape[1])
         leverage = np.sum((jac @ block) * jac, axis=1)
@@ -118,20 +196,44 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
         if phase is None:
             flat_middle[flat] += (scores.T @ scores).ravel()
         else:
-            flat_middle[flat] += (scores.T @ _path_kernel(phase, reader, correlation_m) @ scores).ravel()
-    half = inverse[columns(keys)]
-    cov = half @ middle @ half.T
-    return 0.5 * (cov + cov.T)
+            flat_middle[flat] += path_kernel_meat(scores, _device_positions(phase, reader), correlation_m).ravel()
+    return information, middle, inverse
 
 
-def _path_kernel(factor: ArcPhase, reader: ValueReader, correlation_m: float) -> NDArray[np.float64]:
-    """``exp(-|P_i - P_j|^2 / (2 L^2))`` between the factor's reads' device positions."""
+def _is_scene_prior(factor: gtsam.NonlinearFactor) -> bool:
+    """Whether a GTSAM factor is a prior on the scene (module docstring)."""
+    if not isinstance(factor, _SCENE_PRIORS):
+        return False
+    return chr(gtsam.Symbol(factor.keys()[0]).chr()) in _SCENE_SYMBOLS
+
+
+def _device_positions(factor: ArcPhase, reader: ValueReader) -> NDArray[np.float64]:
+    """The device positions (n, 2) of a phase factor's reads at the solution."""
     keys = factor.keys
     pose_a = reader.pose2(keys[0])
     pose_b = reader.pose2(keys[1]) if factor.moving else None
     radius = float(reader.vector(keys[2 if factor.moving else 1])[0])
-    device = arc_device_positions(pose_a, radius, factor.reads, pose_b)
-    square = np.sum(device**2, axis=1)
-    gap2 = np.maximum(square[:, None] + square[None, :] - 2.0 * device @ device.T, 0.0)
-    return np.exp(gap2 * (-0.5 / max(correlation_m, 1e-6) ** 2))
+    return arc_device_positions(pose_a, radius, factor.reads, pose_b)
 
+
+def path_kernel_meat(scores: NDArray[np.float64], positions: NDArray[np.float64],
+                     correlation_m: float) -> NDArray[np.float64]:
+    """``S' K S`` with ``K_ij = exp(-|P_i - P_j|^2 / (2 L^2))`` over the reads' device positions,
+    ``K`` kept sparse: only pairs closer than ``KERNEL_CUTOFF`` lengths are formed.
+
+    Args:
+        scores: the reads' scores (n, p): each read's whitened Jacobian row times its residual.
+        positions: the reads' device positions (n, 2).
+        correlation_m: the kernel's length ``L``.
+    """
+    length = max(correlation_m, 1e-6)
+    pairs = cKDTree(positions).query_pairs(KERNEL_CUTOFF * length, output_type="ndarray")
+    meat = scores.T @ scores
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        weight = np.exp(np.sum((positions[i] - positions[j]) ** 2, axis=1) * (-0.5 / length**2))
+        n = scores.shape[0]
+        coupling = coo_matrix((weight, (i, j)), shape=(n, n)).tocsr()
+        cross = scores.T @ (coupling @ scores)
+        meat += cross + cross.T
+    return meat
