@@ -250,8 +250,9 @@ class HandheldGraph:
         # use the model's, and the sandwich costs as much as a solve.
         for h in (h for h in self.bank if id(h) in solutions):
             try:
+                h.sandwich_blocks = {}
                 h.reported_covariance = sandwich_covariance(h.graph, h.natives, solutions[id(h)], keys,
-                                                            p.residual_correlation_m)
+                                                            p.residual_correlation_m, h.sandwich_blocks)
             except RuntimeError:
                 h.log_weight = -math.inf
         if any(h.log_weight == -math.inf for h in self.bank):

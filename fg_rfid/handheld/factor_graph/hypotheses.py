@@ -50,6 +50,9 @@ class Hypothesis:
     #: residuals (``uncertainty.sandwich_covariance``): what the estimates report. The weights,
     #: merging and the window's summaries stay on the model's ``covariance``.
     reported_covariance: NDArray[np.float64] = field(default_factory=lambda: np.zeros((5, 5)))
+    #: The measurements' shares of the last sandwich (``uncertainty.Blocks``), at ``values``:
+    #: a summary of the window's older factors reuses them.
+    sandwich_blocks: dict[int, Any] = field(default_factory=dict)
 
 
 class HypothesisBank:

@@ -84,7 +84,7 @@ class HypothesisSmoother:
         old_poses = {key for key in old_keys if is_pose(key)}
         summary, old_error = dense_lm.marginalize(old, linearization, keep, old_natives, pose_keys=old_poses)
         summary.middle = summary_middle(old, old_natives, linearization, old_poses, keep,
-                                        self.options.residual_correlation_m)
+                                        self.options.residual_correlation_m, h.sandwich_blocks)
         # The summary keeps the old factors' shape, not their level: carry the level so that
         # hypotheses stay comparable.
         at_keep = dense_lm.FlatValues(summary.linearization, {k: (int(s), d) for k, s, d in zip(

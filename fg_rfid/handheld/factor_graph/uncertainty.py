@@ -66,9 +66,17 @@ _SCENE_SYMBOLS = frozenset("tap")
 #: ``exp(-c^2 / 2)`` is below 4e-6.
 KERNEL_CUTOFF = 5.0
 
+#: Up to this many reads a phase factor's kernel is formed whole (``path_kernel_meat``).
+DENSE_KERNEL_READS = 400
+
+
+#: A measurement's share of the sandwich, by its native factor's ``id``: its information and
+#: its scores' scatter (over its own keys' columns, in their order).
+Blocks = dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]
+
 
 def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object], solution: DenseSolution,
-                        keys: list[int], correlation_m: float) -> NDArray[np.float64]:
+                        keys: list[int], correlation_m: float, blocks: Blocks | None = None) -> NDArray[np.float64]:
     """The joint covariance of ``keys`` (stacked in that order), the measurements' information
     replaced by their residuals' (see the module's docstring).
 
@@ -85,18 +93,22 @@ def sandwich_covariance(graph: gtsam.NonlinearFactorGraph, natives: list[object]
         keys: the variables whose covariance is wanted.
         correlation_m: the kernel's length: how far along its path the device moves before the
             multipath error changes.
+        blocks: filled with each native measurement's share, for :func:`summary_middle` at
+            the same values (the phase factors' shares are most of the sandwich's cost).
 
     Raises:
         RuntimeError: the information matrix is singular (as ``DenseSolution.covariance``).
     """
-    _, middle, inverse = _bread_and_middle(graph, natives, solution.values, solution.index, correlation_m, exact=True)
+    _, middle, inverse = _bread_and_middle(graph, natives, solution.values, solution.index, correlation_m,
+                                           exact=True, record=blocks)
     half = inverse[key_columns(solution.index, keys)]
     cov = half @ middle @ half.T
     return 0.5 * (cov + cov.T)
 
 
 def summary_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], values: gtsam.Values,
-                   pose_keys: set[int], keep: list[int], correlation_m: float) -> NDArray[np.float64]:
+                   pose_keys: set[int], keep: list[int], correlation_m: float,
+                   blocks: Blocks | None = None) -> NDArray[np.float64]:
     """The middle of the sandwich that factors summarised onto ``keep`` contribute
     (``LinearSummary.middle``): their scores' scatter carried through the same elimination
     as their information, ``T M T'`` with ``T = [I, -H_km H_mm^-1]``.
@@ -111,51 +123,64 @@ def summary_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], val
         pose_keys: which of them are poses.
         keep: the variables the summary is on, in its order.
         correlation_m: as for :func:`sandwich_covariance`.
+        blocks: the measurements' shares from the last :func:`sandwich_covariance` at
+            ``values`` (its leverages are those of the whole active graph); a measurement not
+            among them is evaluated here, its leverage taken from these factors alone.
     """
     index, at = {}, 0
     for key in sorted(values.keys()):
         dim = 3 if key in pose_keys else int(np.asarray(values.atVector(key)).size)
         index[key], at = (at, dim), at + dim
-    bread, middle, _ = _bread_and_middle(graph, natives, values, index, correlation_m, exact=False)
+    bread, middle, _ = _bread_and_middle(graph, natives, values, index, correlation_m, exact=False, known=blocks)
     kept = key_columns(index, keep)
     gone = np.setdiff1d(np.arange(at), kept)
     if not gone.size:
         return middle[np.ix_(kept, kept)]
     # The eliminated variables' share: solving H_mm y = H_mk (the summary exists, so H_mm is
-    # determined: ``dense_lm.marginalize`` factors it too).
-    transfer = np.linalg.solve(bread[np.ix_(gone, gone)], bread[np.ix_(gone, kept)])
-    t = np.zeros((kept.size, at))
-    t[:, kept] = np.eye(kept.size)
-    t[:, gone] = -transfer.T
-    out = t @ middle @ t.T
+    # determined: ``dense_lm.marginalize`` factors it too); one thread, as ``dense_lm``.
+    with single_threaded_blas():
+        transfer = np.linalg.solve(bread[np.ix_(gone, gone)], bread[np.ix_(gone, kept)])
+        t = np.zeros((kept.size, at))
+        t[:, kept] = np.eye(kept.size)
+        t[:, gone] = -transfer.T
+        out = t @ middle @ t.T
     return 0.5 * (out + out.T)
 
 
 def _bread_and_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], values: gtsam.Values,
-                      index: dict[int, tuple[int, int]], correlation_m: float, exact: bool
+                      index: dict[int, tuple[int, int]], correlation_m: float, exact: bool,
+                      record: Blocks | None = None, known: Blocks | None = None
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """``(I, middle, I^-1)`` of the sandwich (module docstring) at ``values``.
 
     ``exact``: ``I`` must be invertible (the hypothesis's whole active graph); otherwise (the
     factors of a summary alone, which leave the newest variables partly free) leverages are
-    taken from its pseudo-inverse, on the directions the factors see.
+    taken from its pseudo-inverse, on the directions the factors see. ``record`` is filled
+    with the native measurements' shares; those in ``known`` are taken from there.
 
     Raises:
         RuntimeError: ``exact`` and ``I`` is singular.
     """
     size = sum(dim for _, dim in index.values())
     reader = ValueReader(values)
-    # (flat indices of its block in the system, whitened residual, whitened Jacobian, the phase
-    # factor or None) of every measurement; the random errors' priors are in the middle as the
+    # (flat indices of its block in the system, whitened residual, whitened Jacobian, the native
+    # factor or None, the phase factor or None) of every measurement; the random errors' priors are in the middle as the
     # model states them (a summary's with its own middle), the scene's priors only in the
     # information. Blocks are added through flat indices: a factor's columns are distinct, and
     # this is several times cheaper than np.ix_ on the hundreds of factors of a window.
-    measured: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], ArcPhase | None]] = []
+    measured: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], object | None, ArcPhase | None]] = []
     information = np.zeros((size, size))
     middle = np.zeros((size, size))
     flat_information, flat_middle = information.reshape(-1), middle.reshape(-1)
     for i in range(graph.size()):
         native = natives[i]
+        if known is not None and id(native) in known:
+            cols = key_columns(index, list(native.keys))
+            flat = (cols[:, None] * size + cols[None, :]).ravel()
+            share_information, share_middle = known[id(native)]
+            flat_information[flat] += share_information.ravel()
+            flat_middle[flat] += share_middle.ravel()
+            continue
         if native is not None:
             r, jac = native.evaluate(reader, True)
             assert jac is not None
@@ -173,7 +198,7 @@ def _bread_and_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], 
         block = (jac.T @ jac).ravel()
         flat_information[flat] += block
         if is_measurement:
-            measured.append((flat, r, jac, phase))
+            measured.append((flat, r, jac, native, phase))
         elif isinstance(native, LinearSummary) and native.middle is not None:
             flat_middle[flat] += native.middle.ravel()
         elif not scene:
@@ -189,14 +214,17 @@ def _bread_and_middle(graph: gtsam.NonlinearFactorGraph, natives: list[object], 
         else:
             inverse = np.linalg.pinv(information, hermitian=True)
     flat_inverse = inverse.reshape(-1)
-    for flat, r, jac, phase in measured:
+    for flat, r, jac, native, phase in measured:
         block = flat_inverse[flat].reshape(jac.shape[1], jac.shape[1])
         leverage = np.sum((jac @ block) * jac, axis=1)
         scores = jac * (r / np.sqrt(1.0 - np.clip(leverage, 0.0, _MAX_LEVERAGE)))[:, None]
         if phase is None:
-            flat_middle[flat] += (scores.T @ scores).ravel()
+            share = scores.T @ scores
         else:
-            flat_middle[flat] += path_kernel_meat(scores, _device_positions(phase, reader), correlation_m).ravel()
+            share = path_kernel_meat(scores, _device_positions(phase, reader), correlation_m)
+        flat_middle[flat] += share.ravel()
+        if record is not None and native is not None:
+            record[id(native)] = (jac.T @ jac, share)
     return information, middle, inverse
 
 
@@ -219,7 +247,10 @@ def _device_positions(factor: ArcPhase, reader: ValueReader) -> NDArray[np.float
 def path_kernel_meat(scores: NDArray[np.float64], positions: NDArray[np.float64],
                      correlation_m: float) -> NDArray[np.float64]:
     """``S' K S`` with ``K_ij = exp(-|P_i - P_j|^2 / (2 L^2))`` over the reads' device positions,
-    ``K`` kept sparse: only pairs closer than ``KERNEL_CUTOFF`` lengths are formed.
+    ``K`` kept sparse: only pairs closer than ``KERNEL_CUTOFF`` lengths are formed. Up to
+    ``DENSE_KERNEL_READS`` reads the whole kernel is formed instead: one matrix product over
+    a SCAN's hundred or two reads costs less than finding the pairs (measured: 2 against 17 ms
+    for 150 reads), most of which a sweep of a few tenths of a metre keeps anyway.
 
     Args:
         scores: the reads' scores (n, p): each read's whitened Jacobian row times its residual.
@@ -227,6 +258,10 @@ def path_kernel_meat(scores: NDArray[np.float64], positions: NDArray[np.float64]
         correlation_m: the kernel's length ``L``.
     """
     length = max(correlation_m, 1e-6)
+    if scores.shape[0] <= DENSE_KERNEL_READS:
+        square = np.sum(positions**2, axis=1)
+        gap2 = np.maximum(square[:, None] + square[None, :] - 2.0 * positions @ positions.T, 0.0)
+        return scores.T @ np.exp(gap2 * (-0.5 / length**2)) @ scores
     pairs = cKDTree(positions).query_pairs(KERNEL_CUTOFF * length, output_type="ndarray")
     meat = scores.T @ scores
     if pairs.size:

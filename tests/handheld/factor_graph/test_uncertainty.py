@@ -12,7 +12,7 @@ from gtsam.symbol_shorthand import A, N, T, X
 from fg_rfid import dense_lm
 from fg_rfid.factors import ArcPhase, ArcReads
 from fg_rfid.handheld.factor_graph import run_session
-from fg_rfid.handheld.factor_graph.uncertainty import path_kernel_meat, sandwich_covariance, summary_middle
+from fg_rfid.handheld.factor_graph.uncertainty import DENSE_KERNEL_READS, path_kernel_meat, sandwich_covariance, summary_middle
 from fg_rfid.handheld.session import session_from_messages
 from fg_rfid.sim.handheld import simulate_handheld
 
@@ -66,8 +66,9 @@ def test_reported_covariance_is_positive_definite_on_a_walk() -> None:
         assert est.sigma_distance_m > 0 and est.sigma_bearing_deg > 0
 
 
-def _arc_scores(seed: int, n: int = 300) -> tuple[np.ndarray, np.ndarray]:
-    """Scores (n, 4) and device positions (n, 2) of a sweep out and back over +-60 deg."""
+def _arc_scores(seed: int, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    """Scores (n, 4) and device positions (n, 2) of a sweep out and back over +-60 deg: more
+    reads than ``DENSE_KERNEL_READS``, so the kernel is the sparse one."""
     rng = np.random.default_rng(seed)
     rot = np.radians(60.0) * np.sin(np.linspace(0.0, 2 * np.pi, n))
     positions = 0.45 * np.stack([np.cos(np.pi / 2 + rot), np.sin(np.pi / 2 + rot)], axis=1)
@@ -77,6 +78,7 @@ def _arc_scores(seed: int, n: int = 300) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("correlation_m", [0.02, 0.08, 0.3])
 def test_sparse_path_kernel_gives_the_dense_meat(correlation_m: float) -> None:
     scores, positions = _arc_scores(5)
+    assert scores.shape[0] > DENSE_KERNEL_READS
     gap2 = np.sum((positions[:, None, :] - positions[None, :, :]) ** 2, axis=2)
     dense = scores.T @ np.exp(-gap2 / (2 * correlation_m**2)) @ scores
     sparse = path_kernel_meat(scores, positions, correlation_m)
