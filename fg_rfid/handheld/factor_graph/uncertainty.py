@@ -37,7 +37,7 @@ in a short run.
 Measured on the stress matrix (``python -m comparisons.stress --mode handheld --methods fg``,
 tuning seeds 1-5): with the scene's priors in the middle and summaries standing there with
 their information, the distance's 1-sigma coverage was 0.84-0.95 in 17 of the 21 cells; as
-above, 0.69-0.85 in 18 (the estimates themselves are the same). The bearing's is 0.47-0.66
+above, 0.60-0.85 in 18 (the estimates themselves are the same). The bearing's is 0.47-0.66
 either way: its sigma is mostly the IMU heading error's prior, and the error the phase shares
 with it over a whole sweep (the hand's wobble, multipath) is what the fit's heading and wobble
 splines absorb, so no residual shows it.
