@@ -16,6 +16,10 @@ from fg_rfid.signal import TWO_PI, wavelength_m, wrap_centred, wrap_phase
 MIN_VARIANCE = 1e-4
 #: Rounds of re-weighting the reference tags' consensus by their bias scales.
 BIAS_ITERATIONS = 3
+#: Phasors are summed in fixed point, in units of ``2^-PHASOR_BITS``: integer sums do not depend
+#: on how the reads were batched (a driver adds them slice by slice, a single-tag run at once),
+#: and the rounding (1e-12) is far below any phase noise.
+PHASOR_BITS = 40
 
 
 class PhaseOffsetCalibration:
@@ -31,6 +35,10 @@ class PhaseOffsetCalibration:
     channel that its spread does not show, but the other tags do: it is then outweighed
     instead of biasing every track. Without reference tags, every offset is taken as
     calibrated, i.e. zero.
+
+    Every tag's tracker of an installation needs the same offsets: a driver that sees every
+    reference read calibrates once and hands each tracker the result (:meth:`channels`,
+    :meth:`use`), instead of each tracker accumulating the reference reads itself.
     """
 
     def __init__(
@@ -50,11 +58,14 @@ class PhaseOffsetCalibration:
             except (KeyError, TypeError, ValueError):
                 raise RecordingError(f"reference tag {tag!r} needs an epc and x, y (and z) numbers") from None
         self._antennas = {int(p): np.asarray(xyz, dtype=float) for p, xyz in antennas.items()}
-        #: (tag, port, carrier) -> the sum of the tag's phasors on the channel, and their number
-        self._sums: dict[tuple[str, int, int], complex] = {}
+        #: (tag, port, carrier) -> the sum of the tag's phasors on the channel (fixed point, real
+        #: and imaginary parts), and their number
+        self._sums: dict[tuple[str, int, int], tuple[int, int]] = {}
         self._counts: dict[tuple[str, int, int], int] = {}
         #: the combined offsets and their standard deviations, made when first asked after reads
         self._combined: dict[tuple[int, int], tuple[float, float]] | None = None
+        #: whether the offsets come from another calibration (:meth:`use`), not from reads
+        self._shared = False
 
     @property
     def epcs(self) -> set[str]:
@@ -62,8 +73,9 @@ class PhaseOffsetCalibration:
         return set(self._tags)
 
     def add(self, reads: TagReads) -> None:
-        """Accumulates the reads of reference tags (other EPCs are ignored)."""
-        if not self._tags or len(reads) == 0:
+        """Accumulates the reads of reference tags (other EPCs are ignored; all of them once the
+        offsets come from another calibration, :meth:`use`)."""
+        if not self._tags or len(reads) == 0 or self._shared:
             return
         epcs = np.char.lower(reads.epc.astype(str))
         for epc, xyz in self._tags.items():
@@ -79,15 +91,19 @@ class PhaseOffsetCalibration:
             ant = np.array([self._antennas[int(p)] for p in ports])
             d = np.linalg.norm(xyz - ant, axis=1)
             observed = reads.phase_rad[mine][known] - 4.0 * np.pi * d / wavelength_m(freqs)
-            phasor = np.exp(1j * TWO_PI / self.wrap_rad * observed)
+            angle = TWO_PI / self.wrap_rad * observed
+            unit = float(1 << PHASOR_BITS)
+            phasor = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            fixed = np.round(phasor * unit).astype(np.int64)
             keys = np.stack([ports, np.round(freqs).astype(np.int64)], axis=1)
             uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
-            sums = np.zeros(uniq.shape[0], dtype=complex)
-            np.add.at(sums, inverse.ravel(), phasor)
+            sums = np.zeros((uniq.shape[0], 2), dtype=np.int64)
+            np.add.at(sums, inverse.ravel(), fixed)
             counts = np.bincount(inverse.ravel(), minlength=uniq.shape[0])
-            for (port, f), z, n in zip(uniq, sums, counts.tolist()):
+            for (port, f), (re, im), n in zip(uniq, sums.tolist(), counts.tolist()):
                 key = (epc, int(port), int(f))
-                self._sums[key] = self._sums.get(key, 0.0) + complex(z)
+                old_re, old_im = self._sums.get(key, (0, 0))
+                self._sums[key] = (old_re + re, old_im + im)
                 self._counts[key] = self._counts.get(key, 0) + n
             self._combined = None
 
@@ -110,6 +126,25 @@ class PhaseOffsetCalibration:
     def offsets(self) -> dict[tuple[int, float], float]:
         """Every calibrated ``(port, frequency_hz) -> offset``."""
         return {(p, float(f)): o for (p, f), (o, _) in self._channels().items()}
+
+    @property
+    def channel_count(self) -> int:
+        """The channels (antenna, carrier) that some reference tag has been read on."""
+        if self._shared:
+            return len(self._combined or ())
+        return len({(port, f) for _, port, f in self._counts})
+
+    def channels(self) -> dict[tuple[int, int], tuple[float, float]]:
+        """Every calibrated channel: ``(port, carrier in Hz, rounded) -> (offset, its standard
+        deviation)``, what another tracker's calibration takes in :meth:`use` (a copy)."""
+        return dict(self._channels())
+
+    def use(self, channels: Mapping[tuple[int, int], tuple[float, float]]) -> None:
+        """Takes the offsets of another calibration of the same reference tags (its
+        :meth:`channels`) in place of its own reads: from now on :meth:`add` ignores reads and
+        the offsets are these until the next call."""
+        self._shared = True
+        self._combined = dict(channels)
 
     def tag_bias(self) -> dict[str, float]:
         """Each reference tag's bias scale (radians): the root mean square, over the channels it
@@ -138,7 +173,9 @@ class PhaseOffsetCalibration:
         its mean phasor, and the variance of that angle (``-2 ln R / n``, from the mean
         resultant length ``R`` of its ``n`` phasors)."""
         out = {}
-        for key, z in self._sums.items():
+        unit = float(1 << PHASOR_BITS)
+        for key, (re, im) in self._sums.items():
+            z = complex(re / unit, im / unit)
             n = self._counts[key]
             resultant = min(abs(z) / n, 1.0)
             if resultant <= 0.0:

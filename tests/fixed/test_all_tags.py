@@ -1,4 +1,4 @@
-"""Every tag at once: identical tracks on every engine, reference reads to all, retirement."""
+"""Every tag at once: identical tracks on every engine, one calibration for all, retirement."""
 
 import json
 
@@ -7,10 +7,12 @@ import pytest
 
 from fg_rfid.errors import EngineError, EstimationError, RecordingError
 from fg_rfid.fixed.all_tags import Fleet, track_all_tags
-from fg_rfid.fixed.all_tags.routing import Router, worker_of
+from fg_rfid.fixed.all_tags.routing import CALIBRATION_EVERY_S, Router, worker_of
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.recording import open_recording
 from fg_rfid.recording.reader import EpcSplitter
 from fg_rfid.recording.types import TagReads
+from fg_rfid.signal import wavelength_m, wrap_phase
 from fg_rfid.sim.fixed import simulate_fixed
 from tests.cli_helpers import assert_clean_error, run_cli
 
@@ -164,32 +166,49 @@ def test_the_clock_retires_trackers_when_no_read_comes(two_visitors):
         splitter.push(before.select(slice(-1, None)))
 
 
-def test_reference_reads_go_to_every_worker_with_tags():
+def test_the_reference_tags_calibrate_once_for_every_worker_with_tags():
     epcs = ["E2000001", "E2000002", "E2000003", "E2000004", "E2AAAAAA"]
     n = 400
     t = np.arange(n, dtype=np.int64) * 20_000_000  # every 100 ms slice reads each EPC once
-
-    reads = TagReads(t_ns=t, epc=np.array([epcs[i % 5] for i in range(n)]), antenna=np.ones(n, dtype=np.int64),
-                     phase_rad=np.zeros(n), frequency_hz=np.full(n, 866.9e6), rssi_dbm=np.zeros(n),
-                     doppler_hz=np.zeros(n))
-    router = Router(["e2aaaaaa"], retire_after_s=10.0)
+    antennas = {1: (0.0, 0.0, 1.0), 2: (1.0, 0.0, 1.0)}
+    reference = {"epc": "E2AAAAAA", "x": 0.5, "y": 2.0, "z": 1.0}
+    port = np.where(np.arange(n) % 10 < 5, 1, 2)
+    offset = np.where(port == 1, 0.5, 2.0)  # what the reference tag's reads must give
+    d = np.linalg.norm(np.array([reference["x"], reference["y"], reference["z"]]) - np.array([antennas[p] for p in port]),
+                       axis=1)
+    reads = TagReads(t_ns=t, epc=np.array([epcs[i % 5] for i in range(n)]), antenna=port,
+                     phase_rad=wrap_phase(offset + 4 * np.pi * d / wavelength_m(866.9e6)),
+                     frequency_hz=np.full(n, 866.9e6), rssi_dbm=np.zeros(n), doppler_hz=np.zeros(n))
+    router = Router(PhaseOffsetCalibration([reference], antennas), retire_after_s=10.0)
     splitter = EpcSplitter(100_000_000)
     routed = [router.route(s) for s in splitter.push(reads) + splitter.flush()]
-    assert all(s.reference is not None and set(s.reference.epc) == {"E2AAAAAA"} for s in routed)
     assert not any("E2AAAAAA" in s.reads or "E2AAAAAA" in s.born for s in routed)
     assert sorted(e for s in routed for e in s.born) == epcs[:4]
+    handed = [(s.start_ns, s.calibration) for s in routed if s.calibration is not None]
+    # at once for each new channel (antenna 1 in the first slice, antenna 2 in the second), then
+    # once a second: 8 s of reads
+    assert [start for start, _ in handed][:2] == [0, 100_000_000]
+    assert all(b - a >= CALIBRATION_EVERY_S * 1e9 for (a, _), (b, _) in zip(handed[1:], handed[2:]))
+    assert 8 <= len(handed) <= 10
+    last = handed[-1][1]
+    assert set(last) == {(1, 866_900_000), (2, 866_900_000)}
+    assert [last[k][0] for k in sorted(last)] == pytest.approx([0.5, 2.0], abs=1e-9)
     for w in range(3):
         parts = [s.part(w, 3) for s in routed]
-        assert all(p is not None and p.reference is s.reference for p, s in zip(parts, routed))
-        assert all(worker_of(e, 3) == w for p in parts for e in p.reads)
-    # a tag born later starts from the reference reads before its first read
-    late = Router(["e2aaaaaa"], history_s=1.0)
+        assert all(p.calibration is s.calibration for p, s in zip(parts, routed) if s.calibration is not None)
+        assert all(worker_of(e, 3) == w for p in parts if p is not None for e in p.reads)
+    # a tag born later starts from the offsets handed over last, and its tracker uses them
+    late = Router(PhaseOffsetCalibration([reference], antennas))
     slices = splitter.push(reads.select(np.array([e != "E2000004" or i > 200 for i, e in enumerate(reads.epc)])))
     slices += splitter.flush()
-    births = [(s.start_ns, s.born) for s in map(late.route, slices) if "E2000004" in s.born]
-    (start, born), = births
-    history = born["E2000004"].history
-    assert np.all(history.t_ns < start) and np.all(history.t_ns >= start - 1e9) and len(history) > 0
+    births = [s.born["E2000004"] for s in map(late.route, slices) if "E2000004" in s.born]
+    (born,) = births
+    assert born.calibration is not None and set(born.calibration) == set(last)
+    tracker = PhaseOffsetCalibration([reference], antennas)
+    tracker.use(born.calibration)
+    tracker.add(reads)  # ignored: the driver calibrates
+    assert tracker.offset(2, 866.9e6) == born.calibration[(2, 866_900_000)][0]
+    assert Router(None).route(slices[0]).calibration is None  # no reference tags: nothing to hand over
 
 
 def test_bad_engines_and_options():

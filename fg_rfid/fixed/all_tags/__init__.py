@@ -7,8 +7,8 @@ streaming :class:`Fleet` follow them all:
    (``fg_rfid.recording.reader.EpcSplitter``): bounded memory, and slices that do not depend
    on how the stream was chunked;
 2. the driver routes the slices (:mod:`.routing`): a tag's tracker is born at its first read,
-   gets its own reads and every reference tag's (they calibrate its phase offsets), and
-   retires after ``RETIRE_AFTER_S`` without a read, freeing its memory; a tag read again
+   gets its own reads and the phase offsets the reference tags calibrate (once, in the
+   driver, for every tracker), and retires after ``RETIRE_AFTER_S`` without a read, freeing its memory; a tag read again
    later starts its next track (``"track": 0, 1, ...`` per EPC);
 3. an engine (:mod:`.engines`: ``inline``, ``local`` process pool, ``ray`` actors) carries
    each slice to the worker holding the tag's tracker (a stable hash of the EPC), where a
@@ -23,13 +23,13 @@ for any number of workers. Where the time goes, and what a site of 5,000 tags ne
 from fg_rfid.fixed.all_tags.engines import ENGINES, LIBRARY_ENGINES
 from fg_rfid.fixed.all_tags.fleet import Fleet
 from fg_rfid.fixed.all_tags.offline import AllTagsTrackResult, track_all_tags
-from fg_rfid.fixed.all_tags.routing import REFERENCE_HISTORY_S, RETIRE_AFTER_S
+from fg_rfid.fixed.all_tags.routing import CALIBRATION_EVERY_S, RETIRE_AFTER_S
 from fg_rfid.fixed.all_tags.trackers import TagPoint, TagTrack
 
 __all__ = [
     "ENGINES",
     "LIBRARY_ENGINES",
-    "REFERENCE_HISTORY_S",
+    "CALIBRATION_EVERY_S",
     "RETIRE_AFTER_S",
     "AllTagsTrackResult",
     "Fleet",

@@ -393,9 +393,9 @@ class RayEngine:
                 self._spans[epc] = _Span()
             for epc, span in self._spans.items():
                 own = piece.reads.get(epc)
-                if own is None and piece.reference is None and epc not in piece.born:
+                if own is None and piece.calibration is None and epc not in piece.born:
                     continue
-                span.pending.append(RoutedSlice(piece.start_ns, piece.reference, {} if own is None else {epc: own},
+                span.pending.append(RoutedSlice(piece.start_ns, piece.calibration, {} if own is None else {epc: own},
                                                 {epc: piece.born[epc]} if epc in piece.born else {}))
         for span in self._spans.values():
             self._put(span)

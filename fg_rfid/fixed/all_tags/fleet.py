@@ -6,8 +6,10 @@ from typing import Any
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.fixed.all_tags.engines import make_engine
-from fg_rfid.fixed.all_tags.routing import REFERENCE_HISTORY_S, RETIRE_AFTER_S, Router
+from fg_rfid.fixed.all_tags.routing import RETIRE_AFTER_S, Router
 from fg_rfid.fixed.all_tags.trackers import METHODS, TagPoint, TagTrack
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
+from fg_rfid.geometry import geometry_from_setup
 from fg_rfid.recording.reader import EpcSlice, EpcSplitter
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
@@ -39,6 +41,20 @@ def method_options(method: str, options: dict[str, Any]) -> Any:
     return with_overrides(NnKfOptions, None, options, "nn-kf", EstimationError)
 
 
+def installation_calibration(setup: Setup) -> PhaseOffsetCalibration | None:
+    """The calibration of the setup's phase offsets from its reference tags, as every tag's
+    tracker would make it (``None`` without reference tags).
+
+    Raises:
+        GeometryError: the setup does not describe a fixed installation.
+        RecordingError: a reference tag without a position.
+    """
+    if not setup.reference_tags:
+        return None
+    geometry = geometry_from_setup(setup.to_metadata())
+    return PhaseOffsetCalibration(setup.reference_tags, geometry.antennas, float(setup.phase_wrap_rad))
+
+
 class Fleet:
     """One tracker per tag, fed by a stream of reads of every tag from every reader.
 
@@ -47,8 +63,8 @@ class Fleet:
     A tag's tracker is born at its first read and retires after ``retire_after_s`` without
     one (its last positions come out then; :meth:`advance` retires it on time when no read
     comes at all); a tag read again later starts a new track. The
-    setup's reference tags get no tracker: their reads go to every tracker, which calibrates
-    its phase offsets from them. The reads are cut into slices of one tracker state
+    setup's reference tags get no tracker: their reads calibrate the phase offsets once, here,
+    and every tracker takes the result. The reads are cut into slices of one tracker state
     (``routing``), so the positions are the same whatever the engine, the number of workers
     or the size of the pushes.
 
@@ -82,9 +98,8 @@ class Fleet:
         slice_s = 1.0 / built.state_rate_hz if method == "fg" else NN_KF_SLICE_S
         self.method, self.live = method, live
         self.setup = setup
-        references = [str(t.get("epc")) for t in setup.reference_tags or []]
         self._splitter = EpcSplitter(int(round(slice_s * 1e9)))
-        self._router = Router(references, retire_after_s, REFERENCE_HISTORY_S)
+        self._router = Router(installation_calibration(setup), retire_after_s)
         self._engine = make_engine(engine, (setup, model, method, built), workers, ray_address, live)
         self._tracks: list[TagTrack] = []
         self.reads = 0

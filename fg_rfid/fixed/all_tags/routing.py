@@ -2,18 +2,18 @@
 
 The router runs where the reads arrive (the driver), whatever engine runs the trackers, and
 decides everything that shapes a tag's input: when its tracker is born (its first read),
-which reads it is pushed in which slices (its own and every reference tag's), and when it
-retires. The engines only carry these slices to the trackers, so a tag's track is the same on
+which reads it is pushed in which slices (its own), which phase offsets it takes when (the
+reference tags' calibration, made here once for every tracker), and when it retires. The engines only carry these slices to the trackers, so a tag's track is the same on
 one core, on a process pool or on a Ray cluster.
 """
 
 from __future__ import annotations
 
 import zlib
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from fg_rfid.fixed.calibration import PhaseOffsetCalibration
 from fg_rfid.recording.reader import EpcSlice
 from fg_rfid.recording.types import TagReads
 
@@ -24,20 +24,26 @@ from fg_rfid.recording.types import TagReads
 #: needs to leave one field and come back through another (a walking visitor covers 10-15 m
 #: in 10 s).
 RETIRE_AFTER_S = 10.0
-#: A new tracker is first pushed the reference tags' reads of this long before its tag's first
-#: read, so that its phase-offset calibration (``fg_rfid.fixed.calibration``) starts from every
-#: (antenna, carrier) the readers have visited lately instead of from nothing: a Gen2 reader
-#: hopping the 50 FCC channels at 0.2-0.4 s a channel needs 10-20 s to visit them all.
-REFERENCE_HISTORY_S = 30.0
+#: The router calibrates the readers' phase offsets from every reference read
+#: (``fg_rfid.fixed.calibration``) and hands the result to the trackers again after at most this
+#: much stream time with new reference reads, and at once when a channel (antenna, carrier) is
+#: first calibrated: the offsets of static tags read for minutes hardly move in a second, and
+#: each hand-over is a message to every tracker.
+CALIBRATION_EVERY_S = 1.0
+
+#: The offsets a tracker takes: ``(port, carrier) -> (offset, its standard deviation)``
+#: (``PhaseOffsetCalibration.channels``).
+Channels = dict[tuple[int, int], tuple[float, float]]
 
 
 @dataclass(frozen=True)
 class Birth:
-    """A tracker to start: its track number (per EPC, from 0) and the reference reads it is
-    pushed first (``None``: none)."""
+    """A tracker to start: its track number (per EPC, from 0) and the calibration handed to
+    the trackers last (``None``: none yet), so that a new tracker starts from every channel
+    the reference tags have calibrated so far."""
 
     track: int
-    history: TagReads | None
+    calibration: Channels | None
 
 
 @dataclass(frozen=True)
@@ -46,22 +52,22 @@ class RoutedSlice:
 
     Attributes:
         start_ns: the slice's start.
-        reference: the reference tags' reads of the slice, pushed to every live tracker
-            (``None``: none).
+        calibration: the phase offsets every live tracker takes from this slice on
+            (``None``: those it has).
         reads: tag EPC -> its reads of the slice.
         born: EPC -> the tracker to start before this slice is pushed.
         retired: EPCs whose tracker ends before this slice is pushed.
     """
 
     start_ns: int
-    reference: TagReads | None
+    calibration: Channels | None
     reads: dict[str, TagReads] = field(default_factory=dict)
     born: dict[str, Birth] = field(default_factory=dict)
     retired: tuple[str, ...] = ()
 
     def part(self, worker: int, workers: int) -> RoutedSlice | None:
         """The share of worker ``worker`` of ``workers`` (:func:`worker_of`); ``None`` when it
-        holds nothing for that worker (reference reads count only where the worker has tags)."""
+        holds nothing for that worker (a calibration counts only where the worker has tags)."""
         if workers == 1:
             return self
 
@@ -71,9 +77,9 @@ class RoutedSlice:
         reads = {e: self.reads[e] for e in mine(self.reads)}
         born = {e: self.born[e] for e in mine(self.born)}
         retired = tuple(mine(self.retired))
-        if not (reads or born or retired or self.reference is not None):
+        if not (reads or born or retired or self.calibration is not None):
             return None
-        return RoutedSlice(self.start_ns, self.reference, reads, born, retired)
+        return RoutedSlice(self.start_ns, self.calibration, reads, born, retired)
 
 
 def worker_of(epc: str, workers: int) -> int:
@@ -86,21 +92,23 @@ class Router:
     """Turns the EPC split's slices into :class:`RoutedSlice` s: births, retirements, reads.
 
     Args:
-        reference_epcs: the setup's reference tags (their reads go to every tracker; they get
-            no tracker of their own).
+        calibration: the installation's calibration from its reference tags (their reads
+            calibrate it here, once for every tracker; they get no tracker of their own);
+            ``None`` without reference tags.
         retire_after_s: see :data:`RETIRE_AFTER_S`.
-        history_s: see :data:`REFERENCE_HISTORY_S`.
     """
 
-    def __init__(self, reference_epcs: Iterable[str], retire_after_s: float = RETIRE_AFTER_S,
-                 history_s: float = REFERENCE_HISTORY_S):
-        self.reference_epcs = {e.lower() for e in reference_epcs}
+    def __init__(self, calibration: PhaseOffsetCalibration | None, retire_after_s: float = RETIRE_AFTER_S):
+        self.calibration = calibration
+        self.reference_epcs = set() if calibration is None else calibration.epcs
         self.retire_after_ns = int(round(retire_after_s * 1e9))
-        self.history_ns = int(round(history_s * 1e9))
         #: live tag EPC -> time of its latest read
         self.live: dict[str, int] = {}
         self._tracks: dict[str, int] = {}  # EPC -> tracks started so far
-        self._history: deque[TagReads] = deque()
+        #: the calibration handed over last, when, and whether reference reads came since
+        self._handed: Channels | None = None
+        self._handed_ns: int | None = None
+        self._fresh = False
 
     def route(self, piece: EpcSlice) -> RoutedSlice:
         """The slice as the trackers take it (slices must come in time order)."""
@@ -108,24 +116,32 @@ class Router:
         retired = tuple(e for e, last in self.live.items() if start - last > self.retire_after_ns)
         for e in retired:
             del self.live[e]
-        references = [r for e, r in piece.reads.items() if e.lower() in self.reference_epcs]
-        reference = None
-        if references:
-            reference = references[0] if len(references) == 1 else TagReads.concatenate(references)
-            if len(references) > 1:
-                reference = reference.select(reference.t_ns.argsort(kind="stable"))
         reads = {e: r for e, r in piece.reads.items() if e.lower() not in self.reference_epcs}
-        self._forget_before(start - self.history_ns)
         born = {}
         for e in reads:
             if e not in self.live:
                 track = self._tracks.get(e, 0)
                 self._tracks[e] = track + 1
-                born[e] = Birth(track, self._recent(start))
+                born[e] = Birth(track, self._handed)
             self.live[e] = int(reads[e].t_ns[-1])
-        if reference is not None:
-            self._history.append(reference)
-        return RoutedSlice(start, reference, reads, born, retired)
+        return RoutedSlice(start, self._calibrate(piece), reads, born, retired)
+
+    def _calibrate(self, piece: EpcSlice) -> Channels | None:
+        """Adds the slice's reference reads to the calibration; returns the offsets to hand
+        over with it (``None``: no hand-over due, see :data:`CALIBRATION_EVERY_S`)."""
+        if self.calibration is None:
+            return None
+        for e, r in piece.reads.items():
+            if e.lower() in self.reference_epcs:
+                self.calibration.add(r)
+                self._fresh = True
+        if not self._fresh:
+            return None
+        due = self._handed_ns is None or piece.start_ns - self._handed_ns >= CALIBRATION_EVERY_S * 1e9
+        if not due and self.calibration.channel_count <= len(self._handed or ()):
+            return None
+        self._handed, self._handed_ns, self._fresh = self.calibration.channels(), piece.start_ns, False
+        return self._handed
 
     def advance(self, t_ns: int) -> RoutedSlice | None:
         """The stream's clock reached ``t_ns``: the trackers of tags unread for longer than
@@ -145,17 +161,6 @@ class Router:
             return None
         retired, self.live = tuple(self.live), {}
         return RoutedSlice(-1, None, retired=retired)
-
-    def _forget_before(self, t_ns: int) -> None:
-        while self._history and self._history[0].t_ns[-1] < t_ns:
-            self._history.popleft()
-
-    def _recent(self, start_ns: int) -> TagReads | None:
-        """The reference reads of the last ``history_s`` before ``start_ns``."""
-        if not self._history:
-            return None
-        recent = TagReads.concatenate(list(self._history))
-        return recent.select(recent.t_ns >= start_ns - self.history_ns)
 
     @property
     def tracks_started(self) -> int:

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 
 from fg_rfid.errors import EstimationError
 from fg_rfid.estimate import TrackPoint
-from fg_rfid.fixed.all_tags.routing import Birth, RoutedSlice
+from fg_rfid.fixed.all_tags.routing import Birth, Channels, RoutedSlice
 from fg_rfid.recording.setup import Setup
 from fg_rfid.recording.types import TagReads
 
@@ -69,22 +69,25 @@ class _FactorGraphTag:
 
         self.epc, self.track = epc, birth.track
         self.tracker = FactorGraphTracker(setup, epc, model=model, options=options)
-        self.first: TagReads | None = birth.history
+        if birth.calibration is not None:
+            self.tracker.calibration.use(birth.calibration)
         self.reads = 0
         self._last_ns = -1
         #: why the tracker stopped, when it raised (it then ignores the tag's further reads)
         self.failure: str | None = None
 
-    def push(self, reference: TagReads | None, own: TagReads | None) -> list[TrackPoint]:
-        self.reads += 0 if own is None else len(own)
-        reads = _joined([self.first, reference, own])
-        self.first = None
-        if reads is None or self.failure is not None:
+    def push(self, calibration: Channels | None, own: TagReads | None) -> list[TrackPoint]:
+        if calibration is not None:
+            self.tracker.calibration.use(calibration)
+        if own is None:
+            return []
+        self.reads += len(own)
+        if self.failure is not None:
             return []
         try:
-            return self._forward(self.tracker.push(reads))
+            return self._forward(self.tracker.push(own))
         except Exception as exc:  # noqa: BLE001 - one tag's failure must not end every tag's tracking
-            self.failure = _failure(exc, reads)
+            self.failure = _failure(exc, own)
             return []
 
     def _forward(self, points: list[TrackPoint]) -> list[TrackPoint]:
@@ -127,11 +130,11 @@ class _NnKfTag:
         self.epc, self.track = epc, birth.track
         self.setup, self.model, self.config = setup, model, options
         self.own: list[TagReads] = []
-        self.reference: list[TagReads] = [] if birth.history is None else [birth.history]
+        self.calibration = birth.calibration
 
-    def push(self, reference: TagReads | None, own: TagReads | None) -> list[TrackPoint]:
-        if reference is not None:
-            self.reference.append(reference)
+    def push(self, calibration: Channels | None, own: TagReads | None) -> list[TrackPoint]:
+        if calibration is not None:
+            self.calibration = calibration
         if own is not None:
             self.own.append(own)
         return []
@@ -139,7 +142,6 @@ class _NnKfTag:
     def finish(self) -> tuple[list[TrackPoint], TagTrack]:
         import numpy as np
 
-        from fg_rfid.fixed import pairs
         from fg_rfid.fixed.nn_kf import default_smoothing, run_nn_kf
         from fg_rfid.geometry import geometry_from_setup
 
@@ -149,10 +151,9 @@ class _NnKfTag:
             return [], TagTrack(self.epc, self.track, [], 0, "no reads")
         setup = self.setup
         geometry = geometry_from_setup(setup.to_metadata())
-        reference = _joined(list(self.reference))
         offsets = None
-        if setup.reference_tags and reference is not None:
-            offsets = pairs.reference_offsets(reference, setup.reference_tags, geometry.antennas, setup.phase_wrap_rad)
+        if setup.reference_tags and self.calibration is not None:
+            offsets = {(port, float(f)): offset for (port, f), (offset, _) in self.calibration.items()}
         try:
             result = run_nn_kf(reads, geometry, self.model, self.config, smoothing=default_smoothing(setup),
                                wrap_rad=setup.phase_wrap_rad, offsets_rad=offsets)
@@ -194,7 +195,7 @@ class TrackerGroup:
             for epc, birth in piece.born.items():
                 self._tags[epc] = self._kind(epc, birth, self.setup, self.model, self.options)
             for epc, tag in self._tags.items():
-                points = tag.push(piece.reference, piece.reads.get(epc))
+                points = tag.push(piece.calibration, piece.reads.get(epc))
                 out.extend(TagPoint(epc, tag.track, p) for p in points)
         return out if live else []
 
