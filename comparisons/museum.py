@@ -3,8 +3,11 @@
 Recordings come from ``fg-rfid simulate museum`` (docs/contract.md section 4), in the two
 conditions its docstring names (``fg_rfid.sim.museum``):
 
-- ideal: ``--channel-plan fixed --scatterers 0 --reference-tags 0``;
-- realistic: ``--channel-plan etsi --scatterers 2 --reference-tags 1 --random-offsets``;
+- ideal: ``--channel-plan fixed --scatterers 0`` and no reference tag;
+- realistic: ``--channel-plan etsi --scatterers 2 --random-offsets`` and a reference tag on
+  every doorway's lintel (``--reference-tags`` one less than the readers, one for one reader):
+  each reader's antennas have offsets of their own, and a reader that reads no reference tag
+  cannot be calibrated (an installation puts one in every reader's field);
 
 bodies block in both. Each is tracked by ``track_all_tags`` (what ``fg-rfid track FILE
 --all-tags`` runs), with the factor graph, and scored against ``/truth/tag_position`` per EPC.
@@ -62,9 +65,10 @@ from comparisons.report import markdown_table
 
 REPORT_SEED = 1001
 CONDITIONS = {
-    "ideal": ["--channel-plan", "fixed", "--scatterers", "0", "--reference-tags", "0"],
-    "realistic": ["--channel-plan", "etsi", "--scatterers", "2", "--reference-tags", "1", "--random-offsets"],
+    "ideal": ["--channel-plan", "fixed", "--scatterers", "0"],
+    "realistic": ["--channel-plan", "etsi", "--scatterers", "2", "--random-offsets"],
 }
+
 #: Visitors a reader watches in the speed rows and the readers sweep (the first acceptance row's density).
 VISITORS_PER_READER = 12.5
 #: A position counts as "read by two pairs" when both antennas of two pairs read its tag this close in time.
@@ -94,6 +98,12 @@ class Scene:
     @property
     def name(self) -> str:
         return f"museum-v{self.visitors}-r{self.readers}-{self.duration_s:g}s-{self.conditions}-seed{self.seed}"
+
+
+def reference_tags(scene: Scene) -> int:
+    """The reference tags of a scene: none in ideal conditions (calibrated antennas), else one on
+    every doorway's lintel (read by the readers on both sides; one on an end wall for one reader)."""
+    return 0 if scene.conditions == "ideal" else max(1, scene.readers - 1)
 
 
 @dataclass(frozen=True)
@@ -149,7 +159,7 @@ class Recordings:
         if not out.exists():
             argv = _cli() + ["simulate", "museum", "--visitors", str(scene.visitors), "--seed", str(scene.seed),
                              "--out", str(out), "--duration", f"{scene.duration_s:g}", "--readers", str(scene.readers),
-                             *CONDITIONS[scene.conditions], "--quiet"]
+                             *CONDITIONS[scene.conditions], "--reference-tags", str(reference_tags(scene)), "--quiet"]
             tic = time.perf_counter()
             done = subprocess.run(argv, capture_output=True, text=True, check=False)
             if done.returncode != 0:
@@ -277,11 +287,12 @@ def speed(recordings: Recordings, plan: tuple[tuple[Scene, tuple[tuple[str, int]
 
 def driver_rate(path: Path) -> dict[str, Any]:
     """The driver alone on ``path``: decoding, the EPC split and the routing, no tracker."""
+    from fg_rfid.fixed.all_tags.fleet import installation_calibration
     from fg_rfid.fixed.all_tags.routing import Router
     from fg_rfid.recording import open_recording
 
     rec = open_recording(path)
-    router = Router([str(t["epc"]) for t in rec.setup.reference_tags or []])
+    router = Router(installation_calibration(rec.setup))
     reads, routed_bytes, wall = 0, 0, 0.0
     tic = time.perf_counter()
     for piece in rec.epc_slices(100_000_000):
@@ -443,7 +454,8 @@ def write_report(doc: dict[str, Any], out: Path) -> None:
         "slow every figure here).", "",
         "Recordings: `fg-rfid simulate museum`, report seeds 1001 and up (the tracker's settings were tuned on "
         "single-tag seeds 1-20 and museum seeds 1-2, none of these); ideal: `" + " ".join(CONDITIONS["ideal"])
-        + "`, realistic: `" + " ".join(CONDITIONS["realistic"]) + "`; tracked by `track --all-tags` (fg).", "",
+        + " --reference-tags 0`, realistic: `" + " ".join(CONDITIONS["realistic"]) + " --reference-tags max(1, R - 1)` (one on every "
+        "doorway of R readers); tracked by `track --all-tags` (fg).", "",
     ]
     scored = doc["twelve"] + [doc["fifty"]["local"]] + doc["visitors"] + doc["readers"]
     tracked, visitors = sum(r["tracked"] for r in scored), sum(r["visitors"] for r in scored)

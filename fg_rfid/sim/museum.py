@@ -52,9 +52,11 @@ the logs can be checked against the one-clock recording.
 Conditions used by the museum comparisons::
 
     ideal:     fg-rfid simulate museum --visitors N --seed S --out F --channel-plan fixed --scatterers 0 --reference-tags 0
-    realistic: fg-rfid simulate museum --visitors N --seed S --out F --channel-plan etsi --scatterers 2 --reference-tags 1 --random-offsets
+    realistic: fg-rfid simulate museum --visitors N --seed S --out F --channel-plan etsi --scatterers 2 --reference-tags K --random-offsets
 
-(bodies block in both; ``--duration`` and ``--readers`` as the experiment needs.)
+(bodies block in both; ``--duration`` and ``--readers`` R as the experiment needs; K = max(1, R - 1), a
+reference tag on every doorway, so that every reader reads one: offsets random per reader
+cannot be calibrated for a reader that reads none.)
 
 Everything is generated in time order, ``CHUNK_S`` at a time, and streamed to the file;
 ``keep_messages=False`` keeps nothing per read or per truth sample, so hundreds of visitors
