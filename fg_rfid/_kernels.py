@@ -917,36 +917,89 @@ def window_lm(
 
 
 @njit(cache=True)
-def couple_costs(
+def _couple_cost(x0: float, y0: float, vx: float, vy: float, plane_z: float, t_a: np.ndarray, t_b: np.ndarray,
+                 a_xyz: np.ndarray, b_xyz: np.ndarray, kappa: np.ndarray, measured: np.ndarray, harmonic: float,
+                 bound: float) -> float:
+    """One straight track's misfit to the couples (:func:`couple_best`), summed until it exceeds
+    ``bound`` (then a partial sum above it: every term is at least 0)."""
+    total = 0.0
+    for c in range(t_a.size):
+        ax = x0 + vx * t_a[c] - a_xyz[c, 0]
+        ay = y0 + vy * t_a[c] - a_xyz[c, 1]
+        az = plane_z - a_xyz[c, 2]
+        bx = x0 + vx * t_b[c] - b_xyz[c, 0]
+        by = y0 + vy * t_b[c] - b_xyz[c, 1]
+        bz = plane_z - b_xyz[c, 2]
+        dd = math.sqrt(ax * ax + ay * ay + az * az) - math.sqrt(bx * bx + by * by + bz * bz)
+        total += 1.0 - math.cos(harmonic * (measured[c] - kappa[c] * dd))
+        if total > bound:
+            break
+    return total
+
+
+@njit(cache=True)
+def _best_velocity(x0: float, y0: float, velocities: np.ndarray, hint: int, bound: float, plane_z: float,
+                   t_a: np.ndarray, t_b: np.ndarray, a_xyz: np.ndarray, b_xyz: np.ndarray, kappa: np.ndarray,
+                   measured: np.ndarray, harmonic: float) -> tuple[int, float]:
+    """The best velocity at one point (:func:`couple_best`) and its misfit, among those at most
+    ``bound`` (else some velocity and a misfit above ``bound``); ``hint`` is tried first."""
+    best = _couple_cost(x0, y0, velocities[hint, 0], velocities[hint, 1], plane_z, t_a, t_b, a_xyz, b_xyz,
+                        kappa, measured, harmonic, bound)
+    chosen = hint
+    for v in range(velocities.shape[0]):
+        if v == hint:
+            continue
+        total = _couple_cost(x0, y0, velocities[v, 0], velocities[v, 1], plane_z, t_a, t_b, a_xyz, b_xyz,
+                             kappa, measured, harmonic, min(best, bound))
+        if total < best or (total == best and v < chosen):
+            best, chosen = total, v
+    return chosen, best
+
+
+@njit(cache=True)
+def couple_best(
     grid: np.ndarray, velocities: np.ndarray, plane_z: float, t_a: np.ndarray, t_b: np.ndarray,
     a_xyz: np.ndarray, b_xyz: np.ndarray, kappa: np.ndarray, measured: np.ndarray, harmonic: float,
-) -> np.ndarray:
-    """The misfit of straight-line tracks to pair couples: the loop of
-    ``fg_rfid.fixed.factor_graph.seeding.couple_hypotheses`` (documented there).
+    witnesses: np.ndarray, keep: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The misfit of straight-line tracks to pair couples, minimised over the velocities at each
+    grid point: the loop of ``fg_rfid.fixed.factor_graph.seeding.couple_hypotheses`` (documented
+    there), which keeps the ``keep`` best points at least a separation ``s`` apart.
+
+    The misfit of the track through ``grid[g]`` at time 0 with velocity ``velocities[v]`` is
+    ``sum_c 1 - cos(harmonic * (measured_c - kappa_c (d_a - d_b)))``, ``d_a`` the range of
+    ``a_xyz[c]`` at ``t_a[c]`` and ``d_b`` that of ``b_xyz[c]`` at ``t_b[c]``. Every term is
+    at least 0, so a sum is abandoned once it exceeds a bound: the best so far at that point
+    (which starts from the neighbouring point's best velocity), and ``T``, the ``keep``-th
+    lowest misfit of the ``witnesses``, grid points at least ``2 s`` apart. No point above
+    ``T`` is kept: each witness is kept or lies within ``s`` of a kept point no worse than it,
+    a different one for each witness (two witnesses within ``s`` of one point would be closer
+    than ``2 s``), so ``keep`` points at most ``T`` are kept before any point above it is
+    reached.
 
     Returns:
-        ``cost[g, v] = sum_c 1 - cos(harmonic * (measured_c - kappa_c (d_a - d_b)))`` for the
-        track through ``grid[g]`` at time 0 with velocity ``velocities[v]``, ``d_a`` the range
-        of ``a_xyz[c]`` at ``t_a[c]`` and ``d_b`` that of ``b_xyz[c]`` at ``t_b[c]``.
+        ``(best_v, cost)``: per grid point, the index of its best velocity and its misfit, exact
+        where the misfit is at most ``T``; elsewhere a value above ``T``.
     """
-    n_grid, n_v, n_c = grid.shape[0], velocities.shape[0], t_a.size
-    cost = np.zeros((n_grid, n_v))
+    n_grid = grid.shape[0]
+    best_v = np.zeros(n_grid, dtype=np.int64)
+    cost = np.zeros(n_grid)
+    bound = math.inf
+    if witnesses.size >= keep:
+        first = np.empty(witnesses.size)
+        hint = 0
+        for i in range(witnesses.size):
+            g = witnesses[i]
+            hint, first[i] = _best_velocity(grid[g, 0], grid[g, 1], velocities, hint, math.inf, plane_z, t_a, t_b,
+                                            a_xyz, b_xyz, kappa, measured, harmonic)
+        bound = np.sort(first)[keep - 1]
+    hint = 0
     for g in range(n_grid):
-        x0, y0 = grid[g, 0], grid[g, 1]
-        for v in range(n_v):
-            vx, vy = velocities[v, 0], velocities[v, 1]
-            total = 0.0
-            for c in range(n_c):
-                ax = x0 + vx * t_a[c] - a_xyz[c, 0]
-                ay = y0 + vy * t_a[c] - a_xyz[c, 1]
-                az = plane_z - a_xyz[c, 2]
-                bx = x0 + vx * t_b[c] - b_xyz[c, 0]
-                by = y0 + vy * t_b[c] - b_xyz[c, 1]
-                bz = plane_z - b_xyz[c, 2]
-                dd = math.sqrt(ax * ax + ay * ay + az * az) - math.sqrt(bx * bx + by * by + bz * bz)
-                total += 1.0 - math.cos(harmonic * (measured[c] - kappa[c] * dd))
-            cost[g, v] = total
-    return cost
+        best_v[g], cost[g] = _best_velocity(grid[g, 0], grid[g, 1], velocities, hint, bound, plane_z, t_a, t_b,
+                                            a_xyz, b_xyz, kappa, measured, harmonic)
+        if cost[g] <= bound:
+            hint = best_v[g]
+    return best_v, cost
 
 
 @njit(cache=True)

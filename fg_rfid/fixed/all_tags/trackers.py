@@ -107,7 +107,11 @@ class _FactorGraphTag:
                 tail = self._forward(self.tracker.flush())
             except Exception as exc:  # noqa: BLE001 - as in push
                 self.failure = _failure(exc, None)
-        positions = self.tracker.smoothed()
+        try:
+            positions = self.tracker.smoothed()
+        except Exception as exc:  # noqa: BLE001 - as in push: the solver's last iterations can fail too
+            positions = []
+            self.failure = self.failure or _failure(exc, None)
         error = self.failure
         if error is None and not positions:
             error = ("its reads never supported a track: too few reads per antenna, or no position in the area "

@@ -228,11 +228,13 @@ def couple_hypotheses(
     steps = np.arange(-SEED_MAX_SPEED_M_S, SEED_MAX_SPEED_M_S + 1e-9, SEED_VELOCITY_STEP_M_S)
     velocities = np.stack(np.meshgrid(steps, steps), axis=-1).reshape(-1, 2)
     velocities = velocities[np.hypot(velocities[:, 0], velocities[:, 1]) <= SEED_MAX_SPEED_M_S + 1e-9]
-    cost = _kernels.couple_costs(grid, velocities, float(geometry.tag_height_m), t_s[ia], t_s[ib], xyz[ia],
-                                 xyz[ib], kappa[ia], measured, TWO_PI / wrap_rad)
-    # the best velocity for each grid point, then the best points, far enough apart
-    best_v = np.argmin(cost, axis=1)
-    point_cost = cost[np.arange(grid.shape[0]), best_v]
+    # the best velocity for each grid point, then the best points, far enough apart; the points
+    # of a lattice twice the separation apart bound the misfits worth summing whole
+    stride = int(np.floor(2.0 * SEED_SEPARATION_M / SEED_GRID_M + 1e-9)) + 1
+    lattice = np.arange(grid.shape[0]).reshape(axes[1].size, axes[0].size)[::stride, ::stride].ravel()
+    best_v, point_cost = _kernels.couple_best(grid, velocities, float(geometry.tag_height_m), t_s[ia], t_s[ib],
+                                              xyz[ia], xyz[ib], kappa[ia], measured, TWO_PI / wrap_rad,
+                                              lattice, MAX_SEEDS)
     seeds: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
     for g in np.argsort(point_cost, kind="stable").tolist():
         if all(np.hypot(*(grid[g] - p)) >= SEED_SEPARATION_M for p, _ in seeds):
