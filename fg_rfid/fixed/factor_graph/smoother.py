@@ -134,13 +134,18 @@ class Smoother:
         self._states = deque(sorted(self._states, key=lambda state: state[1]))
 
     def withdraw(self, track: int, recent_from_k: int, area: Area, margin_m: float) -> None:
-        """Withdraws a lost track's states from ``recent_from_k`` on, and those outside the area."""
+        """Withdraws a lost track's states from ``recent_from_k`` on, and those outside the area;
+        the others are reported as they are now. They stay in the window until they leave it,
+        and there nothing of their tag holds them any more: the next track's updates move the
+        offsets they share and relinearise them, which, with sparse reads, carried a lost
+        track's early states tens of metres away before they left the window."""
         for held, k in self._states:
             if held != track or self._owner.get(k) != track:
                 continue
             p = self.position(position_key(track, k))
-            if k > recent_from_k or not area.contains(p[:1], p[1:2], margin_m=margin_m)[0]:
-                self._owner[k] = None
+            if k <= recent_from_k and area.contains(p[:1], p[1:2], margin_m=margin_m)[0] and self.options.keep_history:
+                self._history[k] = self.point(track, k)
+            self._owner[k] = None
 
     def retire(self, t_new_ns: int) -> None:
         """With a fixed lag: keeps the estimates of the states about to leave the window, and
