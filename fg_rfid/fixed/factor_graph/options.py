@@ -57,6 +57,10 @@ class TrackerOptions:
         compute_covariance: give every estimate a covariance.
         covariance_every_s: how often a new state's marginal covariance is computed; the
             states in between carry the last one (``estimate()`` always computes it).
+        scale_covariance: report the marginal scaled by the long-run variance of the
+            window's whitened residuals (:mod:`.residual_scale`: multipath makes the reads'
+            errors larger than ``phase_sigma_rad`` and correlated over seconds); off: the
+            marginal of the model as it is.
         keep_history: keep every state's estimate for :meth:`FactorGraphTracker.smoothed`
             (turn off for endless streams; the estimates are still returned by ``push``).
         final_iterations: extra iSAM2 iterations at the end of an offline run.
@@ -87,6 +91,7 @@ class TrackerOptions:
     relinearize_skip: int = 1
     compute_covariance: bool = True
     covariance_every_s: float = 0.5
+    scale_covariance: bool = True
     keep_history: bool = True
     final_iterations: int = 3
     state_dim: int = 2

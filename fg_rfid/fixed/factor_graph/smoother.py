@@ -1,7 +1,8 @@
 """The incremental solver (the native fixed-lag window of :mod:`.sliding`, or iSAM2 and GTSAM's
 fixed-lag smoother over it) and its bookkeeping: the states it holds and which track reports
 each, the estimates of the states that left the window, the live runs' timestamps and the
-cached marginal covariances."""
+reported covariances: the marginals scaled by what the window's residuals show
+(:mod:`.residual_scale`)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from fg_rfid.estimate import TrackPoint
 from fg_rfid.factors import IntervalFactor
 from fg_rfid.fixed.factor_graph.intervals import StateClock
 from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
+from fg_rfid.fixed.factor_graph.residual_scale import ResidualScale
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import position_key
 from fg_rfid.geometry import Area
@@ -40,8 +42,10 @@ class Smoother:
         self._states: deque[tuple[int, int]] = deque()  # (track, k) the solver holds, oldest first
         self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
         self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
-        self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # of the states held
-        self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
+        self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # reported, of the states held
+        self._last_covariance: tuple[int, NDArray[np.float64], float] | None = None  # (t_ns, covariance, scale)
+        self._scales: dict[tuple[int, int], float] = {}  # the residual scale each reported covariance had
+        self._residuals = ResidualScale(clock, options.lag_s)
         #: Run -> its latest read (the current track's runs the solver holds): the offsets'
         #: timestamps, by which the fixed lag lets them go.
         self.live_runs: dict[int, int] = {}
@@ -109,6 +113,8 @@ class Smoother:
                 raise
             self._drop_solver()
             return False
+        if self.options.compute_covariance and self.options.scale_covariance:
+            self._residuals.add(factors)
         return True
 
     def _drop_solver(self) -> None:
@@ -119,6 +125,8 @@ class Smoother:
             self._owner.pop(k, None)
         self._states.clear()
         self._covariances.clear()
+        self._scales.clear()
+        self._residuals.clear()
         self._last_covariance = None
         self.live_runs = {}
         self._solver = None
@@ -160,6 +168,7 @@ class Smoother:
             elif self._owner.get(k, 0) is None:
                 del self._owner[k]
             self._covariances.pop((track, k), None)
+            self._scales.pop((track, k), None)
         for run in [run for run, t in self.live_runs.items() if t < cutoff]:
             del self.live_runs[run]
 
@@ -192,16 +201,33 @@ class Smoother:
         isam = self._solver if self.options.lag_s is None else self._solver.getISAM2()
         return np.asarray(isam.marginalCovariance(key))
 
+    def value(self, key: int) -> NDArray[np.float64]:
+        """The estimate of any variable (position, velocity or offset) as a vector."""
+        kind = chr(gtsam.Symbol(key).chr())
+        if kind == "c":
+            return np.array([self.offset(key)])
+        return np.asarray(self.velocity(key) if kind == "v" else self.position(key), dtype=float)
+
+    def residual_scale(self, track: int, k: int) -> float:
+        """The factor by which the window's residuals scale the marginal of ``track``'s state
+        ``k`` (:mod:`.residual_scale`; 1 with ``scale_covariance`` off)."""
+        if not self.options.scale_covariance:
+            return 1.0
+        return self._residuals.inflation(track, int(self.clock.t(k)), self.value)
+
     def point(self, track: int, k: int, covariance: bool | None = None) -> TrackPoint:
-        """A state's estimate as a point. ``covariance=True`` computes its marginal covariance
-        now; ``None`` takes the one stored when the state entered the graph (see
-        ``covariance_every_s``); ``False`` none."""
+        """A state's estimate as a point. ``covariance=True`` computes its reported covariance
+        (the marginal times the residual scale) now; ``None`` takes the one stored when the
+        state entered the graph (see ``covariance_every_s``); ``False`` none."""
         key = position_key(track, k)
         p = self.position(key)
         if covariance is None:
             cov = self._covariances.get((track, k))
+        elif covariance:
+            scale = self._scales.get((track, k))
+            cov = self.marginal(key) * (self.residual_scale(track, k) if scale is None else scale)
         else:
-            cov = self.marginal(key) if covariance else None
+            cov = None
         sigma = [None] * self.dim if cov is None else [math.sqrt(max(cov[i, i], 0.0)) for i in range(self.dim)]
         point = TrackPoint(t_ns=int(self.clock.t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sigma[0],
                            sigma_y=sigma[1], covariance=None if cov is None else cov[:2, :2])
@@ -210,15 +236,18 @@ class Smoother:
         return point
 
     def store_covariance(self, track: int, k: int) -> None:
-        """Keeps a new state's covariance: its marginal every ``covariance_every_s``, the last
-        one computed in between (the marginal costs more than the rest of an update)."""
+        """Keeps a new state's reported covariance: its marginal times the residual scale of
+        the window every ``covariance_every_s``, the last one computed in between (the
+        marginal costs more than the rest of an update)."""
         o = self.options
         if not o.compute_covariance:
             return
         t = self.clock.t(k)
         if self._last_covariance is None or t - self._last_covariance[0] >= o.covariance_every_s * 1e9 - 1:
-            self._last_covariance = (t, self.marginal(position_key(track, k)))
+            scale = self.residual_scale(track, k)
+            self._last_covariance = (t, self.marginal(position_key(track, k)) * scale, scale)
         self._covariances[(track, k)] = self._last_covariance[1]
+        self._scales[(track, k)] = self._last_covariance[2]
 
     def smoothed(self) -> list[TrackPoint]:
         """Every reported state's estimate in time order, after ``final_iterations`` more
