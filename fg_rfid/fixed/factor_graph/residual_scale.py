@@ -1,35 +1,45 @@
-"""The reported covariance's scale, from what the window's residuals show.
+"""The reported covariance: the solver's marginal made honest by what the residuals show.
 
-The solver's marginal assumes every read's phase error independent, of ``phase_sigma_rad``,
-and every pair link's of ``link_sigma_rad``. Multipath breaks both: it bends the phase of each
-antenna and carrier by an error that depends on where the tag is, so it changes only as the
-tag moves by a fraction of a wavelength; the reads of one run, tens a second, then share most
-of their error, and a second of them is worth a few independent reads, not a hundred.
+The marginal assumes every read's phase error independent, of ``phase_sigma_rad``, and every
+pair link's of ``link_sigma_rad``. Multipath breaks both. It bends the phase of each antenna
+and carrier by ``m(x)``, an error that depends on where the tag is, so it changes only as the
+tag moves by a fraction of a wavelength:
 
-The scale is the long-run variance of the whitened residuals ``e = r / sigma`` of the latest
-interval factors (their reads and links), estimated by batch means over clusters (the scalar
-form of a cluster-robust sandwich covariance): the reads of one run within one block of
-``BLOCK_S`` form a cluster, each link its own, and
+Correlated reads
+    The reads of one run, tens a second, share most of their error: a second of them is worth
+    a few independent reads, not a hundred. The marginal is scaled by the long-run variance of
+    the whitened residuals ``e = r / sigma`` of the latest interval factors (reads and links),
+    by batch means over clusters (the scalar form of a cluster-robust sandwich covariance):
+    the reads of one run within one block of ``BLOCK_S`` form a cluster, each link its own,
+    ``kappa = sum_c (sum_{i in c} e_i)^2 / (N - p)`` with ``N`` rows and ``p`` variables.
+    Independent errors of the assumed scale give 1; errors of ``s`` times it, correlated over
+    ``n`` reads of a block, ``s^2 n``. It may raise the model's sigma, never lower it: a fit's
+    residuals are smaller than its errors.
+Pair biases
+    What the residuals cannot show: a pair's phase difference biased by ``b = m_a - m_b``
+    where the tag is. A position explains it exactly ([P2] eq. 9-10: the hyperbola moves by
+    ``b``), so a tag standing still or walking slowly leaves no residual for it. Its scale does
+    show where the tag walks: ``m`` changes along the path, and each run's reads, blocked by
+    ``BLOCK_S``, see their block means move about the run's mean (its offset). For each pair,
+    the difference of its two antennas' block means on one carrier (their median square:
+    a moment the track lags the tag is no multipath), less their read noise (from the reads
+    within a reader dwell, where ``m`` does not change), estimates ``var(b)``; the window's estimates are averaged, each weighted by the path the track
+    walked in its window (a standing tag samples one ``m``), with a memory of
+    ``MEMORY_S``. The position error of pair biases of that variance is, with the pairs'
+    phase-difference gradients ``h_j = (4 pi / lambda) grad(d_a - d_b)`` as rows of ``H``,
+    ``var(b) (H'H)^-1``, added to the scaled marginal.
 
-    ``kappa = sum_c (sum_{i in c} e_i)^2 / (N - p)``
-
-with ``N`` rows and ``p`` the variables they estimate. Independent errors of the assumed
-scale give ``kappa = 1``; errors of ``s`` times that scale, correlated over ``n`` reads of a
-block, give ``s^2 n``: what dividing the reads' information by the effective number of
-independent reads costs. The reported covariance is the marginal times ``max(kappa, 1)``: the
-residuals of a fit are smaller than its errors (the offsets absorb each run's mean, the states
-the rest they can), so they may raise the model's sigma, never lower it.
-
-What the residuals cannot show stays out of the scale: an error that every read of a window
-shares in a way some position explains exactly (a reference tag's own multipath in its
-calibrated offsets, a tag held off the plane ``tag_height_m``) moves the track without leaving
-a residual.
+Reported covariance: ``kappa * marginal + var(b) (H'H)^-1`` (x, y). In the ideal case (white
+read noise) both terms vanish but the marginal. Left out: a reference tag's own multipath in
+the calibrated offsets, which shows in none of the moving tag's residuals.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -38,7 +48,10 @@ from numpy.typing import NDArray
 from fg_rfid import _kernels
 from fg_rfid.factors import MIN_RANGE_M, IntervalFactor
 from fg_rfid.fixed.factor_graph.intervals import StateClock
-from fg_rfid.fixed.factor_graph.options import TRACK_SHIFT
+from fg_rfid.fixed.factor_graph.options import DWELL_GAP_S, TRACK_SHIFT
+from fg_rfid.geometry import Geometry
+
+FloatArray = NDArray[np.float64]
 
 #: Length of a block of one run's reads (s): several decorrelation lengths of multipath at
 #: walking speed (the tag moves by half a wavelength, 0.16 m, in 0.1-0.3 s), well within a run
@@ -49,24 +62,56 @@ BLOCK_S = 1.0
 WINDOW_S = 4.0
 #: Fewest rows that make a scale; fewer keep the model's covariance.
 MIN_ROWS = 30
+#: Fewest reads of a block whose mean enters a pair's bias estimate.
+MIN_BLOCK_READS = 5
+#: Memory of the pair-bias variance (s): a visitor's stop at an exhibit is shorter; the room's
+#: multipath does not change.
+MEMORY_S = 60.0
 
+#: Median of chi-square with one degree of freedom.
+MEDIAN_CHI2 = 0.4549
 _INDEX_MASK = (1 << TRACK_SHIFT) - 1
 _NO_ROWS = np.zeros((0, 0))
 _NOTHING = np.zeros(0)
 
 
+@dataclass
+class _WindowReads:
+    """The window's read rows: whitened and raw residuals, run, carrier, antenna, time."""
+
+    e: FloatArray
+    r: FloatArray
+    run: NDArray[np.int64]
+    carrier: NDArray[np.int64]
+    antenna: NDArray[np.int64]
+    t_s: FloatArray
+
+
 class ResidualScale:
-    """The latest interval factors of each track, and the scale their residuals give.
+    """The latest interval factors of each track, and the reported covariance they give.
 
     Args:
         clock: the states' times.
         lag_s: the solver's fixed lag (``None``: it keeps everything).
+        geometry: the antennas (``antennas``: port -> (x, y, z)) and their ``pairs``.
+        plane_z: the tag's plane (the height of 2-D states).
+        dim: the states' dimension (2 or 3).
     """
 
-    def __init__(self, clock: StateClock, lag_s: float | None):
+    def __init__(self, clock: StateClock, lag_s: float | None, geometry: Geometry, plane_z: float, dim: int):
         self.clock = clock
         self.window_ns = int(1e9 * (WINDOW_S if lag_s is None else min(WINDOW_S, 0.5 * lag_s)))
+        ports = sorted(geometry.antennas)
+        self.antennas = np.array([geometry.antennas[p] for p in ports], dtype=float)
+        self.plane_z = float(plane_z)
+        # what an interval row holds of its antenna: its position in the states' coordinates,
+        # and for 2-D states the squared height of the plane above it
+        self._row_xyz = self.antennas[:, :dim]
+        self._row_plane_sq = (self.plane_z - self.antennas[:, 2]) ** 2 if dim == 2 else np.zeros(len(ports))
+        self.pairs = [(ports.index(a), ports.index(b)) for a, b in geometry.pairs]
         self._factors: deque[tuple[int, int, IntervalFactor]] = deque()  # (track, interval start ns, factor)
+        #: The pair-bias variance's running sums: (weight, weighted variance, time of the latest, ns).
+        self._bias: tuple[float, float, int | None] = (0.0, 0.0, None)
 
     def add(self, factors: Iterable[object]) -> None:
         """Keeps the interval factors among a solver update's factors."""
@@ -79,63 +124,190 @@ class ResidualScale:
         """Forgets every factor (the solver that held their variables is gone)."""
         self._factors.clear()
 
-    def inflation(self, track: int, t_ns: int, value: Callable[[int], NDArray[np.float64]]) -> float:
-        """``max(kappa, 1)`` over ``track``'s factors of the window before ``t_ns`` (see the module).
+    @property
+    def bias_variance(self) -> float:
+        """The pairs' phase-difference bias variance (rad^2) the residuals have shown so far."""
+        weight, total, _ = self._bias
+        # each window's estimate is unbiased (its read noise subtracted), so it may be negative
+        return max(total / weight, 0.0) if weight > 0.0 else 0.0
+
+    def honesty(self, track: int, t_ns: int, position: FloatArray, value: Callable[[int], FloatArray]
+                ) -> tuple[float, FloatArray]:
+        """What the residuals add to the marginal of ``track``'s state at ``t_ns`` (see the
+        module): the scale ``kappa`` of the marginal and the pairs' bias covariance (x, y).
 
         Args:
-            track: the track whose states the covariance is of.
-            t_ns: the newest state's time.
+            track: the track whose state it is.
+            t_ns: the state's time (the newest).
+            position: the state's position estimate.
             value: a variable's current estimate by key.
         """
         while self._factors and self._factors[0][1] < t_ns - 2 * self.window_ns:
             self._factors.popleft()
-        values: dict[int, NDArray[np.float64]] = {}
-        sums: dict[tuple[int, int], float] = {}
-        squares, n_rows, variables = 0.0, 0, 0
-        for owner, start_ns, factor in self._factors:
-            if owner != track or not t_ns - self.window_ns <= start_ns < t_ns:
-                continue
-            e, runs, is_link = _whitened(factor, values, value)
+        window = [(start, f) for owner, start, f in self._factors
+                  if owner == track and t_ns - self.window_ns <= start < t_ns]
+        values: dict[int, FloatArray] = {}
+        for _, factor in window:
             for key in factor.keys:
                 if key not in values:
                     values[key] = value(key)
-                    variables += values[key].size
-            block = int((start_ns - self.clock.origin_ns) // int(BLOCK_S * 1e9))
-            for run, total in zip(*_run_sums(runs[~is_link], e[~is_link])):
-                sums[(run, block)] = sums.get((run, block), 0.0) + total
-            squares += float(np.sum(e[is_link] ** 2))
-            n_rows += e.size
+        kappa, reads, kappas = self._scale(window, values)
+        walked = self._walked(window, values)
+        if reads is not None:
+            self._learn_bias(t_ns, reads, walked)
+        var_b = self.bias_variance
+        if var_b <= 0.0 or not kappas.size:
+            return kappa, np.zeros((2, 2))
+        wave = float(np.mean(kappas))  # 4 pi / lambda
+        # the pairs pin the position over about a block, in which the tag meets a new draw of
+        # the biases every half wavelength it walks (the reflected path then changes by up to
+        # a wavelength): their mean over the block is what moves the position
+        draws = 1.0 + walked * BLOCK_S / (self.window_ns * 1e-9) / (0.5 * 4.0 * math.pi / wave)
+        return kappa, var_b / draws * self._pair_geometry(position, wave, reads)
+
+    # -- the scale of the marginal ------------------------------------------------------
+
+    def _scale(self, window: Sequence[tuple[int, IntervalFactor]], values: dict[int, FloatArray]
+               ) -> tuple[float, _WindowReads | None, FloatArray]:
+        """``max(kappa, 1)``, the window's reads and their ``4 pi / lambda``."""
+        parts, link_squares, n_rows = [], 0.0, 0
+        variables = sum(v.size for v in values.values())
+        for start_ns, factor in window:
+            rows = factor.rows
+            r, sigma, run = _raw_rows(factor, values)
+            is_read = rows.kind[: r.size] == _kernels.READ
+            is_link = rows.kind[: r.size] == _kernels.LINK
+            e = r / sigma
+            link_squares += float(np.sum(e[is_link] ** 2))
+            n_rows += int(np.count_nonzero(is_read | is_link))
+            n = rows.n_reads
+            t_s = (start_ns - self.clock.origin_ns) * 1e-9 + rows.alpha[:n] * self.clock.dt_s
+            parts.append((e[:n], r[:n], run[:n], np.round(rows.kappa[:n] * 1e3).astype(np.int64),
+                          self._antenna_of(rows.antenna[:n], rows.plane_sq[:n]), t_s))
+        if not parts:
+            return 1.0, None, _NOTHING
+        reads = _WindowReads(*(np.concatenate(column) for column in zip(*parts)))
+        kappas = reads.carrier * 1e-3
         if n_rows < MIN_ROWS or n_rows <= variables:
-            return 1.0
-        kappa = (sum(s * s for s in sums.values()) + squares) / (n_rows - variables)
-        return max(kappa, 1.0)
+            return 1.0, reads, kappas
+        block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
+        _, cluster = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True)
+        sums = np.bincount(cluster.ravel(), weights=reads.e)
+        kappa = (float(np.sum(sums**2)) + link_squares) / (n_rows - variables)
+        return max(kappa, 1.0), reads, kappas
+
+    def _antenna_of(self, xy: FloatArray, plane_sq: FloatArray) -> NDArray[np.int64]:
+        """Index of each read's antenna (the rows carry its position, not its port)."""
+        d = np.abs(xy[:, None, :] - self._row_xyz[None, :, :]).sum(axis=2)
+        d += np.abs(plane_sq[:, None] - self._row_plane_sq[None, :])
+        return np.argmin(d, axis=1)
+
+    # -- the pair biases -----------------------------------------------------------------
+
+    def _walked(self, window: Sequence[tuple[int, IntervalFactor]], values: dict[int, FloatArray]) -> float:
+        """The path the track walked over the window (m)."""
+        ends = {}
+        for _, factor in window:
+            ends[factor.keys[0]] = factor.keys[1]
+        return float(sum(np.linalg.norm(values[b][:2] - values[a][:2]) for a, b in ends.items()))
+
+    def _learn_bias(self, t_ns: int, reads: _WindowReads, walked_m: float) -> None:
+        """Adds the window's estimate of the pairs' bias variance, weighted by ``walked_m``."""
+        weight, total, last = self._bias
+        if last is not None:
+            fade = math.exp(-(t_ns - last) * 1e-9 / MEMORY_S)
+            weight, total = weight * fade, total * fade
+        estimate = self._window_bias(reads)
+        if estimate is not None and walked_m > 0.0:
+            weight, total = weight + walked_m, total + walked_m * estimate
+        self._bias = (weight, total, t_ns)
+
+    def _window_bias(self, reads: _WindowReads) -> float | None:
+        """``var(m_a - m_b)`` over the window's pairs, blocks and carriers: the squared
+        difference of the two antennas' block means about their runs' means, less the read
+        noise (``None``: no block of both antennas of a pair)."""
+        noise = _read_noise(reads)
+        block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
+        # each run's block means about the run's mean (the run's offset takes that mean)
+        means: dict[tuple[int, int, int], tuple[float, int]] = {}  # (antenna, carrier, block) -> (mean, n)
+        keys, at, counts = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True, return_counts=True)
+        at = at.ravel()
+        block_mean = np.bincount(at, weights=reads.r) / counts
+        first = np.zeros(keys.shape[1], dtype=np.int64)
+        first[at[::-1]] = np.arange(at.size)[::-1]
+        for run in np.unique(keys[0]).tolist():
+            mine = np.flatnonzero((keys[0] == run) & (counts >= MIN_BLOCK_READS))
+            if mine.size < 2:
+                continue
+            centred = block_mean[mine] - np.average(block_mean[mine], weights=counts[mine])
+            # the mean of R blocks removed leaves (R - 1) / R of their variance
+            inflate = math.sqrt(mine.size / (mine.size - 1))
+            for c, m in zip(mine.tolist(), (centred * inflate).tolist()):
+                i = first[c]
+                means[(int(reads.antenna[i]), int(reads.carrier[i]), int(keys[1, c]))] = (m, int(counts[c]))
+        squares, noises = [], []
+        for (antenna, carrier, b), (m_a, n_a) in means.items():
+            for pa, pb in self.pairs:
+                if antenna != pa:
+                    continue
+                other = means.get((pb, carrier, b))
+                if other is not None:
+                    m_b, n_b = other
+                    squares.append((m_a - m_b) ** 2)
+                    noises.append(noise * (1.0 / n_a + 1.0 / n_b))
+        if not squares:
+            return None
+        # the median (of a Gaussian difference's square: MEDIAN_CHI2 of its variance): a
+        # window whose track lagged the tag for a moment (a turn, a re-seed) shows large block
+        # means that are not the room's multipath
+        return float(np.median(squares)) / MEDIAN_CHI2 - float(np.mean(noises))
+
+    def _pair_geometry(self, position: FloatArray, kappa: float, reads: _WindowReads) -> FloatArray:
+        """``(H'H)^-1`` (x, y) of the pairs read in the window at ``position``."""
+        read = set(np.unique(reads.antenna).tolist())
+        rows = []
+        xyz = np.array([position[0], position[1], position[2] if position.size > 2 else self.plane_z], dtype=float)
+        for a, b in self.pairs:
+            if a in read and b in read:
+                rows.append(kappa * (self._range_gradient(xyz, a) - self._range_gradient(xyz, b)))
+        if not rows:
+            return np.zeros((2, 2))
+        h = np.array(rows)
+        return np.linalg.pinv(h.T @ h)
+
+    def _range_gradient(self, xyz: FloatArray, antenna: int) -> FloatArray:
+        """The gradient in (x, y) of the range from an antenna to the tag at ``xyz``."""
+        delta = xyz - self.antennas[antenna]
+        return delta[:2] / max(float(np.linalg.norm(delta)), MIN_RANGE_M)
 
 
-def _whitened(factor: IntervalFactor, values: dict[int, NDArray[np.float64]],
-              value: Callable[[int], NDArray[np.float64]]) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
-    """The factor's read and link rows whitened (``r / sigma``, no robust weight) at the
-    current estimate, each read's run (offset key) and which rows are links."""
+def _raw_rows(factor: IntervalFactor, values: dict[int, FloatArray]) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """The factor's rows unweighted (``r``, no robust weight) at the current estimate, their
+    sigmas, and each row's first offset key (a read's run; -1 without)."""
     rows = factor.rows
-    n_states = 4 if rows.n_dwells else 2
-    parts = []
-    for i, key in enumerate(factor.keys):
-        if n_states == 4 and i in (2, 3):
-            parts.append(np.zeros(rows.dim))  # the velocities enter only the dwell rows, not used
-            continue
-        if key not in values:
-            values[key] = value(key)
-        parts.append(np.atleast_1d(values[key]))
-    x = np.concatenate(parts)
+    x = np.concatenate([np.atleast_1d(values[key]) for key in factor.keys])
     states, offsets = rows.local_columns
     r = _kernels.interval_rows(x, rows.kind, rows.alpha, rows.antenna, rows.plane_sq, rows.kappa, rows.measured,
                                _NOTHING, states, offsets, rows.wrap_rad, MIN_RANGE_M, _kernels.GAUSSIAN, 1.0,
                                _NO_ROWS, _NO_ROWS, _NOTHING)
-    used = rows.kind != _kernels.DWELL
+    n_states = 4 if rows.n_dwells else 2
     offset_keys = np.array(factor.keys[n_states:] + [-1], dtype=np.int64)
-    return (r / factor.sigma)[used], offset_keys[rows.offsets[used, 0]], (rows.kind == _kernels.LINK)[used]
+    return r, factor.sigma, offset_keys[rows.offsets[:, 0]]
 
 
-def _run_sums(runs: NDArray[np.int64], e: NDArray[np.float64]) -> tuple[list[int], list[float]]:
-    """Sums of ``e`` by run."""
-    keys, at = np.unique(runs, return_inverse=True)
-    return keys.tolist(), np.bincount(at, weights=e, minlength=keys.size).tolist()
+def _read_noise(reads: _WindowReads) -> float:
+    """The reads' phase noise variance: half the mean squared difference of consecutive reads
+    of one run within a reader dwell, where the tag moves by a fraction of a millimetre and
+    ``m`` does not change; without such reads (sparse reads), their variance about their
+    run's mean in each block, which counts the multipath within a block as noise too."""
+    order = np.lexsort((reads.t_s, reads.run))
+    run, t, r = reads.run[order], reads.t_s[order], reads.r[order]
+    near = (run[1:] == run[:-1]) & (np.diff(t) < DWELL_GAP_S)
+    if near.any():
+        return 0.5 * float(np.mean(np.diff(r)[near] ** 2))
+    block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
+    _, at, counts = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True, return_counts=True)
+    at = at.ravel()
+    mean = np.bincount(at, weights=reads.r) / counts
+    spread = np.sum((reads.r - mean[at]) ** 2)
+    return float(spread / max(reads.r.size - counts.size, 1))

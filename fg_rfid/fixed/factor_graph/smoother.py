@@ -22,7 +22,7 @@ from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
 from fg_rfid.fixed.factor_graph.residual_scale import ResidualScale
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import position_key
-from fg_rfid.geometry import Area
+from fg_rfid.geometry import Area, Geometry
 
 
 class Smoother:
@@ -32,9 +32,10 @@ class Smoother:
         clock: the states' times.
         dim: the states' dimension (2 or 3).
         options: ``backend``, ``lag_s``, the relinearisation, covariance and history settings.
+        geometry: the antennas and pairs (the geometry of the pairs' biases, :mod:`.residual_scale`).
     """
 
-    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions):
+    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions, geometry: Geometry):
         self.clock = clock
         self.dim = dim
         self.options = options
@@ -43,9 +44,12 @@ class Smoother:
         self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
         self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
         self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # reported, of the states held
-        self._last_covariance: tuple[int, NDArray[np.float64], float] | None = None  # (t_ns, covariance, scale)
-        self._scales: dict[tuple[int, int], float] = {}  # the residual scale each reported covariance had
-        self._residuals = ResidualScale(clock, options.lag_s)
+        self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
+        #: (track, k) -> what the residuals add to the state's marginal: its scale and the
+        #: pairs' bias covariance (:meth:`ResidualScale.honesty`), as when it was reported
+        self._honesty: dict[tuple[int, int], tuple[float, NDArray[np.float64]]] = {}
+        self._last_honesty: tuple[float, NDArray[np.float64]] | None = None
+        self._residuals = ResidualScale(clock, options.lag_s, geometry, float(geometry.tag_height_m), dim)
         #: Run -> its latest read (the current track's runs the solver holds): the offsets'
         #: timestamps, by which the fixed lag lets them go.
         self.live_runs: dict[int, int] = {}
@@ -125,9 +129,9 @@ class Smoother:
             self._owner.pop(k, None)
         self._states.clear()
         self._covariances.clear()
-        self._scales.clear()
+        self._honesty.clear()
         self._residuals.clear()
-        self._last_covariance = None
+        self._last_covariance = self._last_honesty = None
         self.live_runs = {}
         self._solver = None
 
@@ -168,7 +172,7 @@ class Smoother:
             elif self._owner.get(k, 0) is None:
                 del self._owner[k]
             self._covariances.pop((track, k), None)
-            self._scales.pop((track, k), None)
+            self._honesty.pop((track, k), None)
         for run in [run for run, t in self.live_runs.items() if t < cutoff]:
             del self.live_runs[run]
 
@@ -208,12 +212,22 @@ class Smoother:
             return np.array([self.offset(key)])
         return np.asarray(self.velocity(key) if kind == "v" else self.position(key), dtype=float)
 
-    def residual_scale(self, track: int, k: int) -> float:
-        """The factor by which the window's residuals scale the marginal of ``track``'s state
-        ``k`` (:mod:`.residual_scale`; 1 with ``scale_covariance`` off)."""
+    def reported_covariance(self, track: int, k: int) -> NDArray[np.float64]:
+        """``track``'s state ``k``'s covariance as reported: its marginal now, made honest by
+        what the window's residuals showed when the state entered (:mod:`.residual_scale`;
+        as the residuals show now for a state without one), or the marginal as it is with
+        ``scale_covariance`` off."""
+        key = position_key(track, k)
+        marginal = self.marginal(key)
         if not self.options.scale_covariance:
-            return 1.0
-        return self._residuals.inflation(track, int(self.clock.t(k)), self.value)
+            return marginal
+        honesty = self._honesty.get((track, k))
+        if honesty is None:
+            honesty = self._residuals.honesty(track, int(self.clock.t(k)), self.position(key), self.value)
+        scale, bias = honesty
+        cov = marginal * scale
+        cov[:2, :2] += bias
+        return cov
 
     def point(self, track: int, k: int, covariance: bool | None = None) -> TrackPoint:
         """A state's estimate as a point. ``covariance=True`` computes its reported covariance
@@ -224,8 +238,7 @@ class Smoother:
         if covariance is None:
             cov = self._covariances.get((track, k))
         elif covariance:
-            scale = self._scales.get((track, k))
-            cov = self.marginal(key) * (self.residual_scale(track, k) if scale is None else scale)
+            cov = self.reported_covariance(track, k)
         else:
             cov = None
         sigma = [None] * self.dim if cov is None else [math.sqrt(max(cov[i, i], 0.0)) for i in range(self.dim)]
@@ -244,10 +257,14 @@ class Smoother:
             return
         t = self.clock.t(k)
         if self._last_covariance is None or t - self._last_covariance[0] >= o.covariance_every_s * 1e9 - 1:
-            scale = self.residual_scale(track, k)
-            self._last_covariance = (t, self.marginal(position_key(track, k)) * scale, scale)
+            if o.scale_covariance:
+                key = position_key(track, k)
+                self._last_honesty = self._residuals.honesty(track, t, self.position(key), self.value)
+                self._honesty[(track, k)] = self._last_honesty
+            self._last_covariance = (t, self.reported_covariance(track, k))
+        elif self._last_honesty is not None:
+            self._honesty[(track, k)] = self._last_honesty
         self._covariances[(track, k)] = self._last_covariance[1]
-        self._scales[(track, k)] = self._last_covariance[2]
 
     def smoothed(self) -> list[TrackPoint]:
         """Every reported state's estimate in time order, after ``final_iterations`` more
