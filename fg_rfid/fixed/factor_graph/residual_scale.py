@@ -27,11 +27,18 @@ Pair biases
     walked in its window (a standing tag samples one ``m``), with a memory of
     ``MEMORY_S``. The position error of pair biases of that variance is, with the pairs'
     phase-difference gradients ``h_j = (4 pi / lambda) grad(d_a - d_b)`` as rows of ``H``,
-    ``var(b) (H'H)^-1``, added to the scaled marginal.
+    ``var(b) (H'H)^-1``. The tag meets a new draw of ``b`` every half wavelength it walks,
+    and the pairs pin its position over about a block: the mean over the draws of a block is
+    what moves it.
+Reference tags
+    The calibrated offset differences carry the reference tags' own pair biases: one draw
+    each, the same for the whole recording, so no residual of the moving tag shows them.
+    They come from the same room, so their variance is taken as ``var(b)``, divided among the
+    tags the offsets average (the setup's ``reference_tags``; none: offsets taken as
+    calibrated, no such term).
 
-Reported covariance: ``kappa * marginal + var(b) (H'H)^-1`` (x, y). In the ideal case (white
-read noise) both terms vanish but the marginal. Left out: a reference tag's own multipath in
-the calibrated offsets, which shows in none of the moving tag's residuals.
+Reported covariance: ``kappa * marginal + var(b) (1 / draws + 1 / n_ref) (H'H)^-1`` (x, y).
+With white read noise both added terms vanish and the marginal stays as it is.
 """
 
 from __future__ import annotations
@@ -57,6 +64,10 @@ FloatArray = NDArray[np.float64]
 #: walking speed (the tag moves by half a wavelength, 0.16 m, in 0.1-0.3 s), well within a run
 #: (``max_run_s``), whose offset absorbs the mean of its reads.
 BLOCK_S = 1.0
+#: Length of a block whose means sample the pairs' bias (s): about one decorrelation length
+#: at walking speed (a longer one averages the draws it holds), two reader cycles over the
+#: antennas (each antenna's dwell in it holds several reads).
+BIAS_BLOCK_S = 0.25
 #: Residuals of this much time before the newest state enter the scale (s; at most half the
 #: lag, so that every variable they touch is still held).
 WINDOW_S = 4.0
@@ -96,10 +107,13 @@ class ResidualScale:
         geometry: the antennas (``antennas``: port -> (x, y, z)) and their ``pairs``.
         plane_z: the tag's plane (the height of 2-D states).
         dim: the states' dimension (2 or 3).
+        reference_tags: how many reference tags the calibrated offsets come from.
     """
 
-    def __init__(self, clock: StateClock, lag_s: float | None, geometry: Geometry, plane_z: float, dim: int):
+    def __init__(self, clock: StateClock, lag_s: float | None, geometry: Geometry, plane_z: float, dim: int,
+                 reference_tags: int = 0):
         self.clock = clock
+        self.reference_share = 1.0 / reference_tags if reference_tags > 0 else 0.0
         self.window_ns = int(1e9 * (WINDOW_S if lag_s is None else min(WINDOW_S, 0.5 * lag_s)))
         ports = sorted(geometry.antennas)
         self.antennas = np.array([geometry.antennas[p] for p in ports], dtype=float)
@@ -159,11 +173,11 @@ class ResidualScale:
         if var_b <= 0.0 or not kappas.size:
             return kappa, np.zeros((2, 2))
         wave = float(np.mean(kappas))  # 4 pi / lambda
-        # the pairs pin the position over about a block, in which the tag meets a new draw of
-        # the biases every half wavelength it walks (the reflected path then changes by up to
-        # a wavelength): their mean over the block is what moves the position
+        # a new draw of the tag's biases every half wavelength it walks (the reflected path then
+        # changes by up to a wavelength) over the block that pins the position
         draws = 1.0 + walked * BLOCK_S / (self.window_ns * 1e-9) / (0.5 * 4.0 * math.pi / wave)
-        return kappa, var_b / draws * self._pair_geometry(position, wave, reads)
+        share = 1.0 / draws + self.reference_share
+        return kappa, var_b * share * self._pair_geometry(position, wave, reads)
 
     # -- the scale of the marginal ------------------------------------------------------
 
@@ -227,7 +241,7 @@ class ResidualScale:
         difference of the two antennas' block means about their runs' means, less the read
         noise (``None``: no block of both antennas of a pair)."""
         noise = _read_noise(reads)
-        block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
+        block = np.floor(reads.t_s / BIAS_BLOCK_S).astype(np.int64)
         # each run's block means about the run's mean (the run's offset takes that mean)
         means: dict[tuple[int, int, int], tuple[float, int]] = {}  # (antenna, carrier, block) -> (mean, n)
         keys, at, counts = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True, return_counts=True)

@@ -33,9 +33,11 @@ class Smoother:
         dim: the states' dimension (2 or 3).
         options: ``backend``, ``lag_s``, the relinearisation, covariance and history settings.
         geometry: the antennas and pairs (the geometry of the pairs' biases, :mod:`.residual_scale`).
+        reference_tags: how many reference tags calibrate the offsets (their biases, ditto).
     """
 
-    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions, geometry: Geometry):
+    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions, geometry: Geometry,
+                 reference_tags: int = 0):
         self.clock = clock
         self.dim = dim
         self.options = options
@@ -49,7 +51,8 @@ class Smoother:
         #: pairs' bias covariance (:meth:`ResidualScale.honesty`), as when it was reported
         self._honesty: dict[tuple[int, int], tuple[float, NDArray[np.float64]]] = {}
         self._last_honesty: tuple[float, NDArray[np.float64]] | None = None
-        self._residuals = ResidualScale(clock, options.lag_s, geometry, float(geometry.tag_height_m), dim)
+        self._residuals = ResidualScale(clock, options.lag_s, geometry, float(geometry.tag_height_m), dim,
+                                        reference_tags)
         #: Run -> its latest read (the current track's runs the solver holds): the offsets'
         #: timestamps, by which the fixed lag lets them go.
         self.live_runs: dict[int, int] = {}

@@ -101,7 +101,7 @@ class FactorGraphTracker:
         self.windows = Windows(self.factors)
         #: The tag's latest RSSI: tells the pairs' hyperbolas from their mirror images.
         self.signal = SignalStrength(self.geometry)
-        self.smoother = Smoother(self.clock, o.state_dim, o, self.geometry)
+        self.smoother = Smoother(self.clock, o.state_dim, o, self.geometry, len(parsed.reference_tags or []))
         self.acquisition = Acquisition(self.epc, self.geometry, self.calibration, self.model, self.windows,
                                        self.clock, self.plane, o, self.wrap_rad, self.pattern, self.signal)
         self.turns = TurnWatcher(self.clock, self.plane, self.smoother, self.windows, self.geometry.pairs,
