@@ -100,7 +100,8 @@ constants), :mod:`.intervals` (time base, intervals, dwells), :mod:`.runs` (chan
 pair links), :mod:`.calibration` (reference-tag offsets), :mod:`.track_factors` (keys and
 factors), :mod:`.windows` (batch windows and their solver), :mod:`.seeding` (hyperbola and
 dwell seeds), :mod:`.acquisition`, :mod:`.turns`, :mod:`.sliding` (the native fixed-lag
-window), :mod:`.smoother` (the solver and its bookkeeping), :mod:`.tracker` (the streaming tracker) and :mod:`.offline` (a recording's
+window), :mod:`.smoother` (the solver and its bookkeeping), :mod:`.residual_scale` (the reported
+covariance: the marginal made honest by the residuals, against multipath), :mod:`.tracker` (the streaming tracker) and :mod:`.offline` (a recording's
 smoothed track). Where the
 time goes: ``comparisons/results/fixed_fg/README.md``.
 """

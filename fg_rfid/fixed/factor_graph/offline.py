@@ -28,7 +28,8 @@ def track_factor_graph(recording: FixedRecording, **options: Any) -> TrackResult
 
     Returns:
         One position per state (``state_rate_hz``) of every track, in the antennas' world frame,
-        with 1-sigma uncertainties; ``runtime_s`` is the tracking time without file reading.
+        with 1-sigma uncertainties (the solver's marginals made honest by what the residuals show,
+        :mod:`.residual_scale`); ``runtime_s`` is the tracking time without file reading.
 
     Raises:
         EstimationError: a bad option, or reads that never support a track.

@@ -20,16 +20,16 @@ Pair biases
     where the tag is. A position explains it exactly ([P2] eq. 9-10: the hyperbola moves by
     ``b``), so a tag standing still or walking slowly leaves no residual for it. Its scale does
     show where the tag walks: ``m`` changes along the path, and each run's reads, blocked by
-    ``BLOCK_S``, see their block means move about the run's mean (its offset). For each pair,
-    the difference of its two antennas' block means on one carrier (their median square:
-    a moment the track lags the tag is no multipath), less their read noise (from the reads
-    within a reader dwell, where ``m`` does not change), estimates ``var(b)``; the window's estimates are averaged, each weighted by the path the track
-    walked in its window (a standing tag samples one ``m``), with a memory of
-    ``MEMORY_S``. The position error of pair biases of that variance is, with the pairs'
+    ``BIAS_BLOCK_S``, see their block means move about the run's mean (its offset). For each
+    pair, the difference of its two antennas' block means on one carrier (their median
+    square: a moment the track lags the tag is no multipath), less their read noise (from
+    the reads within a reader dwell, where ``m`` does not change), estimates ``var(b)``; the
+    windows' estimates are averaged, each weighted by the path the track walked in its window
+    (a standing tag samples one ``m``), with a memory of ``MEMORY_S``. The position error of pair biases of that variance is, with the pairs'
     phase-difference gradients ``h_j = (4 pi / lambda) grad(d_a - d_b)`` as rows of ``H``,
     ``var(b) (H'H)^-1``. The tag meets a new draw of ``b`` every half wavelength it walks,
-    and the pairs pin its position over about a block: the mean over the draws of a block is
-    what moves it.
+    and the pairs pin its position over about ``BLOCK_S``: the mean of the draws it meets
+    there is what moves it.
 Reference tags
     The calibrated offset differences carry the reference tags' own pair biases: one draw
     each, the same for the whole recording, so no residual of the moving tag shows them.
