@@ -57,14 +57,16 @@ def _honesty(scale: ResidualScale, values: dict[int, np.ndarray]) -> tuple[float
 
 
 def test_white_read_noise_keeps_the_marginal():
-    for seed in range(3):
+    kappas, biases = [], []
+    for seed in range(6):
         scale, values = _window(0.0, seed, walk_m_s=1.0)
-        kappa, _ = _honesty(scale, values)
-        # 16 clusters (4 runs, 4 blocks): the batch means' estimate is good to about a third
-        assert kappa < 1.8
-        # a pair's block means differ by their read noise only (its variance subtracted):
-        # a bias of a few hundredths of a radian at most, against 0.15 rad a read
-        assert scale.bias_variance < 0.03**2
+        kappas.append(_honesty(scale, values)[0])
+        biases.append(scale.bias_variance)
+    # one window: 16 clusters (4 runs, 4 blocks) and 32 pairs of block means, so each estimate
+    # scatters by about a third (kappa) and by the block means' read noise (the bias: 0.15 rad
+    # a read, 15 reads a block); the multipath below gives 0.3 rad and a hundred times kappa
+    assert max(kappas) < 2.2 and np.mean(kappas) < 1.5
+    assert max(biases) < 0.005 and np.mean(biases) < 0.002
 
 
 def test_slow_multipath_scales_the_marginal_and_adds_the_pair_bias():
