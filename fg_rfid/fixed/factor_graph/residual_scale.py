@@ -86,6 +86,17 @@ _NO_ROWS = np.zeros((0, 0))
 _NOTHING = np.zeros(0)
 
 
+@dataclass(frozen=True)
+class _FactorReads:
+    """What a factor's rows say of its reads, apart from the estimate (made once per factor)."""
+
+    carrier: NDArray[np.int64]  # 4 pi / lambda, in thousandths
+    antenna: NDArray[np.int64]
+    t_s: FloatArray
+    is_link: NDArray[np.bool_]  # of the factor's rows
+    n_rows: int  # its reads and links
+
+
 @dataclass
 class _WindowReads:
     """The window's read rows: whitened and raw residuals, run, carrier, antenna, time."""
@@ -123,7 +134,8 @@ class ResidualScale:
         self._row_xyz = self.antennas[:, :dim]
         self._row_plane_sq = (self.plane_z - self.antennas[:, 2]) ** 2 if dim == 2 else np.zeros(len(ports))
         self.pairs = [(ports.index(a), ports.index(b)) for a, b in geometry.pairs]
-        self._factors: deque[tuple[int, int, IntervalFactor]] = deque()  # (track, interval start ns, factor)
+        #: (track, interval start ns, factor, its reads)
+        self._factors: deque[tuple[int, int, IntervalFactor, _FactorReads]] = deque()
         #: The pair-bias variance's running sums: (weight, weighted variance, time of the latest, ns).
         self._bias: tuple[float, float, int | None] = (0.0, 0.0, None)
 
@@ -132,7 +144,16 @@ class ResidualScale:
         for factor in factors:
             if isinstance(factor, IntervalFactor):
                 index = gtsam.Symbol(factor.keys[0]).index()
-                self._factors.append((index >> TRACK_SHIFT, self.clock.t(index & _INDEX_MASK), factor))
+                start_ns = self.clock.t(index & _INDEX_MASK)
+                rows, n = factor.rows, factor.rows.n_reads
+                reads = _FactorReads(
+                    carrier=np.round(rows.kappa[:n] * 1e3).astype(np.int64),
+                    antenna=self._antenna_of(rows.antenna[:n], rows.plane_sq[:n]),
+                    t_s=(start_ns - self.clock.origin_ns) * 1e-9 + rows.alpha[:n] * self.clock.dt_s,
+                    is_link=rows.kind == _kernels.LINK,
+                    n_rows=int(np.count_nonzero(rows.kind != _kernels.DWELL)),
+                )
+                self._factors.append((index >> TRACK_SHIFT, start_ns, factor, reads))
 
     def clear(self) -> None:
         """Forgets every factor (the solver that held their variables is gone)."""
@@ -158,10 +179,10 @@ class ResidualScale:
         """
         while self._factors and self._factors[0][1] < t_ns - 2 * self.window_ns:
             self._factors.popleft()
-        window = [(start, f) for owner, start, f in self._factors
+        window = [(f, reads) for owner, start, f, reads in self._factors
                   if owner == track and t_ns - self.window_ns <= start < t_ns]
         values: dict[int, FloatArray] = {}
-        for _, factor in window:
+        for factor, _ in window:
             for key in factor.keys:
                 if key not in values:
                     values[key] = value(key)
@@ -181,23 +202,18 @@ class ResidualScale:
 
     # -- the scale of the marginal ------------------------------------------------------
 
-    def _scale(self, window: Sequence[tuple[int, IntervalFactor]], values: dict[int, FloatArray]
+    def _scale(self, window: Sequence[tuple[IntervalFactor, _FactorReads]], values: dict[int, FloatArray]
                ) -> tuple[float, _WindowReads | None, FloatArray]:
         """``max(kappa, 1)``, the window's reads and their ``4 pi / lambda``."""
         parts, link_squares, n_rows = [], 0.0, 0
         variables = sum(v.size for v in values.values())
-        for start_ns, factor in window:
-            rows = factor.rows
+        for factor, known in window:
             r, sigma, run = _raw_rows(factor, values)
-            is_read = rows.kind[: r.size] == _kernels.READ
-            is_link = rows.kind[: r.size] == _kernels.LINK
             e = r / sigma
-            link_squares += float(np.sum(e[is_link] ** 2))
-            n_rows += int(np.count_nonzero(is_read | is_link))
-            n = rows.n_reads
-            t_s = (start_ns - self.clock.origin_ns) * 1e-9 + rows.alpha[:n] * self.clock.dt_s
-            parts.append((e[:n], r[:n], run[:n], np.round(rows.kappa[:n] * 1e3).astype(np.int64),
-                          self._antenna_of(rows.antenna[:n], rows.plane_sq[:n]), t_s))
+            link_squares += float(np.sum(e[known.is_link] ** 2))
+            n_rows += known.n_rows
+            n = factor.rows.n_reads
+            parts.append((e[:n], r[:n], run[:n], known.carrier, known.antenna, known.t_s))
         if not parts:
             return 1.0, None, _NOTHING
         reads = _WindowReads(*(np.concatenate(column) for column in zip(*parts)))
@@ -205,8 +221,8 @@ class ResidualScale:
         if n_rows < MIN_ROWS or n_rows <= variables:
             return 1.0, reads, kappas
         block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
-        _, cluster = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True)
-        sums = np.bincount(cluster.ravel(), weights=reads.e)
+        _, cluster, _ = _clusters(reads.run, block)
+        sums = np.bincount(cluster, weights=reads.e)
         kappa = (float(np.sum(sums**2)) + link_squares) / (n_rows - variables)
         return max(kappa, 1.0), reads, kappas
 
@@ -218,10 +234,10 @@ class ResidualScale:
 
     # -- the pair biases -----------------------------------------------------------------
 
-    def _walked(self, window: Sequence[tuple[int, IntervalFactor]], values: dict[int, FloatArray]) -> float:
+    def _walked(self, window: Sequence[tuple[IntervalFactor, _FactorReads]], values: dict[int, FloatArray]) -> float:
         """The path the track walked over the window (m)."""
         ends = {}
-        for _, factor in window:
+        for factor, _ in window:
             ends[factor.keys[0]] = factor.keys[1]
         return float(sum(np.linalg.norm(values[b][:2] - values[a][:2]) for a, b in ends.items()))
 
@@ -244,8 +260,7 @@ class ResidualScale:
         block = np.floor(reads.t_s / BIAS_BLOCK_S).astype(np.int64)
         # each run's block means about the run's mean (the run's offset takes that mean)
         means: dict[tuple[int, int, int], tuple[float, int]] = {}  # (antenna, carrier, block) -> (mean, n)
-        keys, at, counts = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True, return_counts=True)
-        at = at.ravel()
+        keys, at, counts = _clusters(reads.run, block)
         block_mean = np.bincount(at, weights=reads.r) / counts
         first = np.zeros(keys.shape[1], dtype=np.int64)
         first[at[::-1]] = np.arange(at.size)[::-1]
@@ -320,8 +335,18 @@ def _read_noise(reads: _WindowReads) -> float:
     if near.any():
         return 0.5 * float(np.mean(np.diff(r)[near] ** 2))
     block = np.floor(reads.t_s / BLOCK_S).astype(np.int64)
-    _, at, counts = np.unique(np.stack([reads.run, block]), axis=1, return_inverse=True, return_counts=True)
-    at = at.ravel()
+    _, at, counts = _clusters(reads.run, block)
     mean = np.bincount(at, weights=reads.r) / counts
     spread = np.sum((reads.r - mean[at]) ** 2)
     return float(spread / max(reads.r.size - counts.size, 1))
+
+
+def _clusters(run: NDArray[np.int64], block: NDArray[np.int64]
+              ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The distinct (run, block) of the reads (2, clusters), each read's cluster and the
+    clusters' sizes (``np.unique`` of the pairs, on one integer key: its ``axis`` is slow)."""
+    runs, run_at = np.unique(run, return_inverse=True)
+    low = int(block.min()) if block.size else 0
+    span = (int(block.max()) - low + 1) if block.size else 1
+    key, at, counts = np.unique(run_at.ravel() * span + (block - low), return_inverse=True, return_counts=True)
+    return np.stack([runs[key // span], key % span + low]), at.ravel(), counts
