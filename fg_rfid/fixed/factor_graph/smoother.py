@@ -1,7 +1,8 @@
 """The incremental solver (the native fixed-lag window of :mod:`.sliding`, or iSAM2 and GTSAM's
 fixed-lag smoother over it) and its bookkeeping: the states it holds and which track reports
 each, the estimates of the states that left the window, the live runs' timestamps and the
-cached marginal covariances."""
+reported covariances: the marginals scaled by what the window's residuals show
+(:mod:`.residual_scale`)."""
 
 from __future__ import annotations
 
@@ -18,9 +19,10 @@ from fg_rfid.estimate import TrackPoint
 from fg_rfid.factors import IntervalFactor
 from fg_rfid.fixed.factor_graph.intervals import StateClock
 from fg_rfid.fixed.factor_graph.options import LINEAR_THRESHOLD, TrackerOptions
+from fg_rfid.fixed.factor_graph.residual_scale import ResidualScale
 from fg_rfid.fixed.factor_graph.sliding import IndeterminateSystem, SlidingWindow
 from fg_rfid.fixed.factor_graph.track_factors import position_key
-from fg_rfid.geometry import Area
+from fg_rfid.geometry import Area, Geometry
 
 
 class Smoother:
@@ -30,9 +32,12 @@ class Smoother:
         clock: the states' times.
         dim: the states' dimension (2 or 3).
         options: ``backend``, ``lag_s``, the relinearisation, covariance and history settings.
+        geometry: the antennas and pairs (the geometry of the pairs' biases, :mod:`.residual_scale`).
+        reference_tags: how many reference tags calibrate the offsets (their biases, ditto).
     """
 
-    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions):
+    def __init__(self, clock: StateClock, dim: int, options: TrackerOptions, geometry: Geometry,
+                 reference_tags: int = 0):
         self.clock = clock
         self.dim = dim
         self.options = options
@@ -40,8 +45,14 @@ class Smoother:
         self._states: deque[tuple[int, int]] = deque()  # (track, k) the solver holds, oldest first
         self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
         self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
-        self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # of the states held
+        self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # reported, of the states held
         self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
+        #: (track, k) -> what the residuals add to the state's marginal: its scale and the
+        #: pairs' bias covariance (:meth:`ResidualScale.honesty`), as when it was reported
+        self._honesty: dict[tuple[int, int], tuple[float, NDArray[np.float64]]] = {}
+        self._last_honesty: tuple[float, NDArray[np.float64]] | None = None
+        self._residuals = ResidualScale(clock, options.lag_s, geometry, float(geometry.tag_height_m), dim,
+                                        reference_tags)
         #: Run -> its latest read (the current track's runs the solver holds): the offsets'
         #: timestamps, by which the fixed lag lets them go.
         self.live_runs: dict[int, int] = {}
@@ -109,6 +120,8 @@ class Smoother:
                 raise
             self._drop_solver()
             return False
+        if self.options.compute_covariance and self.options.scale_covariance:
+            self._residuals.add(factors)
         return True
 
     def _drop_solver(self) -> None:
@@ -119,7 +132,9 @@ class Smoother:
             self._owner.pop(k, None)
         self._states.clear()
         self._covariances.clear()
-        self._last_covariance = None
+        self._honesty.clear()
+        self._residuals.clear()
+        self._last_covariance = self._last_honesty = None
         self.live_runs = {}
         self._solver = None
 
@@ -165,6 +180,7 @@ class Smoother:
             elif self._owner.get(k, 0) is None:
                 del self._owner[k]
             self._covariances.pop((track, k), None)
+            self._honesty.pop((track, k), None)
         for run in [run for run, t in self.live_runs.items() if t < cutoff]:
             del self.live_runs[run]
 
@@ -197,16 +213,42 @@ class Smoother:
         isam = self._solver if self.options.lag_s is None else self._solver.getISAM2()
         return np.asarray(isam.marginalCovariance(key))
 
+    def value(self, key: int) -> NDArray[np.float64]:
+        """The estimate of any variable (position, velocity or offset) as a vector."""
+        kind = chr(gtsam.Symbol(key).chr())
+        if kind == "c":
+            return np.array([self.offset(key)])
+        return np.asarray(self.velocity(key) if kind == "v" else self.position(key), dtype=float)
+
+    def reported_covariance(self, track: int, k: int) -> NDArray[np.float64]:
+        """``track``'s state ``k``'s covariance as reported: its marginal now, made honest by
+        what the window's residuals showed when the state entered (:mod:`.residual_scale`;
+        as the residuals show now for a state without one), or the marginal as it is with
+        ``scale_covariance`` off."""
+        key = position_key(track, k)
+        marginal = self.marginal(key)
+        if not self.options.scale_covariance:
+            return marginal
+        honesty = self._honesty.get((track, k))
+        if honesty is None:
+            honesty = self._residuals.honesty(track, int(self.clock.t(k)), self.position(key), self.value)
+        scale, bias = honesty
+        cov = marginal * scale
+        cov[:2, :2] += bias
+        return cov
+
     def point(self, track: int, k: int, covariance: bool | None = None) -> TrackPoint:
-        """A state's estimate as a point. ``covariance=True`` computes its marginal covariance
-        now; ``None`` takes the one stored when the state entered the graph (see
-        ``covariance_every_s``); ``False`` none."""
+        """A state's estimate as a point. ``covariance=True`` computes its reported covariance
+        (the marginal times the residual scale) now; ``None`` takes the one stored when the
+        state entered the graph (see ``covariance_every_s``); ``False`` none."""
         key = position_key(track, k)
         p = self.position(key)
         if covariance is None:
             cov = self._covariances.get((track, k))
+        elif covariance:
+            cov = self.reported_covariance(track, k)
         else:
-            cov = self.marginal(key) if covariance else None
+            cov = None
         sigma = [None] * self.dim if cov is None else [math.sqrt(max(cov[i, i], 0.0)) for i in range(self.dim)]
         point = TrackPoint(t_ns=int(self.clock.t(k)), x=float(p[0]), y=float(p[1]), sigma_x=sigma[0],
                            sigma_y=sigma[1], covariance=None if cov is None else cov[:2, :2])
@@ -215,14 +257,21 @@ class Smoother:
         return point
 
     def store_covariance(self, track: int, k: int) -> None:
-        """Keeps a new state's covariance: its marginal every ``covariance_every_s``, the last
-        one computed in between (the marginal costs more than the rest of an update)."""
+        """Keeps a new state's reported covariance: its marginal times the residual scale of
+        the window every ``covariance_every_s``, the last one computed in between (the
+        marginal costs more than the rest of an update)."""
         o = self.options
         if not o.compute_covariance:
             return
         t = self.clock.t(k)
         if self._last_covariance is None or t - self._last_covariance[0] >= o.covariance_every_s * 1e9 - 1:
-            self._last_covariance = (t, self.marginal(position_key(track, k)))
+            if o.scale_covariance:
+                key = position_key(track, k)
+                self._last_honesty = self._residuals.honesty(track, t, self.position(key), self.value)
+                self._honesty[(track, k)] = self._last_honesty
+            self._last_covariance = (t, self.reported_covariance(track, k))
+        elif self._last_honesty is not None:
+            self._honesty[(track, k)] = self._last_honesty
         self._covariances[(track, k)] = self._last_covariance[1]
 
     def smoothed(self) -> list[TrackPoint]:
