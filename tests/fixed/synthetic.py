@@ -123,3 +123,23 @@ def write_recording(path, reads, simulated, reference=None):
         out.declare(READS)
         for m in messages:
             out.write(READS, m)
+
+
+def smoothed_errors(tracker, sim):
+    """The times of ``tracker``'s smoothed states and their position errors against ``sim``'s truth."""
+    points = tracker.smoothed()
+    t = np.array([p.t_ns for p in points])
+    xy = np.array([[p.x, p.y] for p in points])
+    return t, np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
+
+
+def track_simulation(sim, reads=None):
+    """The factor-graph tracker over ``reads`` (default: every read of the simulation) of the
+    simulation's target, all pushed at once; returns the tracker and :func:`smoothed_errors`."""
+    from fg_rfid.fixed.factor_graph import FactorGraphTracker
+
+    reads = TagReads.from_messages(sim.messages[READS]) if reads is None else reads
+    tracker = FactorGraphTracker(sim.setup, sim.setup.target_epc)
+    tracker.push(reads)
+    tracker.flush()
+    return (tracker, *smoothed_errors(tracker, sim))

@@ -3,10 +3,9 @@ tracker (marginalised windows, run ids, the calibration's running sums) drifts w
 
 import numpy as np
 
-from fg_rfid.fixed.factor_graph import FactorGraphTracker
 from fg_rfid.recording import READS
-from fg_rfid.recording.types import TagReads
 from fg_rfid.sim.fixed import simulate_fixed
+from tests.fixed.synthetic import track_simulation
 
 DURATION_S = 120.0
 BLOCK_S = 30.0
@@ -19,15 +18,9 @@ def test_a_long_recording_stays_on_track():
     sim = simulate_fixed("human", 4, duration_s=DURATION_S, random_offsets=True, reference_tags=1,
                          channel_plan="etsi", dropouts_per_min=2.0, dropout_scope="pair",
                          dropout_length_s=(1.0, 3.0))
-    reads = TagReads.from_messages(sim.messages[READS])
-    tracker = FactorGraphTracker(sim.setup, sim.setup.target_epc)
-    tracker.push(reads)
-    tracker.flush()
-    points = tracker.smoothed()
-    t = np.array([p.t_ns for p in points])
-    errors = np.hypot(*(np.array([[p.x, p.y] for p in points]) - sim.truth.position_at(t)[:, :2]).T)
+    tracker, t, errors = track_simulation(sim)
     assert tracker.losses == 0
-    since_s = (t - int(reads.t_ns[0])) * 1e-9
+    since_s = (t - int(sim.messages[READS][0]["t_ns"])) * 1e-9
     blocks = [errors[(since_s >= a) & (since_s < a + BLOCK_S)] for a in np.arange(0.0, DURATION_S, BLOCK_S)]
     assert all(b.size > 0.9 * BLOCK_S * tracker.options.state_rate_hz for b in blocks)
     means = np.array([b.mean() for b in blocks])

@@ -2,10 +2,8 @@
 
 import numpy as np
 
-from fg_rfid.fixed.factor_graph import FactorGraphTracker
-from fg_rfid.recording import READS
-from fg_rfid.recording.types import TagReads
 from fg_rfid.sim.fixed import simulate_fixed
+from tests.fixed.synthetic import track_simulation
 
 #: The tracker's loss criterion of the stress matrix: more than 1 m off.
 LOST_M = 1.0
@@ -32,13 +30,7 @@ def test_a_track_on_a_wrong_wrap_comes_back_within_three_seconds():
     # the visitor, and the running track's check moves it there
     sim = simulate_fixed("human", 3, duration_s=20.0, random_offsets=True, reference_tags=1, channel_plan="etsi",
                          scatterers=2, antenna_dwell_s=(0.05, 0.05))
-    reads = TagReads.from_messages(sim.messages[READS])
-    tracker = FactorGraphTracker(sim.setup, sim.setup.target_epc)
-    tracker.push(reads)
-    tracker.flush()
-    points = tracker.smoothed()
-    t = np.array([p.t_ns for p in points])
-    errors = np.hypot(*(np.array([[p.x, p.y] for p in points]) - sim.truth.position_at(t)[:, :2]).T)
+    tracker, t, errors = track_simulation(sim)
     assert tracker.reseeds >= 1
     assert _longest_off_s(t, errors) <= 3.0
     assert np.percentile(errors, 90) < 1.0

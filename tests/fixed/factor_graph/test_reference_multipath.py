@@ -3,20 +3,15 @@ tags are read: the calibration outweighs it (``PhaseOffsetCalibration.tag_bias``
 
 import numpy as np
 
-from fg_rfid.fixed.factor_graph import FactorGraphTracker
 from fg_rfid.recording import READS
 from fg_rfid.recording.types import TagReads
 from fg_rfid.signal import wrap_phase
 from fg_rfid.sim.fixed import simulate_fixed
+from tests.fixed.synthetic import track_simulation
 
 
 def _mean_error(sim, reads: TagReads) -> float:
-    tracker = FactorGraphTracker(sim.setup, sim.setup.target_epc)
-    tracker.push(reads)
-    tracker.flush()
-    points = tracker.smoothed()
-    t = np.array([p.t_ns for p in points])
-    return float(np.mean(np.hypot(*(np.array([[p.x, p.y] for p in points]) - sim.truth.position_at(t)[:, :2]).T)))
+    return float(np.mean(track_simulation(sim, reads)[2]))
 
 
 def test_a_reference_tag_with_multipath_does_not_bias_the_track():

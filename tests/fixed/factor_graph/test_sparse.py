@@ -9,13 +9,9 @@ from fg_rfid.fixed.factor_graph import FactorGraphTracker
 from fg_rfid.recording import READS
 from fg_rfid.recording.types import TagReads
 from fg_rfid.sim.fixed import simulate_fixed
+from tests.fixed.synthetic import smoothed_errors
 
 
-def _smoothed_errors(tracker, sim):
-    points = tracker.smoothed()
-    t = np.array([p.t_ns for p in points])
-    xy = np.array([[p.x, p.y] for p in points])
-    return t, np.linalg.norm(xy - sim.truth.position_at(t)[:, :2], axis=1)
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +29,7 @@ def test_a_sparsely_read_tag_is_tracked(sparse_walk):
     # the tracker measured the reads as sparse (few reads follow their antenna's previous one
     # within a dwell) without being told
     assert not tracker.pattern.several_per_dwell
-    t, errors = _smoothed_errors(tracker, sim)
+    t, errors = smoothed_errors(tracker, sim)
     walk_ns = sim.truth.tracks[sim.truth.target_epc]["t_ns"]
     assert t.size and (t[-1] - t[0]) > 0.9 * (walk_ns[-1] - walk_ns[0])
     assert errors.mean() < 0.2 and np.percentile(errors, 90) < 0.35
@@ -60,5 +56,5 @@ def test_a_tag_read_by_one_reader_of_two_is_tracked_from_that_readers_pairs(read
     tracker = FactorGraphTracker(_two_readers(sim), sim.truth.target_epc)
     tracker.push(TagReads.from_messages(sim.messages[READS]))
     tracker.flush()
-    _, errors = _smoothed_errors(tracker, sim)
+    _, errors = smoothed_errors(tracker, sim)
     assert errors.size and errors.mean() < mean_m

@@ -19,18 +19,22 @@ from fg_rfid.sim.handheld import simulate_handheld
 WAVENUMBER = 4 * np.pi / 0.346
 
 
-def _one_sweep(true_sigma: float, model_sigma: float, seed: int, shared_reads: int = 1,
-               correlation_m: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-    """A target 2 m away seen by several sweeps of a still user (pose and radius known), the
-    reads' noise ``true_sigma`` (a moving average over ``shared_reads`` neighbours along the
-    path), the model's ``model_sigma``: (model, reported) covariance of the target."""
-    rng = np.random.default_rng(seed)
-    n = 400
-    rot = np.radians(60.0) * np.sin(np.linspace(0.0, 8 * np.pi, n))
-    target = np.array([-0.7, 1.9])
-    device = 0.45 * np.stack([np.cos(np.pi / 2 + rot), np.sin(np.pi / 2 + rot)], axis=1)
-    noise = np.convolve(rng.normal(0.0, true_sigma, n + shared_reads - 1), np.ones(shared_reads), "valid")
-    phase = WAVENUMBER * np.linalg.norm(target - device, axis=1) + 1.3 + noise / math.sqrt(shared_reads)
+#: The sweeps' target (user frame) and their number of reads.
+TARGET = np.array([-0.7, 1.9])
+N_READS = 400
+
+
+def _sweep_rotations() -> tuple[np.ndarray, np.ndarray]:
+    """Four sweeps of +-60 deg: each read's rotation and the device's position."""
+    rot = np.radians(60.0) * np.sin(np.linspace(0.0, 8 * np.pi, N_READS))
+    return rot, 0.45 * np.stack([np.cos(np.pi / 2 + rot), np.sin(np.pi / 2 + rot)], axis=1)
+
+
+def _solve_sweeps(phase: np.ndarray, rot: np.ndarray, model_sigma: float, prior_mean: np.ndarray,
+                  prior_sigma: float, start: np.ndarray, tolerance: float):
+    """The sweeps' graph (pose and radius known, the offset free, a target prior), its natives
+    and its solution."""
+    n = phase.size
     reads = ArcReads(phase_rad=phase, wavenumber=np.full(n, WAVENUMBER), rot_rad=rot,
                      run=np.zeros(n, dtype=np.int64), sigma_rad=np.full(n, model_sigma))
     factor = ArcPhase(reads, X(0), A(0), T(0), N(0), loss="gaussian")
@@ -39,14 +43,26 @@ def _one_sweep(true_sigma: float, model_sigma: float, seed: int, shared_reads: i
     graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(0.0, 0.0, math.pi / 2), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
     graph.add(gtsam.PriorFactorVector(A(0), np.array([0.45]), gtsam.noiseModel.Isotropic.Sigma(1, 1e-6)))
     graph.add(gtsam.PriorFactorVector(N(0), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, 1e4)))
-    graph.add(gtsam.PriorFactorPoint2(T(0), np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, 15.0)))
+    graph.add(gtsam.PriorFactorPoint2(T(0), prior_mean, gtsam.noiseModel.Isotropic.Sigma(2, prior_sigma)))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose2(0.0, 0.0, math.pi / 2))
     values.insert(A(0), np.array([0.45]))
     values.insert(N(0), np.array([1.3]))
-    values.insert(T(0), target + 0.02)
+    values.insert(T(0), start)
     natives = [factor, None, None, None, None]
-    solution = dense_lm.solve(graph, values, 30, 1e-9, natives=natives)
+    return graph, natives, dense_lm.solve(graph, values, 30, tolerance, natives=natives)
+
+
+def _one_sweep(true_sigma: float, model_sigma: float, seed: int, shared_reads: int = 1,
+               correlation_m: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """A target 2 m away seen by several sweeps of a still user (pose and radius known), the
+    reads' noise ``true_sigma`` (a moving average over ``shared_reads`` neighbours along the
+    path), the model's ``model_sigma``: (model, reported) covariance of the target."""
+    rng = np.random.default_rng(seed)
+    rot, device = _sweep_rotations()
+    noise = np.convolve(rng.normal(0.0, true_sigma, N_READS + shared_reads - 1), np.ones(shared_reads), "valid")
+    phase = WAVENUMBER * np.linalg.norm(TARGET - device, axis=1) + 1.3 + noise / math.sqrt(shared_reads)
+    graph, natives, solution = _solve_sweeps(phase, rot, model_sigma, np.zeros(2), 15.0, TARGET + 0.02, 1e-9)
     return solution.covariance([T(0)]), sandwich_covariance(graph, natives, solution, [T(0)], correlation_m)
 
 
@@ -164,31 +180,13 @@ def test_a_prior_on_the_scene_shrinks_the_sigma_it_adds_no_error_to() -> None:
     # of the same scene the estimate scatters by the penalised estimator's sandwich
     # (H + P)^-1 H (H + P)^-1, well inside the posterior (H + P)^-1 the model reports.
     estimates, reported, model = [], [], []
-    target = np.array([-0.7, 1.9])
     for seed in range(40):
         model_cov, _ = _one_sweep(0.1, 0.1, seed)
         prior_sigma = math.sqrt(np.trace(model_cov) / 2)
         rng = np.random.default_rng(seed)
-        n = 400
-        rot = np.radians(60.0) * np.sin(np.linspace(0.0, 8 * np.pi, n))
-        device = 0.45 * np.stack([np.cos(np.pi / 2 + rot), np.sin(np.pi / 2 + rot)], axis=1)
-        phase = WAVENUMBER * np.linalg.norm(target - device, axis=1) + 1.3 + rng.normal(0.0, 0.1, n)
-        reads = ArcReads(phase_rad=phase, wavenumber=np.full(n, WAVENUMBER), rot_rad=rot,
-                         run=np.zeros(n, dtype=np.int64), sigma_rad=np.full(n, 0.1))
-        factor = ArcPhase(reads, X(0), A(0), T(0), N(0), loss="gaussian")
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(dense_lm.custom_factor(factor))
-        graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(0.0, 0.0, math.pi / 2), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
-        graph.add(gtsam.PriorFactorVector(A(0), np.array([0.45]), gtsam.noiseModel.Isotropic.Sigma(1, 1e-6)))
-        graph.add(gtsam.PriorFactorVector(N(0), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, 1e4)))
-        graph.add(gtsam.PriorFactorPoint2(T(0), target, gtsam.noiseModel.Isotropic.Sigma(2, prior_sigma)))
-        values = gtsam.Values()
-        values.insert(X(0), gtsam.Pose2(0.0, 0.0, math.pi / 2))
-        values.insert(A(0), np.array([0.45]))
-        values.insert(N(0), np.array([1.3]))
-        values.insert(T(0), target + 0.002)
-        natives = [factor, None, None, None, None]
-        solution = dense_lm.solve(graph, values, 30, 1e-12, natives=natives)
+        rot, device = _sweep_rotations()
+        phase = WAVENUMBER * np.linalg.norm(TARGET - device, axis=1) + 1.3 + rng.normal(0.0, 0.1, N_READS)
+        graph, natives, solution = _solve_sweeps(phase, rot, 0.1, TARGET, prior_sigma, TARGET + 0.002, 1e-12)
         estimates.append(np.asarray(solution.values.atVector(T(0))))
         reported.append(np.trace(sandwich_covariance(graph, natives, solution, [T(0)], 1e-4)))
         model.append(np.trace(solution.covariance([T(0)])))
