@@ -45,6 +45,9 @@ class Smoother:
         self._states: deque[tuple[int, int]] = deque()  # (track, k) the solver holds, oldest first
         self._owner: dict[int, int | None] = {}  # k -> track reporting it (None: withdrawn)
         self._history: dict[int, TrackPoint] = {}  # estimates of states that left the solver
+        #: (track, k) -> a lost track's state as it was at the loss, and the area it must stay in
+        self._at_loss: dict[tuple[int, int], TrackPoint] = {}
+        self._bounds: tuple[Area, float] | None = None
         self._covariances: dict[tuple[int, int], NDArray[np.float64]] = {}  # reported, of the states held
         self._last_covariance: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, covariance)
         #: (track, k) -> what the residuals add to the state's marginal: its scale and the
@@ -128,8 +131,9 @@ class Smoother:
         """Forgets the solver, keeping its reported states' estimates in the history."""
         for track, k in self._states:
             if self._owner.get(k) == track and self.options.keep_history:
-                self._history[k] = self.point(track, k)
+                self._history[k] = self._reported(track, k)
             self._owner.pop(k, None)
+            self._at_loss.pop((track, k), None)
         self._states.clear()
         self._covariances.clear()
         self._honesty.clear()
@@ -149,18 +153,33 @@ class Smoother:
         self._states = deque(sorted(self._states, key=lambda state: state[1]))
 
     def withdraw(self, track: int, recent_from_k: int, area: Area, margin_m: float) -> None:
-        """Withdraws a lost track's states from ``recent_from_k`` on, and those outside the area;
-        the others are reported as they are now. They stay in the window until they leave it,
-        and there nothing of their tag holds them any more: the next track's updates move the
-        offsets they share and relinearise them, which, with sparse reads, carried a lost
-        track's early states tens of metres away before they left the window."""
+        """Withdraws a lost track's states from ``recent_from_k`` on, and those outside the area.
+
+        The others stay in the window until they leave it, refined by what is still there (a
+        re-acquired track shares their offsets), and are reported as they leave it, unless by
+        then they have left the area: nothing of their tag holds them any more, and with sparse
+        reads the next track's updates carried a lost track's early states tens of metres off.
+        Those are reported as they were at the loss (:meth:`_reported`)."""
+        self._bounds = (area, margin_m)
         for held, k in self._states:
             if held != track or self._owner.get(k) != track:
                 continue
             p = self.position(position_key(track, k))
-            if k <= recent_from_k and area.contains(p[:1], p[1:2], margin_m=margin_m)[0] and self.options.keep_history:
-                self._history[k] = self.point(track, k)
-            self._owner[k] = None
+            if k > recent_from_k or not area.contains(p[:1], p[1:2], margin_m=margin_m)[0]:
+                self._owner[k] = None
+            else:
+                self._at_loss[(track, k)] = self.point(track, k)
+
+    def _reported(self, track: int, k: int, covariance: bool | None = None) -> TrackPoint:
+        """A held state's estimate as reported: as :meth:`point`, but a lost track's state that
+        has since left the area as it was at the loss (see :meth:`withdraw`)."""
+        p = self.point(track, k, covariance)
+        then = self._at_loss.get((track, k))
+        if then is None or self._bounds is None:
+            return p
+        area, margin_m = self._bounds
+        inside = area.contains(np.array([p.x]), np.array([p.y]), margin_m=margin_m)[0]
+        return p if inside else then
 
     def retire(self, t_new_ns: int) -> None:
         """With a fixed lag: keeps the estimates of the states about to leave the window, and
@@ -175,10 +194,11 @@ class Smoother:
             track, k = self._states.popleft()
             if self._owner.get(k) == track:
                 if self.options.keep_history:
-                    self._history[k] = self.point(track, k)
+                    self._history[k] = self._reported(track, k)
                 del self._owner[k]
             elif self._owner.get(k, 0) is None:
                 del self._owner[k]
+            self._at_loss.pop((track, k), None)
             self._covariances.pop((track, k), None)
             self._honesty.pop((track, k), None)
         for run in [run for run, t in self.live_runs.items() if t < cutoff]:
@@ -291,5 +311,5 @@ class Smoother:
         fresh = True if self.options.lag_s is None and self.options.compute_covariance else None
         for track, k in self._states:
             if self._owner.get(k) == track:
-                points[k] = self.point(track, k, covariance=fresh)
+                points[k] = self._reported(track, k, covariance=fresh)
         return [points[k] for k in sorted(points)]

@@ -1,5 +1,5 @@
-"""A lost track's states are reported as they were when it was lost, not as the next track's
-updates leave them: they stay in the fixed-lag window until they leave it, with nothing of their
+"""A lost track's states that the next track's updates carry out of the area are reported as they
+were when it was lost: they stay in the fixed-lag window until they leave it, with nothing of their
 tag left to hold them."""
 
 import numpy as np
