@@ -3,8 +3,9 @@
 The router runs where the reads arrive (the driver), whatever engine runs the trackers, and
 decides everything that shapes a tag's input: when its tracker is born (its first read),
 which reads it is pushed in which slices (its own), which phase offsets it takes when (the
-reference tags' calibration, made here once for every tracker), and when it retires. The engines only carry these slices to the trackers, so a tag's track is the same on
-one core, on a process pool or on a Ray cluster.
+reference tags' calibration, made here once for every tracker), and when it retires. The
+engines only carry these slices to the trackers, so a tag's track is the same on one core, on a
+process pool or on a Ray cluster.
 """
 
 from __future__ import annotations
