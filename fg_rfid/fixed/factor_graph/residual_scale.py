@@ -27,9 +27,9 @@ Pair biases
     windows' estimates are averaged, each weighted by the path the track walked in its window
     (a standing tag samples one ``m``), with a memory of ``MEMORY_S``. The position error of
     pair biases of that variance is, with the pairs' phase-difference gradients
-    ``h_j = (4 pi / lambda) grad(d_a - d_b)`` as rows of ``H``, ``var(b) (H'H)^-1``. The tag meets a new draw of ``b`` every half wavelength it walks,
-    and the pairs pin its position over about ``BLOCK_S``: the mean of the draws it meets
-    there is what moves it.
+    ``h_j = (4 pi / lambda) grad(d_a - d_b)`` as rows of ``H``, ``var(b) (H'H)^-1``. The tag
+    meets a new draw of ``b`` every half wavelength it walks, and the pairs pin its position
+    over about ``BLOCK_S``: the mean of the draws it meets there is what moves it.
 Reference tags
     The calibrated offset differences carry the reference tags' own pair biases: one draw
     each, the same for the whole recording, so no residual of the moving tag shows them.
